@@ -1,0 +1,104 @@
+//! Damped-least-squares differential inverse kinematics with joint limits.
+
+use nalgebra::{Matrix6, Matrix6xX, Vector6};
+
+use crate::chain::Chain;
+
+/// Settings of the differential IK.
+#[derive(Debug, Clone, Copy)]
+pub struct DiffIk {
+    /// Damping `lambda` of `qdot = J^T (J J^T + lambda^2 I)^-1 v`.
+    pub damping: f64,
+    /// Distance to a position limit (rad or m) at which a joint moving towards it is locked.
+    pub limit_margin: f64,
+    /// Gain (1/s) of the null-space motion towards the nominal posture.
+    pub posture_gain: f64,
+}
+
+impl Default for DiffIk {
+    fn default() -> Self {
+        Self {
+            damping: 0.01,
+            limit_margin: 0.02,
+            posture_gain: 1.0,
+        }
+    }
+}
+
+/// Most joints a chain may have for [`DiffIk::solve`] (the lock mask is a fixed array).
+pub const MAX_DOF: usize = 16;
+
+impl DiffIk {
+    /// Joint velocities `qdot` that realise the base-frame twist `twist` (linear, angular)
+    /// as well as the Jacobian `jac` (from [`Chain::jacobian`] at `q`) allows.
+    ///
+    /// A joint that would come within `limit_margin` of a position limit during the next `dt`
+    /// is locked and the rest re-solved; a null-space term pulls towards `nominal`; finally
+    /// all velocities are scaled by one common factor so each stays within its velocity limit.
+    /// Allocation-free.
+    pub fn solve(
+        &self,
+        chain: &Chain,
+        jac: &Matrix6xX<f64>,
+        q: &[f64],
+        nominal: &[f64],
+        twist: &Vector6<f64>,
+        dt: f64,
+        qdot: &mut [f64],
+    ) {
+        let n = chain.dof();
+        assert!(n <= MAX_DOF, "DiffIk supports at most {MAX_DOF} joints");
+        assert!(q.len() == n && nominal.len() == n && qdot.len() == n && jac.ncols() == n);
+        let mut active = [true; MAX_DOF];
+        for _ in 0..=n {
+            let Some(inv) = self.damped_inverse(jac, &active[..n]) else {
+                qdot.fill(0.0);
+                return;
+            };
+            let y = inv * twist;
+            // Null-space posture term: v - J^+ J v, with J^+ = J^T (J J^T + l^2 I)^-1.
+            let mut jv = Vector6::zeros();
+            for i in (0..n).filter(|&i| active[i]) {
+                jv += jac.column(i) * (self.posture_gain * (nominal[i] - q[i]));
+            }
+            let u = inv * jv;
+            for i in 0..n {
+                qdot[i] = if active[i] {
+                    let v = self.posture_gain * (nominal[i] - q[i]);
+                    jac.column(i).dot(&y) + v - jac.column(i).dot(&u)
+                } else {
+                    0.0
+                };
+            }
+            let mut locked_any = false;
+            for (i, joint) in chain.joints.iter().enumerate() {
+                let next = q[i] + qdot[i] * dt;
+                let towards_upper = qdot[i] > 0.0 && next > joint.upper - self.limit_margin;
+                let towards_lower = qdot[i] < 0.0 && next < joint.lower + self.limit_margin;
+                if active[i] && (towards_upper || towards_lower) {
+                    active[i] = false;
+                    locked_any = true;
+                }
+            }
+            if !locked_any {
+                break;
+            }
+        }
+        let scale = chain
+            .joints
+            .iter()
+            .zip(qdot.iter())
+            .map(|(joint, v)| v.abs() / joint.velocity)
+            .fold(1.0, f64::max);
+        qdot.iter_mut().for_each(|v| *v /= scale);
+    }
+
+    fn damped_inverse(&self, jac: &Matrix6xX<f64>, active: &[bool]) -> Option<Matrix6<f64>> {
+        let mut a = Matrix6::identity() * (self.damping * self.damping);
+        for (i, _) in active.iter().enumerate().filter(|(_, a)| **a) {
+            let c = jac.column(i);
+            a += c * c.transpose();
+        }
+        a.cholesky().map(|c| c.inverse())
+    }
+}
