@@ -102,3 +102,41 @@ impl DiffIk {
         a.cholesky().map(|c| c.inverse())
     }
 }
+
+impl DiffIk {
+    /// Joint positions that put the chain's tip at `target`, found by iterating the
+    /// differential IK from `seed` (which is also the null-space posture). `None` if the
+    /// error is still above `tolerance` (m, and rad) after `iterations` steps.
+    pub fn solve_pose(
+        &self,
+        chain: &Chain,
+        target: &nalgebra::Isometry3<f64>,
+        seed: &[f64],
+        iterations: usize,
+        tolerance: f64,
+    ) -> Option<Vec<f64>> {
+        let n = chain.dof();
+        let mut q = seed.to_vec();
+        let mut jac = Matrix6xX::zeros(n);
+        let mut qdot = vec![0.0; n];
+        let step = DiffIk {
+            posture_gain: self.posture_gain * 0.1,
+            ..*self
+        };
+        for _ in 0..iterations {
+            let pose = chain.jacobian(&q, &mut jac);
+            let dp = target.translation.vector - pose.translation.vector;
+            let dr = (target.rotation * pose.rotation.inverse()).scaled_axis();
+            if dp.norm() < tolerance && dr.norm() < tolerance {
+                return Some(q);
+            }
+            let twist = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
+            // dt = 0.5: half the error per iteration, and velocity limits scaled to match.
+            step.solve(chain, &jac, &q, seed, &(twist * 2.0), 0.5, &mut qdot);
+            for (qi, vi) in q.iter_mut().zip(&qdot) {
+                *qi += vi * 0.5;
+            }
+        }
+        None
+    }
+}

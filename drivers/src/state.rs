@@ -1,0 +1,62 @@
+//! What a driver reports and what it accepts.
+
+/// Joints of a Franka arm.
+pub const DOF: usize = 7;
+
+/// One sample of the arm's state, in the base frame. Plain old data: copied by value through
+/// the real-time loop and into shared memory.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct RobotState {
+    /// Driver time in seconds since `start` (simulated time for the sim arm).
+    pub time: f64,
+    /// Joint positions (rad).
+    pub q: [f64; DOF],
+    /// Joint velocities (rad/s).
+    pub dq: [f64; DOF],
+    /// Measured joint torques (N m). The sim arm estimates them (see `SimArm`).
+    pub tau: [f64; DOF],
+    /// Commanded joint positions the joint controller tracks (rad).
+    pub q_d: [f64; DOF],
+    /// End-effector (TCP) position (m).
+    pub ee_position: [f64; 3],
+    /// End-effector orientation as a unit quaternion `[x, y, z, w]`.
+    pub ee_orientation: [f64; 4],
+    /// End-effector twist: linear (m/s) then angular (rad/s).
+    pub ee_velocity: [f64; 6],
+    /// Distance between the fingers (m).
+    pub gripper_width: f64,
+}
+
+/// A motion command for one control period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ArmCommand {
+    /// Hold the current commanded pose.
+    Hold,
+    /// Joint velocities (rad/s).
+    JointVelocity([f64; DOF]),
+    /// End-effector twist in the base frame: linear (m/s), then angular (rad/s).
+    CartesianVelocity([f64; 6]),
+}
+
+/// A gripper command: move the fingers to `width`, pressing with at most `force` when blocked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripperCommand {
+    /// Target distance between the fingers (m).
+    pub width: f64,
+    /// Finger speed (m/s).
+    pub speed: f64,
+    /// Maximum grasp force (N).
+    pub force: f64,
+}
+
+impl ArmCommand {
+    /// Whether every number in the command is finite.
+    pub fn is_finite(&self) -> bool {
+        match self {
+            Self::Hold => true,
+            Self::JointVelocity(v) => v.iter().all(|x| x.is_finite()),
+            Self::CartesianVelocity(v) => v.iter().all(|x| x.is_finite()),
+        }
+    }
+}
