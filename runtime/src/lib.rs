@@ -1,1 +1,21 @@
-//! placeholder
+//! `advice-runtime`: tasks, scripted experts, the episode loop, MCAP logs and the `advice` CLI.
+//!
+//! ```no_run
+//! use advice_drivers::SimArm;
+//! use advice_policy::Rng;
+//! use advice_runtime::{config::Config, episode::EpisodeRunner, expert::Expert, task::Task};
+//! let config = Config::embedded("peg2d").unwrap();
+//! let task = Task::new(config.task.clone());
+//! let arm = SimArm::panda(config.sim.clone(), task.scene()).unwrap();
+//! let mut runner = EpisodeRunner::new(arm, task.clone()).unwrap();
+//! let mut expert = Expert::new(task, config.expert.clone(), 1);
+//! let summary = runner.run(0, &mut expert, &mut Rng::new(1), |_| {}).unwrap();
+//! assert!(summary.success);
+//! ```
+
+pub mod bench;
+pub mod config;
+pub mod demo;
+pub mod episode;
+pub mod expert;
+pub mod task;

@@ -119,8 +119,14 @@ impl DiffIk {
         let mut q = seed.to_vec();
         let mut jac = Matrix6xX::zeros(n);
         let mut qdot = vec![0.0; n];
-        let step = DiffIk {
+        let coarse = DiffIk {
             posture_gain: self.posture_gain * 0.1,
+            ..*self
+        };
+        // Near the target the posture term is switched off: with damping it would leak into
+        // the task space and hold the tip a few microns off.
+        let fine = DiffIk {
+            posture_gain: 0.0,
             ..*self
         };
         for _ in 0..iterations {
@@ -132,6 +138,7 @@ impl DiffIk {
             }
             let twist = Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z);
             // dt = 0.5: half the error per iteration, and velocity limits scaled to match.
+            let step = if dp.norm() > 1e-3 { &coarse } else { &fine };
             step.solve(chain, &jac, &q, seed, &(twist * 2.0), 0.5, &mut qdot);
             for (qi, vi) in q.iter_mut().zip(&qdot) {
                 *qi += vi * 0.5;

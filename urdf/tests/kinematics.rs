@@ -161,3 +161,36 @@ fn diff_ik_tracks_a_cartesian_velocity_and_respects_limits() {
         }
     }
 }
+
+#[test]
+fn solve_pose_reaches_targets_in_the_workspace() {
+    let arm = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
+    let ready = arm.forward_kinematics(&PANDA_READY);
+    let ik = DiffIk {
+        damping: 0.01,
+        limit_margin: 0.05,
+        posture_gain: 1.0,
+    };
+    for target in [
+        [0.35, 0.0, 0.22],
+        [0.65, 0.15, 0.32],
+        [0.4, -0.12, 0.12],
+        [0.5, 0.0, 0.11],
+    ] {
+        let goal = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(target[0], target[1], target[2]),
+            ready.rotation,
+        );
+        let q = ik
+            .solve_pose(&arm, &goal, &PANDA_READY, 500, 1e-6)
+            .unwrap_or_else(|| panic!("no solution for {target:?}"));
+        let reached = arm.forward_kinematics(&q);
+        assert!((reached.translation.vector - goal.translation.vector).norm() < 1e-5);
+        assert!(
+            arm.joints
+                .iter()
+                .zip(&q)
+                .all(|(j, qi)| j.within_limits(*qi))
+        );
+    }
+}

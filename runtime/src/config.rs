@@ -1,0 +1,512 @@
+//! Configuration: TOML into typed structs, `--set key.path=value` overrides, validation.
+//!
+//! Every run starts from the embedded config of its task (`configs/<task>.toml`, all fields
+//! written out), merges the user's file over it, then applies `--set` overrides in order. A key
+//! that the embedded config does not have is refused, naming the key, where it came from and
+//! the keys that do exist; a value of the wrong type or out of range is refused with the
+//! allowed range.
+
+use std::path::{Path, PathBuf};
+
+use advice_drivers::{PegInHole, PickPlace, SimConfig};
+use serde::{Deserialize, Serialize};
+use toml::{Table, Value};
+
+/// Tasks with an embedded default config: (name, TOML).
+pub const TASKS: [(&str, &str); 4] = [
+    (
+        "peg_insertion",
+        include_str!("../../configs/peg_insertion.toml"),
+    ),
+    (
+        "pick_and_place",
+        include_str!("../../configs/pick_and_place.toml"),
+    ),
+    ("peg2d", include_str!("../../configs/peg2d.toml")),
+    (
+        "peg_insertion_real",
+        include_str!("../../configs/peg_insertion_real.toml"),
+    ),
+];
+
+/// What went wrong with a config.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The config file could not be read.
+    #[error("cannot read config {path}: {error}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        error: std::io::Error,
+    },
+    /// The file is not valid TOML.
+    #[error("{origin}: not valid TOML: {message}")]
+    Toml {
+        /// File name or `--set ...`.
+        origin: String,
+        /// Parser message, with line and column.
+        message: String,
+    },
+    /// No embedded config has this task name.
+    #[error(
+        "unknown task `{0}` (known tasks: peg_insertion, pick_and_place, peg2d, peg_insertion_real)"
+    )]
+    UnknownTask(String),
+    /// A key that no config field has.
+    #[error("{origin}: unknown key `{key}` (known keys here: {known})")]
+    UnknownKey {
+        /// File name or `--set ...`.
+        origin: String,
+        /// Full dotted key.
+        key: String,
+        /// The keys at that level.
+        known: String,
+    },
+    /// A value of the wrong type.
+    #[error("{origin}: `{key}` must be {expected}, got `{found}`")]
+    Type {
+        /// File name or `--set ...`.
+        origin: String,
+        /// Full dotted key.
+        key: String,
+        /// The type the field has.
+        expected: &'static str,
+        /// The value given.
+        found: String,
+    },
+    /// A `--set` argument without `=`.
+    #[error("--set `{0}`: expected key.path=value")]
+    BadSet(String),
+    /// A value outside its allowed range.
+    #[error("config field `{key}` = {value} is out of range: allowed {allowed}")]
+    OutOfRange {
+        /// Full dotted key.
+        key: &'static str,
+        /// The value.
+        value: String,
+        /// The allowed range.
+        allowed: String,
+    },
+    /// Values that are each fine but do not fit together, or fail to deserialize.
+    #[error("config: {0}")]
+    Invalid(String),
+}
+
+/// A whole run configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The task: observation, action, reward, resets.
+    pub task: TaskConfig,
+    /// The simulated arm.
+    pub sim: SimConfig,
+    /// The scripted demonstrator.
+    pub expert: ExpertConfig,
+}
+
+/// Which task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    /// 3-D peg insertion.
+    PegInsertion,
+    /// 3-D pick and place.
+    PickAndPlace,
+    /// Peg insertion in the vertical x-z plane from a fixed start.
+    Peg2d,
+}
+
+/// Reward of the peg tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// 0 on success, -1 otherwise.
+    Sparse,
+    /// The real-robot variant: 0 in the hole, -0.5 holding the peg above the hole, -1 otherwise.
+    Real,
+}
+
+/// The task section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// Which task.
+    pub kind: TaskKind,
+    /// Reward variant (peg tasks).
+    pub reward: RewardKind,
+    /// Policy steps per episode.
+    pub episode_steps: usize,
+    /// Control ticks (driver periods) per policy step.
+    pub policy_period: usize,
+    /// End-effector speed (m/s) at action magnitude 1.
+    pub max_speed: f64,
+    /// Lower corner of the box the TCP starts in (equal corners: a fixed start).
+    pub start_low: [f64; 3],
+    /// Upper corner of the start box.
+    pub start_high: [f64; 3],
+    /// Least distance (m) of the start from the target (hole or object).
+    pub min_start_distance: f64,
+    /// Lower corner of the box the TCP may move in; motion out of it is cut.
+    pub workspace_low: [f64; 3],
+    /// Upper corner of the workspace box.
+    pub workspace_high: [f64; 3],
+    /// Height band (m) above the hole that counts as "above the hole" for the real reward.
+    pub above_hole_height: f64,
+    /// The peg-in-hole scene.
+    pub peg: PegInHole,
+    /// The pick-and-place scene and goal.
+    pub pick: PickTask,
+}
+
+/// The pick-and-place part of the task section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PickTask {
+    /// The fixed goal of the object's centre (m).
+    pub goal: [f64; 3],
+    /// Success when the object's centre is within this distance of the goal (m).
+    pub success_distance: f64,
+    /// Lower corner of the box on the table the object starts in.
+    pub object_low: [f64; 2],
+    /// Upper corner of that box.
+    pub object_high: [f64; 2],
+    /// Least distance (m) of the object's start from the goal.
+    pub min_goal_distance: f64,
+    /// The object.
+    pub scene: PickPlace,
+}
+
+/// Which scripted demonstrator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ExpertKind {
+    /// Near-optimal: the shortest safe path.
+    Optimal,
+    /// Peg2d only: lifts far too high, and pushes away from the optimal path where it passes.
+    Suboptimal,
+}
+
+/// The expert section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Which demonstrator.
+    pub kind: ExpertKind,
+    /// Standard deviation of Gaussian noise added to each action component.
+    pub noise: f64,
+    /// Proportional gain (1/s) of the expert's position controller.
+    pub gain: f64,
+    /// Height (m) above the hole the suboptimal expert lifts the peg to.
+    pub lift_height: f64,
+}
+
+impl Config {
+    /// The embedded config of `task`.
+    pub fn embedded(task: &str) -> Result<Self, ConfigError> {
+        load(Some(task), None, &[])
+    }
+
+    /// The config as TOML text (a snapshot that `--config` reads back).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serializes")
+    }
+}
+
+fn embedded_table(task: &str) -> Result<Table, ConfigError> {
+    let (_, text) = TASKS
+        .iter()
+        .find(|(n, _)| *n == task)
+        .ok_or_else(|| ConfigError::UnknownTask(task.to_string()))?;
+    text.parse::<Table>().map_err(|e| ConfigError::Toml {
+        origin: format!("configs/{task}.toml"),
+        message: e.to_string(),
+    })
+}
+
+/// Resolves a config: the embedded one of `task` (or of the file's `preset`, default
+/// `peg_insertion`), the file merged over it, then each `key.path=value` of `sets`.
+pub fn load(
+    task: Option<&str>,
+    file: Option<&Path>,
+    sets: &[String],
+) -> Result<Config, ConfigError> {
+    let user = match file {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Io {
+                path: path.to_path_buf(),
+                error,
+            })?;
+            let table = text.parse::<Table>().map_err(|e| ConfigError::Toml {
+                origin: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            Some((path.display().to_string(), table))
+        }
+        None => None,
+    };
+    let preset = user
+        .as_ref()
+        .and_then(|(_, t)| t.get("preset"))
+        .map(|v| v.as_str().map(str::to_string));
+    let name = match (task, preset) {
+        (_, Some(None)) => {
+            return Err(ConfigError::Invalid(
+                "`preset` must be a task name string".into(),
+            ));
+        }
+        (Some(t), Some(Some(p))) if t != p => {
+            return Err(ConfigError::Invalid(format!(
+                "--task {t} conflicts with preset = \"{p}\" in the config file"
+            )));
+        }
+        (Some(t), _) => t.to_string(),
+        (None, Some(Some(p))) => p,
+        (None, None) => "peg_insertion".to_string(),
+    };
+    let mut merged = embedded_table(&name)?;
+    if let Some((origin, mut table)) = user {
+        table.remove("preset");
+        merge(&mut merged, table, "", &origin)?;
+    }
+    for set in sets {
+        apply_set(&mut merged, set)?;
+    }
+    let config: Config = Value::Table(merged)
+        .try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
+    config.validate()?;
+    Ok(config)
+}
+
+fn type_name(v: &Value) -> &'static str {
+    match v {
+        Value::String(_) => "a string",
+        Value::Integer(_) => "an integer",
+        Value::Float(_) => "a number",
+        Value::Boolean(_) => "true or false",
+        Value::Datetime(_) => "a date",
+        Value::Array(_) => "an array",
+        Value::Table(_) => "a table",
+    }
+}
+
+/// `new` converted to the type of `old`, if they are compatible.
+fn coerce(old: &Value, new: Value) -> Option<Value> {
+    match (old, new) {
+        (Value::Float(_), Value::Integer(i)) => Some(Value::Float(i as f64)),
+        (Value::Array(o), Value::Array(n)) if o.len() == n.len() => o
+            .iter()
+            .zip(n)
+            .map(|(o, n)| coerce(o, n))
+            .collect::<Option<Vec<_>>>()
+            .map(Value::Array),
+        (Value::Table(_), _) => None,
+        (o, n) if std::mem::discriminant(o) == std::mem::discriminant(&n) => Some(n),
+        _ => None,
+    }
+}
+
+fn known_keys(table: &Table) -> String {
+    table
+        .keys()
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn merge(base: &mut Table, user: Table, prefix: &str, origin: &str) -> Result<(), ConfigError> {
+    for (key, value) in user {
+        let full = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        let known = known_keys(base);
+        let Some(slot) = base.get_mut(&key) else {
+            return Err(ConfigError::UnknownKey {
+                origin: origin.to_string(),
+                key: full,
+                known,
+            });
+        };
+        match (slot, value) {
+            (Value::Table(b), Value::Table(u)) => merge(b, u, &full, origin)?,
+            (slot, value) => {
+                let found = value.to_string();
+                *slot = coerce(slot, value).ok_or_else(|| ConfigError::Type {
+                    origin: origin.to_string(),
+                    key: full,
+                    expected: type_name(slot),
+                    found,
+                })?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn apply_set(table: &mut Table, set: &str) -> Result<(), ConfigError> {
+    let (key, raw) = set
+        .split_once('=')
+        .ok_or_else(|| ConfigError::BadSet(set.to_string()))?;
+    let key = key.trim();
+    let origin = format!("--set {set}");
+    // A TOML value, or else a bare word taken as a string.
+    let value = format!("v = {raw}")
+        .parse::<Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| Value::String(raw.trim().to_string()));
+    let mut nested = Table::new();
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts.pop().unwrap_or_default();
+    let mut leaf = Table::new();
+    leaf.insert(last.to_string(), value);
+    let mut value = Value::Table(leaf);
+    while let Some(part) = parts.pop() {
+        let mut t = Table::new();
+        t.insert(part.to_string(), value);
+        value = Value::Table(t);
+    }
+    if let Value::Table(t) = value {
+        nested = t;
+    }
+    merge(table, nested, "", &origin)
+}
+
+/// Checks `lo <= value <= hi`.
+fn range<T: PartialOrd + std::fmt::Display>(
+    key: &'static str,
+    value: T,
+    lo: T,
+    hi: T,
+) -> Result<(), ConfigError> {
+    if value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key,
+            value: value.to_string(),
+            allowed: format!("[{lo}, {hi}]"),
+        })
+    }
+}
+
+fn ordered(key: &'static str, low: &[f64], high: &[f64]) -> Result<(), ConfigError> {
+    if low.iter().zip(high).all(|(l, h)| l <= h) {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid(format!(
+            "`{key}`: every low corner must be <= the high corner ({low:?} vs {high:?})"
+        )))
+    }
+}
+
+impl Config {
+    /// Checks every field against its allowed range, and fields against each other.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let t = &self.task;
+        range("task.episode_steps", t.episode_steps, 1, 100_000)?;
+        range("task.policy_period", t.policy_period, 1, 10_000)?;
+        range("task.max_speed", t.max_speed, 0.001, 1.7)?;
+        range("task.min_start_distance", t.min_start_distance, 0.0, 1.0)?;
+        range("task.above_hole_height", t.above_hole_height, 0.0, 0.5)?;
+        ordered("task.start_low/start_high", &t.start_low, &t.start_high)?;
+        ordered(
+            "task.workspace_low/workspace_high",
+            &t.workspace_low,
+            &t.workspace_high,
+        )?;
+        range("task.peg.peg_side", t.peg.peg_side, 0.005, 0.1)?;
+        range("task.peg.peg_length", t.peg.peg_length, 0.01, 0.3)?;
+        range(
+            "task.peg.peg_protrusion",
+            t.peg.peg_protrusion,
+            0.0,
+            t.peg.peg_length,
+        )?;
+        range("task.peg.clearance", t.peg.clearance, 0.0, 0.02)?;
+        range("task.peg.hole_depth", t.peg.hole_depth, 0.005, 0.3)?;
+        range(
+            "task.peg.fixture_side",
+            t.peg.fixture_side,
+            2.0 * t.peg.hole_half() + 0.01,
+            1.0,
+        )?;
+        range("task.peg.friction", t.peg.friction, 0.0, 2.0)?;
+        range(
+            "task.pick.success_distance",
+            t.pick.success_distance,
+            0.001,
+            0.5,
+        )?;
+        range(
+            "task.pick.min_goal_distance",
+            t.pick.min_goal_distance,
+            0.0,
+            1.0,
+        )?;
+        ordered(
+            "task.pick.object_low/object_high",
+            &t.pick.object_low,
+            &t.pick.object_high,
+        )?;
+        range(
+            "task.pick.scene.object_side",
+            t.pick.scene.object_side,
+            0.01,
+            0.075,
+        )?;
+        range(
+            "task.pick.scene.object_mass",
+            t.pick.scene.object_mass,
+            0.001,
+            3.0,
+        )?;
+        range("task.pick.scene.friction", t.pick.scene.friction, 0.0, 2.0)?;
+        if t.reward == RewardKind::Real && t.kind == TaskKind::PickAndPlace {
+            return Err(ConfigError::Invalid(
+                "`task.reward = \"real\"` is defined for the peg tasks only".into(),
+            ));
+        }
+        let s = &self.sim;
+        range("sim.dt", s.dt, 1e-4, 0.01)?;
+        range("sim.solver_iterations", s.solver_iterations, 1, 50)?;
+        range(
+            "sim.contact_natural_frequency",
+            s.contact_natural_frequency,
+            1.0,
+            1000.0,
+        )?;
+        range(
+            "sim.allowed_linear_error",
+            s.allowed_linear_error,
+            0.0,
+            0.01,
+        )?;
+        range("sim.prediction_distance", s.prediction_distance, 0.0, 0.1)?;
+        range("sim.motor_stiffness", s.motor_stiffness, 1.0, 1e10)?;
+        range("sim.motor_damping", s.motor_damping, 0.0, 1e10)?;
+        range("sim.max_joint_lag", s.max_joint_lag, 1e-4, 1.0)?;
+        range("sim.cartesian_gain", s.cartesian_gain, 0.0, 1000.0)?;
+        range("sim.ik_damping", s.ik_damping, 1e-6, 1.0)?;
+        range("sim.posture_gain", s.posture_gain, 0.0, 100.0)?;
+        range("sim.max_finger_force", s.max_finger_force, 0.0, 140.0)?;
+        let e = &self.expert;
+        range("expert.noise", e.noise, 0.0, 2.0)?;
+        range("expert.gain", e.gain, 0.1, 100.0)?;
+        range("expert.lift_height", e.lift_height, 0.0, 0.5)?;
+        if e.kind == ExpertKind::Suboptimal && t.kind != TaskKind::Peg2d {
+            return Err(ConfigError::Invalid(
+                "`expert.kind = \"suboptimal\"` is defined for peg2d only".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Seconds per policy step.
+    pub fn policy_dt(&self) -> f64 {
+        self.task.policy_period as f64 * self.sim.dt
+    }
+}

@@ -1,0 +1,138 @@
+//! Scripted demonstrators: a near-optimal expert for every task and, for peg2d, the paper's
+//! suboptimal one. Each is a [`Policy`] on the task's observation, so a demonstration is
+//! exactly what a learned policy would see and do.
+
+use advice_policy::{Policy, Rng};
+
+use crate::config::{ExpertConfig, ExpertKind, TaskKind};
+use crate::task::{GRIPPER_MAX, Task};
+
+/// Height (m) above the hole mouth at which the peg experts line up before descending.
+const HOVER: f64 = 0.012;
+/// Lateral error (m) below which the peg counts as lined up with the hole.
+const ALIGNED: f64 = 0.001;
+
+/// A scripted demonstrator.
+pub struct Expert {
+    task: Task,
+    kind: ExpertKind,
+    config: ExpertConfig,
+    rng: Rng,
+}
+
+impl Expert {
+    /// The expert of `config` for `task`; `seed` fixes its noise.
+    pub fn new(task: Task, config: ExpertConfig, seed: u64) -> Self {
+        Self {
+            task,
+            kind: config.kind,
+            config,
+            rng: Rng::new(seed),
+        }
+    }
+
+    /// P-control towards `error` (target minus current, m), as an action in [-1, 1].
+    fn toward(&self, error: f64) -> f64 {
+        (self.config.gain * error / self.task.config.max_speed).clamp(-1.0, 1.0)
+    }
+
+    /// Peg tasks: `d` is the tip minus the hole mouth, `[dx, dy, dz]`; returns the velocity action.
+    fn peg(&self, d: [f64; 3]) -> [f64; 3] {
+        let depth = self.task.config.peg.hole_depth;
+        let lateral = d[0].abs().max(d[1].abs());
+        let target_z = if lateral < ALIGNED || d[2] < -0.005 {
+            -depth
+        } else {
+            HOVER
+        };
+        // Below the mouth but not over the hole (beside the fixture): rise before moving over.
+        let (tx, ty) = if d[2] < 0.0 && lateral > self.task.config.peg.hole_half() {
+            (d[0], d[1])
+        } else {
+            (0.0, 0.0)
+        };
+        [
+            self.toward(tx - d[0]),
+            self.toward(ty - d[1]),
+            self.toward(target_z - d[2]),
+        ]
+    }
+
+    /// The suboptimal peg2d demonstrator (the paper's Fig. 2): while it is not over the hole it
+    /// first climbs to `lift_height` above the mouth, pushing away from the hole as it climbs,
+    /// right through the region the optimal path crosses; then it moves over and descends.
+    fn peg_suboptimal(&self, dx: f64, dz: f64) -> [f64; 2] {
+        let lift = self.config.lift_height;
+        let over_hole = dx.abs() < 0.004;
+        if over_hole && dz < lift + 0.01 {
+            [
+                self.toward(-dx),
+                self.toward(-self.task.config.peg.hole_depth - dz),
+            ]
+        } else if dz < lift - 0.01 {
+            // Away from the hole: the sign of dx is the side the peg is on.
+            [0.3 * dx.signum(), 1.0]
+        } else {
+            [self.toward(-dx), self.toward(lift - dz)]
+        }
+    }
+
+    fn pick(&self, obs: &[f64]) -> [f64; 4] {
+        let side = self.task.config.pick.scene.object_side;
+        let width = obs[6] * GRIPPER_MAX;
+        let to_object = [obs[7], obs[8], obs[9]];
+        let to_goal = [obs[10], obs[11], obs[12]];
+        let lateral = to_object[0].hypot(to_object[1]);
+        let holding = width < side + 0.004
+            && width > side - 0.015
+            && lateral < 0.015
+            && to_object[2].abs() < 0.02;
+        if holding {
+            return [
+                self.toward(to_goal[0]),
+                self.toward(to_goal[1]),
+                self.toward(to_goal[2]),
+                -1.0,
+            ];
+        }
+        let at_object = lateral < 0.008 && to_object[2].abs() < 0.006;
+        if at_object {
+            return [0.0, 0.0, 0.0, -1.0];
+        }
+        // Line up above the object, then go down to it with the fingers open.
+        let dz = if lateral < 0.01 {
+            to_object[2]
+        } else {
+            to_object[2] + 0.05
+        };
+        [
+            self.toward(to_object[0]),
+            self.toward(to_object[1]),
+            self.toward(dz),
+            1.0,
+        ]
+    }
+}
+
+impl Policy for Expert {
+    fn act(&mut self, obs: &[f64], action: &mut [f64]) {
+        match (self.task.config.kind, self.kind) {
+            (TaskKind::PegInsertion, _) => {
+                action.copy_from_slice(&self.peg([obs[0], obs[1], obs[2]]))
+            }
+            (TaskKind::Peg2d, ExpertKind::Optimal) => {
+                let a = self.peg([obs[0], 0.0, obs[1]]);
+                action.copy_from_slice(&[a[0], a[2]]);
+            }
+            (TaskKind::Peg2d, ExpertKind::Suboptimal) => {
+                action.copy_from_slice(&self.peg_suboptimal(obs[0], obs[1]))
+            }
+            (TaskKind::PickAndPlace, _) => action.copy_from_slice(&self.pick(obs)),
+        }
+        if self.config.noise > 0.0 {
+            for a in action.iter_mut() {
+                *a = (*a + self.config.noise * self.rng.normal()).clamp(-1.0, 1.0);
+            }
+        }
+    }
+}
