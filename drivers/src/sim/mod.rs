@@ -647,10 +647,15 @@ impl SimArm {
         }
         let (q, _) = self.measured();
         let lag = self.config.max_joint_lag;
+        // Franka's joint acceleration limits, applied to the whole velocity change at once so
+        // that the end effector keeps its direction while it speeds up or slows down.
+        let excess = (0..DOF)
+            .map(|i| (self.qdot[i] - self.dq_d[i]).abs() / (PANDA_JOINT_ACCELERATION[i] * dt))
+            .fold(1.0, f64::max);
         for (i, joint) in self.chain.joints.iter().enumerate() {
-            // Franka's joint acceleration limits, and braking in time for the position limits.
+            // Then braking in time for the position limits.
             let a = PANDA_JOINT_ACCELERATION[i];
-            let mut v = self.qdot[i].clamp(self.dq_d[i] - a * dt, self.dq_d[i] + a * dt);
+            let mut v = self.dq_d[i] + (self.qdot[i] - self.dq_d[i]) / excess;
             let brake_up = (2.0 * a * (joint.upper - self.q_d[i]).max(0.0)).sqrt();
             let brake_down = (2.0 * a * (self.q_d[i] - joint.lower).max(0.0)).sqrt();
             v = v.clamp(-brake_down, brake_up);
