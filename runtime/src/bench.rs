@@ -48,14 +48,14 @@ fn time_steps(arm: &mut SimArm, steps: usize, command: impl Fn(usize) -> ArmComm
 pub fn run(config: &Config, steps: usize, episodes: usize) -> SimBench {
     let peg = Config::embedded("peg_insertion").expect("embedded config");
     let task = Task::new(peg.task.clone());
-    let mut arm = SimArm::panda(config.sim.clone(), Scene::Empty).expect("sim arm");
+    let mut arm = SimArm::from_config(config.sim.clone(), Scene::Empty).expect("sim arm");
     arm.start().expect("start");
     let free_us = time_steps(&mut arm, steps, |i| {
         let s = (i as f64 * 0.002).sin();
         ArmCommand::CartesianVelocity([0.1 * s, 0.1 * s, 0.05 * s, 0.0, 0.0, 0.0])
     });
     // Peg in the hole, pressed down and wiggled sideways against the walls.
-    let mut arm = SimArm::panda(config.sim.clone(), task.scene()).expect("sim arm");
+    let mut arm = SimArm::from_config(config.sim.clone(), task.scene()).expect("sim arm");
     let hole = peg.task.peg.hole_top;
     arm.reset_tcp(
         [
@@ -72,7 +72,7 @@ pub fn run(config: &Config, steps: usize, episodes: usize) -> SimBench {
         ArmCommand::CartesianVelocity([0.02 * s, 0.02 * s, -0.05, 0.0, 0.0, 0.0])
     });
     let task = Task::new(config.task.clone());
-    let arm = SimArm::panda(config.sim.clone(), task.scene()).expect("sim arm");
+    let arm = SimArm::from_config(config.sim.clone(), task.scene()).expect("sim arm");
     let mut runner = EpisodeRunner::new(arm, task.clone()).expect("runner");
     let mut expert = Expert::new(task, config.expert.clone(), 0);
     let episode_s = (0..episodes as u64)

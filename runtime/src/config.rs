@@ -301,7 +301,7 @@ fn coerce(old: &Value, new: Value) -> Option<Value> {
             .map(|(o, n)| coerce(o, n))
             .collect::<Option<Vec<_>>>()
             .map(Value::Array),
-        (Value::Table(_), _) => None,
+        (Value::Array(_), _) | (Value::Table(_), _) => None,
         (o, n) if std::mem::discriminant(o) == std::mem::discriminant(&n) => Some(n),
         _ => None,
     }
@@ -486,6 +486,12 @@ impl Config {
             0.01,
         )?;
         range("sim.prediction_distance", s.prediction_distance, 0.0, 0.1)?;
+        range(
+            "sim.stabilization_iterations",
+            s.stabilization_iterations,
+            0,
+            10,
+        )?;
         range("sim.motor_stiffness", s.motor_stiffness, 1.0, 1e10)?;
         range("sim.motor_damping", s.motor_damping, 0.0, 1e10)?;
         range("sim.max_joint_lag", s.max_joint_lag, 1e-4, 1.0)?;

@@ -63,6 +63,9 @@ pub enum DemoError {
         /// What is wrong.
         message: String,
     },
+    /// The simulated arm could not be built (robot description, scene).
+    #[error("building the simulated arm")]
+    Sim(#[from] advice_drivers::SimError),
     /// Running an episode failed.
     #[error(transparent)]
     Episode(#[from] EpisodeError),
@@ -271,7 +274,7 @@ pub fn record(
         .as_deref()
         .map(|p| DemoWriter::create(p, meta))
         .transpose()?;
-    let arm = SimArm::panda(config.sim.clone(), task.scene()).map_err(EpisodeError::from)?;
+    let arm = SimArm::from_config(config.sim.clone(), task.scene())?;
     let mut runner = EpisodeRunner::new(arm, task.clone())?;
     let mut expert = Expert::new(task, config.expert.clone(), seed);
     let root = Rng::new(seed);

@@ -6,6 +6,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
+    /// Robot description: a URDF path, or "" for the bundled Franka Panda.
+    pub urdf: String,
     /// Physics step and control period (s). Franka: 0.001.
     pub dt: f64,
     /// Solver iterations per step (rapier substeps); the main cost of a step.
@@ -18,6 +20,11 @@ pub struct SimConfig {
     pub prediction_distance: f64,
     /// Reuse contacts between steps (faster, but can jam a peg at the rim of a tight hole).
     pub contact_recycling: bool,
+    /// Continuous collision detection (rapier CCD substeps); off is faster, and nothing here
+    /// moves fast enough to tunnel at 1 ms steps.
+    pub ccd: bool,
+    /// Stabilization (position-correction) iterations per solver iteration.
+    pub stabilization_iterations: usize,
     /// Stiffness of the joint position motors (rapier acceleration-based model).
     pub motor_stiffness: f64,
     /// Damping of the joint position motors.
@@ -38,12 +45,15 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
+            urdf: String::new(),
             dt: 0.001,
-            solver_iterations: 2,
+            solver_iterations: 1,
             contact_natural_frequency: 100.0,
             allowed_linear_error: 2e-4,
             prediction_distance: 2e-3,
             contact_recycling: false,
+            ccd: false,
+            stabilization_iterations: 1,
             motor_stiffness: 1e6,
             motor_damping: 2e3,
             max_joint_lag: 0.05,

@@ -112,6 +112,16 @@ impl SimArm {
         Self::new(&RobotModel::panda(), config, scene)
     }
 
+    /// The robot of `config.urdf` (the bundled Panda when empty) in `scene`.
+    pub fn from_config(config: SimConfig, scene: Scene) -> Result<Self, SimError> {
+        let model = if config.urdf.is_empty() {
+            RobotModel::panda()
+        } else {
+            RobotModel::from_file(&config.urdf)?
+        };
+        Self::new(&model, config, scene)
+    }
+
     /// `model` (a Panda-like URDF with `panda_joint1..7`, `panda_hand` and the finger joints)
     /// in `scene`, at Franka's ready pose.
     pub fn new(model: &RobotModel, config: SimConfig, scene: Scene) -> Result<Self, SimError> {
@@ -126,6 +136,8 @@ impl SimArm {
         p.normalized_allowed_linear_error = config.allowed_linear_error as f32;
         p.normalized_prediction_distance = config.prediction_distance as f32;
         p.contact_recycling = config.contact_recycling;
+        p.max_ccd_substeps = usize::from(config.ccd);
+        p.num_internal_stabilization_iterations = config.stabilization_iterations;
 
         let options = UrdfLoaderOptions {
             make_roots_fixed: true,

@@ -1,0 +1,116 @@
+//! Config resolution: embedded defaults, files, `--set`, and the errors for bad input.
+
+use advice_runtime::config::{ConfigError, TaskKind, load};
+
+fn sets(s: &[&str]) -> Vec<String> {
+    s.iter().map(|x| x.to_string()).collect()
+}
+
+#[test]
+fn every_embedded_config_loads_and_round_trips() {
+    for (name, _) in advice_runtime::config::TASKS {
+        let c = load(Some(name), None, &[]).unwrap();
+        let file =
+            std::env::temp_dir().join(format!("advice-config-{name}-{}.toml", std::process::id()));
+        std::fs::write(&file, format!("preset = \"{name}\"\n{}", c.to_toml())).unwrap();
+        assert_eq!(load(None, Some(&file), &[]).unwrap(), c, "{name}");
+    }
+}
+
+#[test]
+fn set_overrides_nested_fields_with_type_coercion() {
+    let c = load(
+        Some("peg2d"),
+        None,
+        &sets(&[
+            "task.max_speed=1",
+            "task.peg.hole_top=[0.5, 0.1, 0.2]",
+            "expert.kind=suboptimal",
+        ]),
+    )
+    .unwrap();
+    assert_eq!(c.task.kind, TaskKind::Peg2d);
+    assert_eq!(c.task.max_speed, 1.0);
+    assert_eq!(c.task.peg.hole_top, [0.5, 0.1, 0.2]);
+}
+
+#[test]
+fn unknown_keys_are_refused_with_the_known_ones() {
+    let err = load(None, None, &sets(&["task.pegg.clearance=0.1"])).unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        matches!(err, ConfigError::UnknownKey { ref key, .. } if key == "task.pegg"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("peg") && msg.contains("episode_steps"),
+        "{msg}"
+    );
+    let file = std::env::temp_dir().join(format!("advice-config-bad-{}.toml", std::process::id()));
+    std::fs::write(&file, "[sim]\ndtt = 0.002\n").unwrap();
+    let msg = load(None, Some(&file), &[]).unwrap_err().to_string();
+    assert!(
+        msg.contains(&file.display().to_string()) && msg.contains("sim.dtt"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn out_of_range_values_name_the_field_and_the_range() {
+    for (set, key) in [
+        ("task.episode_steps=0", "task.episode_steps"),
+        ("sim.dt=1.0", "sim.dt"),
+        ("task.max_speed=5", "task.max_speed"),
+        ("expert.noise=-1", "expert.noise"),
+    ] {
+        let msg = load(None, None, &sets(&[set])).unwrap_err().to_string();
+        assert!(
+            msg.contains(key) && msg.contains("allowed ["),
+            "{set}: {msg}"
+        );
+    }
+}
+
+#[test]
+fn wrong_types_bad_syntax_and_conflicts_are_refused() {
+    assert!(matches!(
+        load(None, None, &sets(&["task.max_speed=fast"])),
+        Err(ConfigError::Type { .. })
+    ));
+    assert!(matches!(
+        load(None, None, &sets(&["task.start_low=[1, 2]"])),
+        Err(ConfigError::Type { .. })
+    ));
+    assert!(matches!(
+        load(None, None, &sets(&["task.max_speed"])),
+        Err(ConfigError::BadSet(_))
+    ));
+    assert!(matches!(
+        load(Some("peg3d"), None, &[]),
+        Err(ConfigError::UnknownTask(_))
+    ));
+    assert!(
+        load(None, None, &sets(&["task.kind=\"walk\""]))
+            .unwrap_err()
+            .to_string()
+            .contains("walk")
+    );
+    assert!(
+        load(
+            Some("peg_insertion"),
+            None,
+            &sets(&["expert.kind=suboptimal"])
+        )
+        .is_err()
+    );
+    let file = std::env::temp_dir().join(format!("advice-config-toml-{}.toml", std::process::id()));
+    std::fs::write(&file, "[task\nkind = 1").unwrap();
+    assert!(matches!(
+        load(None, Some(&file), &[]),
+        Err(ConfigError::Toml { .. })
+    ));
+    assert!(matches!(
+        load(None, Some(std::path::Path::new("/no/such.toml")), &[]),
+        Err(ConfigError::Io { .. })
+    ));
+}
