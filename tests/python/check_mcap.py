@@ -1,0 +1,24 @@
+"""Independent check of an advice MCAP file with the PyPI `mcap` reader: every message's JSON
+validates against its channel's JSON Schema. Prints {"messages": n, "topics": {...}}."""
+import json
+import sys
+
+import jsonschema
+from mcap.reader import make_reader
+
+
+def main(path):
+    counts = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "jsonschema", schema.encoding
+            assert channel.message_encoding == "json", channel.message_encoding
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    print(json.dumps({"messages": sum(counts.values()), "topics": counts, "metadata": sorted(meta)}))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

@@ -1,0 +1,230 @@
+//! The `advice` binary end to end: demonstration files, their independent decoding, and the
+//! errors for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The `advice` binary built beside this test (`cargo test --workspace` builds it), or
+/// `$ADVICE_BIN`.
+fn binary() -> PathBuf {
+    if let Some(bin) = std::env::var_os("ADVICE_BIN") {
+        return bin.into();
+    }
+    let exe = std::env::current_exe().unwrap();
+    let bin = exe.parent().and_then(Path::parent).unwrap().join("advice");
+    assert!(
+        bin.exists(),
+        "{} is missing: run `cargo test --workspace` (or set ADVICE_BIN)",
+        bin.display()
+    );
+    bin
+}
+
+fn advice(args: &[&str]) -> Output {
+    Command::new(binary())
+        .args(args)
+        .output()
+        .expect("run advice")
+}
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn python() -> PathBuf {
+    std::env::var_os("ADVICE_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace().join(".venv/bin/python"))
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("advice-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn same_seed_gives_identical_demonstration_files() {
+    let (a, b, c) = (temp("a.mcap"), temp("b.mcap"), temp("c.mcap"));
+    for (out, seed) in [(&a, "3"), (&b, "3"), (&c, "4")] {
+        let o = advice(&[
+            "demo",
+            "--task",
+            "peg2d",
+            "--expert",
+            "suboptimal",
+            "--noise",
+            "0.1",
+            "--episodes",
+            "4",
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains("success rate"));
+    }
+    let (a, b, c) = (
+        std::fs::read(a).unwrap(),
+        std::fs::read(b).unwrap(),
+        std::fs::read(c).unwrap(),
+    );
+    assert!(a == b, "same seed, different files");
+    assert!(a != c, "different seeds, same file");
+}
+
+#[test]
+fn demonstration_file_decodes_with_the_python_mcap_reader() {
+    let out = temp("pick.mcap");
+    let o = advice(&[
+        "demo",
+        "--task",
+        "pick_and_place",
+        "--episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let check = Command::new(python())
+        .arg(workspace().join("tests/python/check_mcap.py"))
+        .arg(&out)
+        .output()
+        .expect("run python");
+    assert!(check.status.success(), "{}", text(&check));
+    let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    assert_eq!(report["topics"]["/demo/step"], 80);
+    assert_eq!(report["topics"]["/demo/episode"], 2);
+    assert_eq!(report["metadata"][0], "advice.demo");
+    // And the Rust reader agrees.
+    let demos = advice_runtime::demo::read(&out).unwrap();
+    assert_eq!(demos.steps.len(), 80);
+    assert_eq!(demos.meta["task"], "pick_and_place");
+    assert_eq!(demos.steps[0].obs.len(), 16);
+}
+
+#[test]
+fn bad_input_is_a_clear_error_with_a_non_zero_exit() {
+    let bad_urdf = temp("bad.urdf");
+    std::fs::write(
+        &bad_urdf,
+        advice_urdf::PANDA_URDF.replacen(
+            "<parent link=\"panda_link3\"/>",
+            "<parent link=\"nowhere\"/>",
+            1,
+        ),
+    )
+    .unwrap();
+    let urdf_set = format!("sim.urdf={}", bad_urdf.display());
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["demo", "--episodes", "1", "--set", &urdf_set],
+            "unknown parent link `nowhere`",
+        ),
+        (vec!["demo", "--task", "peg3d"], "unknown task `peg3d`"),
+        (
+            vec!["demo", "--set", "task.speed=1"],
+            "unknown key `task.speed`",
+        ),
+        (
+            vec!["demo", "--set", "task.episode_steps=0"],
+            "allowed [1, 100000]",
+        ),
+        (
+            vec!["demo", "--set", "sim.dt=0.5"],
+            "`sim.dt` = 0.5 is out of range",
+        ),
+        (
+            vec![
+                "demo",
+                "--episodes",
+                "1",
+                "--out",
+                "/nonexistent/dir/demos.mcap",
+            ],
+            "output directory /nonexistent/dir does not exist",
+        ),
+        (
+            vec!["demo", "--task", "peg_insertion", "--expert", "suboptimal"],
+            "suboptimal",
+        ),
+    ];
+    for (args, expected) in cases {
+        let o = advice(&args);
+        let t = text(&o);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(
+            t.contains(expected),
+            "{args:?}: expected `{expected}` in\n{t}"
+        );
+        assert!(!t.contains("panicked"), "{args:?} panicked:\n{t}");
+    }
+}
+
+#[test]
+fn a_failed_recording_leaves_an_existing_file_untouched() {
+    let out = temp("keep.mcap");
+    std::fs::write(&out, b"precious").unwrap();
+    let bad = format!("sim.urdf={}", temp("missing.urdf").display());
+    let o = advice(&[
+        "demo",
+        "--episodes",
+        "1",
+        "--set",
+        &bad,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert_eq!(std::fs::read(&out).unwrap(), b"precious");
+}
+
+#[test]
+fn demo_reader_refuses_truncated_and_foreign_files() {
+    let out = temp("trunc.mcap");
+    let o = advice(&[
+        "demo",
+        "--task",
+        "peg2d",
+        "--episodes",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let bytes = std::fs::read(&out).unwrap();
+    std::fs::write(&out, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(advice_runtime::demo::read(&out).is_err());
+    std::fs::write(&out, b"not an mcap file").unwrap();
+    let err = advice_runtime::demo::read(&out).unwrap_err().to_string();
+    assert!(err.contains(out.to_str().unwrap()), "{err}");
+}
+
+#[test]
+fn help_documents_every_option() {
+    let t = text(&advice(&["demo", "--help"]));
+    for option in [
+        "--task",
+        "--config",
+        "--set",
+        "--expert",
+        "--noise",
+        "--episodes",
+        "--seed",
+        "--out",
+    ] {
+        assert!(t.contains(option), "demo --help lacks {option}");
+    }
+}
