@@ -279,18 +279,8 @@ impl SimArm {
             data.set_motor(JointAxis::AngX, PANDA_READY[i] as f32, 0.0, k, d);
             data.set_motor_max_force(JointAxis::AngX, effort);
         }
-        let (mb, left) = self
-            .world
-            .multibody_joints
-            .get(self.fingers[0])
-            .expect("finger");
-        let right = self
-            .world
-            .multibody_joints
-            .get(self.fingers[1])
-            .expect("finger")
-            .1;
-        let _ = mb;
+        let link_of = |h| self.world.multibody_joints.get(h).expect("finger").1;
+        let (left, right) = (link_of(self.fingers[0]), link_of(self.fingers[1]));
         let (mb, _) = self
             .world
             .multibody_joints
@@ -412,12 +402,6 @@ impl SimArm {
     /// and makes `q` the null-space posture. For resets between episodes only.
     pub fn reset(&mut self, q: &[f64; DOF], gripper_width: f64) {
         let finger = (gripper_width / 2.0).clamp(0.0, 0.04);
-        let (mb, _) = self
-            .world
-            .multibody_joints
-            .get_mut(self.joints[0])
-            .expect("arm joint");
-        let mut disp = vec![0.0f32; mb.ndofs()];
         let mut targets: Vec<(usize, usize, f64)> = Vec::new();
         for (i, h) in self.joints.iter().enumerate() {
             targets.push((
@@ -438,6 +422,7 @@ impl SimArm {
             .multibody_joints
             .get_mut(self.joints[0])
             .expect("arm joint");
+        let mut disp = vec![0.0f32; mb.ndofs()];
         for (link_id, axis, value) in targets {
             let link = mb.link(link_id).expect("link");
             disp[link.assembly_id()] = value as f32 - link.joint().coords()[axis];
