@@ -62,6 +62,11 @@ const ARM: Group = Group::GROUP_1;
 const WORLD: Group = Group::GROUP_2;
 const OBJECT: Group = Group::GROUP_3;
 
+/// Collision groups of a member of `member` that touches members of `filter`.
+fn groups(member: Group, filter: Group) -> InteractionGroups {
+    InteractionGroups::new(member, filter, InteractionTestMode::And)
+}
+
 /// The simulated arm.
 pub struct SimArm {
     world: PhysicsWorld,
@@ -147,11 +152,7 @@ impl SimArm {
             collider_blueprint: ColliderBuilder::default()
                 .density(0.0)
                 .friction(1.0)
-                .collision_groups(InteractionGroups::new(
-                    ARM,
-                    WORLD | OBJECT,
-                    InteractionTestMode::And,
-                )),
+                .collision_groups(groups(ARM, WORLD | OBJECT)),
             ..Default::default()
         };
         let robot = UrdfRobot::from_robot(model.urdf(), options, Path::new("."));
@@ -309,7 +310,7 @@ impl SimArm {
     }
 
     fn build_scene(&mut self) {
-        let world_groups = InteractionGroups::new(WORLD, ARM | OBJECT, InteractionTestMode::And);
+        let world_groups = groups(WORLD, ARM | OBJECT);
         let table = ColliderBuilder::cuboid(1.0, 1.0, 0.02)
             .translation(Vector::new(0.5, 0.0, -0.02))
             .friction(1.0)
@@ -366,11 +367,7 @@ impl SimArm {
                 .translation(Vector::new(0.0, 0.0, centre as f32))
                 .density(0.0)
                 .friction(s.friction as f32)
-                .collision_groups(InteractionGroups::new(
-                    ARM,
-                    WORLD | OBJECT,
-                    InteractionTestMode::And,
-                ));
+                .collision_groups(groups(ARM, WORLD | OBJECT));
                 self.world
                     .colliders
                     .insert_with_parent(peg, self.hand, &mut self.world.bodies);
@@ -385,11 +382,7 @@ impl SimArm {
                 let c = ColliderBuilder::cuboid(half, half, half)
                     .density((s.object_mass / volume) as f32)
                     .friction(s.friction as f32)
-                    .collision_groups(InteractionGroups::new(
-                        OBJECT,
-                        ARM | WORLD,
-                        InteractionTestMode::And,
-                    ));
+                    .collision_groups(groups(OBJECT, ARM | WORLD));
                 self.world
                     .colliders
                     .insert_with_parent(c, body, &mut self.world.bodies);
