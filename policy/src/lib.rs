@@ -3,8 +3,10 @@
 //! This crate owns everything that decides actions: seeded randomness ([`Rng`]) and the
 //! [`Policy`] interface the episode loop calls. It does no IPC and no I/O.
 
+pub mod actor;
 mod rng;
 
+pub use actor::{Actor, ActorWeights, BlobError};
 pub use rng::Rng;
 
 /// Something that maps an observation to an action in `[-1, 1]^n`, once per policy step.

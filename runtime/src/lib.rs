@@ -18,4 +18,5 @@ pub mod config;
 pub mod demo;
 pub mod episode;
 pub mod expert;
+pub mod rt;
 pub mod task;

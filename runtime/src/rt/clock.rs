@@ -1,0 +1,119 @@
+//! Clocks: the loop waits for absolute deadlines on a [`Clock`].
+
+/// Time source of the control loop. Deadlines are absolute, in seconds since the clock's start.
+pub trait Clock {
+    /// Seconds since the clock started.
+    fn now(&self) -> f64;
+    /// Sleeps until `deadline` (no-op if it has passed). Real-time: no allocation.
+    fn sleep_until(&mut self, deadline: f64);
+    /// Whether deadlines are in real time (a missed one is a real overrun).
+    fn is_wall(&self) -> bool;
+}
+
+/// `CLOCK_MONOTONIC` with `clock_nanosleep(TIMER_ABSTIME)`: no drift, a late tick does not shift
+/// the ones after it.
+pub struct WallClock {
+    start: libc::timespec,
+}
+
+fn monotonic() -> libc::timespec {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `t` is a valid timespec to write into; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
+    t
+}
+
+impl WallClock {
+    /// A clock whose zero is now.
+    pub fn start() -> Self {
+        Self { start: monotonic() }
+    }
+}
+
+impl Default for WallClock {
+    fn default() -> Self {
+        Self::start()
+    }
+}
+
+impl Clock for WallClock {
+    fn now(&self) -> f64 {
+        let t = monotonic();
+        (t.tv_sec - self.start.tv_sec) as f64 + (t.tv_nsec - self.start.tv_nsec) as f64 * 1e-9
+    }
+
+    fn sleep_until(&mut self, deadline: f64) {
+        let ns = (deadline * 1e9) as i64 + self.start.tv_nsec;
+        let t = libc::timespec { tv_sec: self.start.tv_sec + ns.div_euclid(1_000_000_000), tv_nsec: ns.rem_euclid(1_000_000_000) };
+        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        while unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &t, std::ptr::null_mut()) } == libc::EINTR {}
+    }
+
+    fn is_wall(&self) -> bool {
+        true
+    }
+}
+
+/// Simulated time: it advances to each deadline at once, so the loop runs as fast as the CPU
+/// allows and every run with the same seed is the same.
+#[derive(Debug, Default)]
+pub struct SimClock {
+    now: f64,
+}
+
+impl Clock for SimClock {
+    fn now(&self) -> f64 {
+        self.now
+    }
+
+    fn sleep_until(&mut self, deadline: f64) {
+        self.now = self.now.max(deadline);
+    }
+
+    fn is_wall(&self) -> bool {
+        false
+    }
+}
+
+/// Real-time settings of the process, applied where the OS allows.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// `SCHED_FIFO` priority 1-99 for the control thread; 0 leaves the scheduler alone.
+    pub fifo_priority: i32,
+    /// Lock all memory (`mlockall`) so the loop never page-faults.
+    pub lock_memory: bool,
+    /// Pin the control thread to this CPU; -1 leaves it free.
+    pub cpu: i32,
+}
+
+/// Applies `config` to the calling thread; returns one warning per setting the OS refused.
+pub fn apply_realtime(config: &RealtimeConfig) -> Vec<String> {
+    let mut warnings = Vec::new();
+    let os_error = || std::io::Error::last_os_error();
+    if config.lock_memory {
+        // SAFETY: plain syscall with constant flags.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            warnings.push(format!("mlockall refused ({}); memory may page-fault", os_error()));
+        }
+    }
+    if config.cpu >= 0 {
+        // SAFETY: cpu_set_t is plain data; CPU_SET writes within it for cpu < CPU_SETSIZE.
+        let ok = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(config.cpu as usize, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        };
+        if !ok {
+            warnings.push(format!("pinning to CPU {} refused ({})", config.cpu, os_error()));
+        }
+    }
+    if config.fifo_priority > 0 {
+        let param = libc::sched_param { sched_priority: config.fifo_priority };
+        // SAFETY: valid sched_param for the calling thread.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+            warnings.push(format!("SCHED_FIFO priority {} refused ({}); running with the default scheduler", config.fifo_priority, os_error()));
+        }
+    }
+    warnings
+}

@@ -1,0 +1,120 @@
+//! Loop timing: a fixed-bucket histogram (no allocation per sample) of tick-start jitter and
+//! compute time, and deadline-miss counting.
+
+/// Histogram of durations with 1 us buckets up to 10 ms, plus an overflow count and the max.
+#[derive(Debug, Clone)]
+pub struct Histogram {
+    buckets: Vec<u64>,
+    overflow: u64,
+    count: u64,
+    max: f64,
+}
+
+const BUCKETS: usize = 10_000;
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Self { buckets: vec![0; BUCKETS], overflow: 0, count: 0, max: 0.0 }
+    }
+}
+
+impl Histogram {
+    /// Adds a sample (seconds).
+    pub fn record(&mut self, seconds: f64) {
+        let us = (seconds.max(0.0) * 1e6).round() as usize;
+        match self.buckets.get_mut(us) {
+            Some(b) => *b += 1,
+            None => self.overflow += 1,
+        }
+        self.count += 1;
+        self.max = self.max.max(seconds);
+    }
+
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Largest sample (s).
+    pub fn max(&self) -> f64 {
+        self.max
+    }
+
+    /// The `p` quantile (0..1) in seconds, to 1 us.
+    pub fn quantile(&self, p: f64) -> f64 {
+        if self.count == 0 {
+            return 0.0;
+        }
+        let rank = ((self.count as f64 - 1.0) * p).round() as u64;
+        let mut seen = 0;
+        for (us, n) in self.buckets.iter().enumerate() {
+            seen += n;
+            if seen > rank {
+                return us as f64 * 1e-6;
+            }
+        }
+        self.max
+    }
+}
+
+/// Timing of the control loop.
+#[derive(Debug, Clone, Default)]
+pub struct LoopStats {
+    /// Ticks run.
+    pub ticks: u64,
+    /// |tick start - deadline|.
+    pub jitter: Histogram,
+    /// Time from tick start to the end of the driver command.
+    pub compute: Histogram,
+    /// Interval between consecutive tick starts.
+    pub interval: Histogram,
+    /// Ticks whose work ended after the next deadline.
+    pub missed: u64,
+    /// Current run of consecutive misses.
+    pub consecutive_missed: u32,
+    /// Longest run of consecutive misses.
+    pub worst_consecutive: u32,
+}
+
+impl LoopStats {
+    /// Records one tick: started `jitter` after its deadline, took `compute`, and ended
+    /// `late` past the next deadline (<= 0 if in time).
+    pub fn tick(&mut self, jitter: f64, compute: f64, interval: Option<f64>, late: f64) {
+        self.ticks += 1;
+        self.jitter.record(jitter.abs());
+        self.compute.record(compute);
+        if let Some(i) = interval {
+            self.interval.record(i);
+        }
+        if late > 0.0 {
+            self.missed += 1;
+            self.consecutive_missed += 1;
+            self.worst_consecutive = self.worst_consecutive.max(self.consecutive_missed);
+        } else {
+            self.consecutive_missed = 0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_and_miss_runs() {
+        let mut h = Histogram::default();
+        for us in 1..=1000 {
+            h.record(us as f64 * 1e-6);
+        }
+        h.record(0.5);
+        assert_eq!(h.quantile(0.5), 501e-6);
+        assert_eq!(h.quantile(0.99), 991e-6);
+        assert_eq!(h.max(), 0.5);
+        assert_eq!(h.quantile(1.0), 0.5);
+        let mut s = LoopStats::default();
+        for late in [1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0] {
+            s.tick(0.0, 0.0, None, late);
+        }
+        assert_eq!((s.missed, s.worst_consecutive, s.consecutive_missed), (5, 3, 0));
+    }
+}
