@@ -107,8 +107,8 @@ mod tests {
             h.record(us as f64 * 1e-6);
         }
         h.record(0.5);
-        assert_eq!(h.quantile(0.5), 501e-6);
-        assert_eq!(h.quantile(0.99), 991e-6);
+        assert!((h.quantile(0.5) - 501e-6).abs() < 1e-12);
+        assert!((h.quantile(0.99) - 991e-6).abs() < 1e-12);
         assert_eq!(h.max(), 0.5);
         assert_eq!(h.quantile(1.0), 0.5);
         let mut s = LoopStats::default();
