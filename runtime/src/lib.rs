@@ -18,5 +18,6 @@ pub mod config;
 pub mod demo;
 pub mod episode;
 pub mod expert;
+pub mod ipc;
 pub mod rt;
 pub mod task;
