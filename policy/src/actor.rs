@@ -87,7 +87,9 @@ pub enum Activation {
 
 /// FNV-1a, 64 bit.
 pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Actor weights in plain form, as the learner exports them.
@@ -115,11 +117,22 @@ impl ActorWeights {
             .windows(2)
             .map(|w| {
                 let bound = 1.0 / (w[0] as f64).sqrt();
-                let mut draw = |n: usize| (0..n).map(|_| rng.range(-bound, bound) as f32).collect::<Vec<_>>();
+                let mut draw = |n: usize| {
+                    (0..n)
+                        .map(|_| rng.range(-bound, bound) as f32)
+                        .collect::<Vec<_>>()
+                };
                 (draw(w[0] * w[1]), draw(w[1]))
             })
             .collect();
-        Self { version, activation: Activation::Relu, sizes: sizes.to_vec(), obs_mean: vec![0.0; sizes[0]], obs_std: vec![1.0; sizes[0]], layers }
+        Self {
+            version,
+            activation: Activation::Relu,
+            sizes: sizes.to_vec(),
+            obs_mean: vec![0.0; sizes[0]],
+            obs_std: vec![1.0; sizes[0]],
+            layers,
+        }
     }
 
     /// The blob of these weights.
@@ -133,7 +146,11 @@ impl ActorWeights {
         for &s in &self.sizes {
             b.extend_from_slice(&(s as u32).to_le_bytes());
         }
-        let floats = self.obs_mean.iter().chain(&self.obs_std).chain(self.layers.iter().flat_map(|(w, bias)| w.iter().chain(bias)));
+        let floats = self.obs_mean.iter().chain(&self.obs_std).chain(
+            self.layers
+                .iter()
+                .flat_map(|(w, bias)| w.iter().chain(bias)),
+        );
         for f in floats {
             b.extend_from_slice(&f.to_le_bytes());
         }
@@ -151,7 +168,10 @@ struct Reader<'a> {
 impl Reader<'_> {
     fn take<const N: usize>(&mut self) -> Result<[u8; N], BlobError> {
         let end = self.at + N;
-        let slice = self.bytes.get(self.at..end).ok_or(BlobError::Truncated { len: self.bytes.len(), needed: end })?;
+        let slice = self.bytes.get(self.at..end).ok_or(BlobError::Truncated {
+            len: self.bytes.len(),
+            needed: end,
+        })?;
         self.at = end;
         Ok(slice.try_into().expect("N bytes"))
     }
@@ -194,13 +214,17 @@ impl Actor {
         };
         let layers = r.u32()? as usize;
         if layers == 0 || layers > MAX_LAYERS {
-            return Err(BlobError::Shape(format!("{layers} layers (1..={MAX_LAYERS} allowed)")));
+            return Err(BlobError::Shape(format!(
+                "{layers} layers (1..={MAX_LAYERS} allowed)"
+            )));
         }
         let mut sizes = Vec::with_capacity(layers + 1);
         for _ in 0..=layers {
             let s = r.u32()? as usize;
             if s == 0 || s > MAX_WIDTH {
-                return Err(BlobError::Shape(format!("layer width {s} (1..={MAX_WIDTH} allowed)")));
+                return Err(BlobError::Shape(format!(
+                    "layer width {s} (1..={MAX_WIDTH} allowed)"
+                )));
             }
             sizes.push(s);
         }
@@ -208,17 +232,25 @@ impl Actor {
         let body_end = r.at + 4 * count;
         let needed = body_end + 8;
         if bytes.len() < needed {
-            return Err(BlobError::Truncated { len: bytes.len(), needed });
+            return Err(BlobError::Truncated {
+                len: bytes.len(),
+                needed,
+            });
         }
         if bytes.len() > needed {
-            return Err(BlobError::TrailingBytes { extra: bytes.len() - needed });
+            return Err(BlobError::TrailingBytes {
+                extra: bytes.len() - needed,
+            });
         }
         let stored = u64::from_le_bytes(bytes[body_end..needed].try_into().expect("8 bytes"));
         let computed = fnv1a(&bytes[..body_end]);
         if stored != computed {
             return Err(BlobError::Checksum { stored, computed });
         }
-        let params: Vec<f32> = bytes[r.at..body_end].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+        let params: Vec<f32> = bytes[r.at..body_end]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
         let n = sizes[0];
         if !params[..n].iter().all(|x| x.is_finite()) {
             return Err(BlobError::NonFinite("observation mean"));
@@ -236,14 +268,26 @@ impl Actor {
             at += w[0] * w[1] + w[1];
         }
         let widest = *sizes.iter().max().expect("sizes");
-        Ok(Self { version, activation, sizes, params, offsets, scratch: [vec![0.0; widest], vec![0.0; widest]] })
+        Ok(Self {
+            version,
+            activation,
+            sizes,
+            params,
+            offsets,
+            scratch: [vec![0.0; widest], vec![0.0; widest]],
+        })
     }
 
     /// Refuses an actor whose input or output width does not fit the task.
     pub fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<(), BlobError> {
         let (i, o) = (self.sizes[0], *self.sizes.last().expect("sizes"));
         if i != obs_dim || o != act_dim {
-            return Err(BlobError::WrongDims { got_in: i, got_out: o, want_in: obs_dim, want_out: act_dim });
+            return Err(BlobError::WrongDims {
+                got_in: i,
+                got_out: o,
+                want_in: obs_dim,
+                want_out: act_dim,
+            });
         }
         Ok(())
     }
@@ -315,13 +359,22 @@ mod tests {
 
     /// A plain f64 forward pass to compare against.
     fn reference(w: &ActorWeights, obs: &[f64]) -> Vec<f64> {
-        let mut x: Vec<f64> = obs.iter().zip(w.obs_mean.iter().zip(&w.obs_std)).map(|(o, (m, s))| ((o - *m as f64) / *s as f64).clamp(-5.0, 5.0)).collect();
+        let mut x: Vec<f64> = obs
+            .iter()
+            .zip(w.obs_mean.iter().zip(&w.obs_std))
+            .map(|(o, (m, s))| ((o - *m as f64) / *s as f64).clamp(-5.0, 5.0))
+            .collect();
         for (l, (wt, b)) in w.layers.iter().enumerate() {
             let (inp, out) = (w.sizes[l], w.sizes[l + 1]);
             x = (0..out)
                 .map(|o| {
-                    let s: f64 = (0..inp).map(|i| wt[o * inp + i] as f64 * x[i]).sum::<f64>() + b[o] as f64;
-                    if l + 1 == w.layers.len() { s.tanh() } else { s.max(0.0) }
+                    let s: f64 =
+                        (0..inp).map(|i| wt[o * inp + i] as f64 * x[i]).sum::<f64>() + b[o] as f64;
+                    if l + 1 == w.layers.len() {
+                        s.tanh()
+                    } else {
+                        s.max(0.0)
+                    }
                 })
                 .collect();
         }
@@ -351,25 +404,49 @@ mod tests {
         let w = ActorWeights::random(&[6, 16, 3], 1, 3);
         let good = w.to_blob();
         assert!(Actor::from_blob(&good).is_ok());
-        assert!(matches!(Actor::from_blob(&good[..good.len() - 1]), Err(BlobError::Truncated { .. })));
-        assert!(matches!(Actor::from_blob(&good[..10]), Err(BlobError::Truncated { .. })));
+        assert!(matches!(
+            Actor::from_blob(&good[..good.len() - 1]),
+            Err(BlobError::Truncated { .. })
+        ));
+        assert!(matches!(
+            Actor::from_blob(&good[..10]),
+            Err(BlobError::Truncated { .. })
+        ));
         let mut longer = good.clone();
         longer.push(0);
-        assert!(matches!(Actor::from_blob(&longer), Err(BlobError::TrailingBytes { extra: 1 })));
+        assert!(matches!(
+            Actor::from_blob(&longer),
+            Err(BlobError::TrailingBytes { extra: 1 })
+        ));
         let mut flipped = good.clone();
         flipped[60] ^= 1;
-        assert!(matches!(Actor::from_blob(&flipped), Err(BlobError::Checksum { .. })));
+        assert!(matches!(
+            Actor::from_blob(&flipped),
+            Err(BlobError::Checksum { .. })
+        ));
         let mut nan = w.clone();
         nan.layers[1].0[5] = f32::NAN;
-        assert_eq!(Actor::from_blob(&nan.to_blob()).unwrap_err(), BlobError::NonFinite("layer weights"));
+        assert_eq!(
+            Actor::from_blob(&nan.to_blob()).unwrap_err(),
+            BlobError::NonFinite("layer weights")
+        );
         let mut zero_std = w.clone();
         zero_std.obs_std[2] = 0.0;
-        assert_eq!(Actor::from_blob(&zero_std.to_blob()).unwrap_err(), BlobError::NonFinite("observation std"));
+        assert_eq!(
+            Actor::from_blob(&zero_std.to_blob()).unwrap_err(),
+            BlobError::NonFinite("observation std")
+        );
         let mut magic = good.clone();
         magic[0] = b'X';
-        assert!(matches!(Actor::from_blob(&magic), Err(BlobError::BadMagic(_))));
+        assert!(matches!(
+            Actor::from_blob(&magic),
+            Err(BlobError::BadMagic(_))
+        ));
         let actor = Actor::from_blob(&good).unwrap();
         assert!(actor.check_dims(6, 3).is_ok());
-        assert!(matches!(actor.check_dims(7, 3), Err(BlobError::WrongDims { .. })));
+        assert!(matches!(
+            actor.check_dims(7, 3),
+            Err(BlobError::WrongDims { .. })
+        ));
     }
 }

@@ -90,3 +90,71 @@ pub fn run(config: &Config, steps: usize, episodes: usize) -> SimBench {
         episode_s,
     }
 }
+
+/// `advice bench loop`: the control loop at 1 / sim.dt in wall time for `seconds`, acting with
+/// a random actor of `hidden` widths (published over iceoryx2 once a second, so weight swaps
+/// happen during the run), then actor inference timing.
+pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Result<()> {
+    use advice_policy::{Actor, ActorWeights};
+    let task = Task::new(config.task.clone());
+    let mut sizes = vec![task.obs_dim()];
+    sizes.extend_from_slice(hidden);
+    sizes.push(task.act_dim());
+    let run = format!("bench-{}", std::process::id());
+    let mut cfg = config.clone();
+    cfg.control.clock = crate::config::ClockKind::Wall;
+    cfg.control.run = run.clone();
+    cfg.control.episodes = 0;
+    cfg.control.duration = seconds;
+    cfg.control.ipc = true;
+    cfg.log.enabled = false;
+    let publisher = {
+        let (run, sizes) = (run.clone(), sizes.clone());
+        std::thread::spawn(move || {
+            let client = crate::ipc::LearnerClient::attach(&run).expect("attach");
+            let start = Instant::now();
+            let mut version = 0;
+            while start.elapsed().as_secs_f64() < seconds {
+                version += 1;
+                client
+                    .publish_blob(&ActorWeights::random(&sizes, version, version).to_blob())
+                    .expect("publish");
+                std::thread::sleep(std::time::Duration::from_secs(1));
+            }
+        })
+    };
+    let summary = crate::control::run(&cfg)?;
+    let _ = publisher.join();
+    let [j50, j99, j999, jmax] = summary.jitter_us;
+    let [i50, i99, imax] = summary.interval_us;
+    let [c50, c99, cmax] = summary.compute_us;
+    println!(
+        "control loop, wall clock at {:.0} Hz for {seconds} s, sim arm, actor {sizes:?}, task {}",
+        1.0 / cfg.sim.dt,
+        task.name()
+    );
+    println!(
+        "  ticks {}, missed deadlines {} (worst run {}), weight swaps {}",
+        summary.ticks,
+        summary.missed_deadlines,
+        summary.worst_consecutive_missed,
+        summary.policies_accepted
+    );
+    println!("  tick-start jitter  p50 {j50} us, p99 {j99} us, p99.9 {j999} us, max {jmax} us");
+    println!("  tick interval      p50 {i50} us, p99 {i99} us, max {imax} us");
+    println!("  compute per tick   p50 {c50} us, p99 {c99} us, max {cmax} us");
+    for sizes in [sizes.clone(), vec![30, 256, 256, 4]] {
+        let mut actor = Actor::from_blob(&ActorWeights::random(&sizes, 1, 1).to_blob())?;
+        let obs: Vec<f64> = (0..sizes[0]).map(|i| (i as f64 * 0.37).sin()).collect();
+        let mut action = vec![0.0; *sizes.last().expect("sizes")];
+        let mut times = Vec::with_capacity(20_000);
+        for _ in 0..20_000 {
+            let t = Instant::now();
+            actor.forward(&obs, &mut action);
+            times.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let (m, p99) = median_p99(&times);
+        println!("  actor {sizes:?} forward: median {m:.2} us, p99 {p99:.2} us");
+    }
+    Ok(())
+}

@@ -103,6 +103,68 @@ pub struct Config {
     pub sim: SimConfig,
     /// The scripted demonstrator.
     pub expert: ExpertConfig,
+    /// The control process.
+    pub control: ControlConfig,
+    /// The safety filter.
+    pub safety: crate::rt::SafetyConfig,
+    /// Real-time scheduling of the control thread.
+    pub realtime: crate::rt::RealtimeConfig,
+    /// The run log.
+    pub log: crate::log::LogConfig,
+}
+
+/// Which clock drives the control loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClockKind {
+    /// Real time at a fixed rate (robot, hardware in the loop).
+    Wall,
+    /// Simulated time, as fast as the CPU allows.
+    Sim,
+}
+
+/// The policy that acts until a learner sends weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialPolicy {
+    /// Uniformly random actions.
+    Random,
+    /// The configured scripted expert.
+    Expert,
+    /// Zero actions: the arm holds still.
+    Hold,
+}
+
+/// The `[control]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    /// "wall" (fixed rate, 1 / sim.dt) or "sim" (simulated time).
+    pub clock: ClockKind,
+    /// Run name: the iceoryx2 services live under `advice/<run>/`.
+    pub run: String,
+    /// Publish on iceoryx2 and accept weights.
+    pub ipc: bool,
+    /// Stop after this many episodes (0: no limit).
+    pub episodes: u64,
+    /// Stop after this much driver time in seconds (0: no limit).
+    pub duration: f64,
+    /// Policy until weights arrive.
+    pub initial_policy: InitialPolicy,
+    /// Std of Gaussian exploration noise added to the actor's actions.
+    pub exploration_noise: f64,
+    /// Probability of a uniformly random action instead of the actor's.
+    pub random_action_probability: f64,
+    /// Sim clock only: after every this many episodes wait for newer weights (0: never).
+    pub lockstep_episodes: u64,
+    /// Longest wait (wall seconds) for weights in lockstep before stopping.
+    pub lockstep_timeout: f64,
+    /// Consecutive missed deadlines that stop the arm (Franka: 20).
+    pub max_consecutive_misses: u32,
+    /// Folder of the run log (`control.mcap`).
+    pub log_dir: String,
+    /// Seed of initial states and exploration.
+    pub seed: u64,
 }
 
 /// Which task.
@@ -503,6 +565,50 @@ impl Config {
         range("expert.noise", e.noise, 0.0, 2.0)?;
         range("expert.gain", e.gain, 0.1, 100.0)?;
         range("expert.lift_height", e.lift_height, 0.0, 0.5)?;
+        let c = &self.control;
+        range("control.exploration_noise", c.exploration_noise, 0.0, 2.0)?;
+        range(
+            "control.random_action_probability",
+            c.random_action_probability,
+            0.0,
+            1.0,
+        )?;
+        range(
+            "control.lockstep_timeout",
+            c.lockstep_timeout,
+            0.001,
+            86_400.0,
+        )?;
+        range(
+            "control.max_consecutive_misses",
+            c.max_consecutive_misses,
+            1,
+            1000,
+        )?;
+        range("control.duration", c.duration, 0.0, 1e7)?;
+        if c.run.is_empty()
+            || !c
+                .run
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
+        {
+            return Err(ConfigError::Invalid(format!(
+                "`control.run` = \"{}\" must be a non-empty name of letters, digits, '-' and '_'",
+                c.run
+            )));
+        }
+        if c.lockstep_episodes > 0 && c.clock == ClockKind::Wall {
+            return Err(ConfigError::Invalid("`control.lockstep_episodes` needs `control.clock = \"sim\"`: in wall time the loop never waits".into()));
+        }
+        self.safety.validate().map_err(ConfigError::Invalid)?;
+        range("realtime.fifo_priority", self.realtime.fifo_priority, 0, 99)?;
+        range("realtime.cpu", self.realtime.cpu, -1, 1023)?;
+        let l = &self.log;
+        range("log.channel_capacity", l.channel_capacity, 16, 10_000_000)?;
+        range("log.flush_seconds", l.flush_seconds, 0.01, 3600.0)?;
+        range("log.rotate_bytes", l.rotate_bytes, 1 << 16, 1 << 40)?;
+        range("log.state_every", l.state_every, 1, 1_000_000)?;
+        range("log.tf_every", l.tf_every, 1, 1_000_000)?;
         if e.kind == ExpertKind::Suboptimal && t.kind != TaskKind::Peg2d {
             return Err(ConfigError::Invalid(
                 "`expert.kind = \"suboptimal\"` is defined for peg2d only".into(),

@@ -45,7 +45,10 @@ pub struct IpcError {
 
 fn err<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
     let what = what.into();
-    move |e| IpcError { what, message: format!("{e:?}") }
+    move |e| IpcError {
+        what,
+        message: format!("{e:?}"),
+    }
 }
 
 /// One robot state sample.
@@ -78,7 +81,18 @@ pub struct StateMsg {
 impl StateMsg {
     /// The message of `state` at `tick`.
     pub fn new(seq: u64, tick: u64, s: &RobotState) -> Self {
-        Self { seq, tick, time: s.time, q: s.q, dq: s.dq, tau: s.tau, ee_position: s.ee_position, ee_orientation: s.ee_orientation, ee_velocity: s.ee_velocity, gripper_width: s.gripper_width }
+        Self {
+            seq,
+            tick,
+            time: s.time,
+            q: s.q,
+            dq: s.dq,
+            tau: s.tau,
+            ee_position: s.ee_position,
+            ee_orientation: s.ee_orientation,
+            ee_velocity: s.ee_velocity,
+            gripper_width: s.gripper_width,
+        }
     }
 }
 
@@ -93,6 +107,8 @@ pub struct TransitionMsg {
     pub episode: u64,
     /// Version of the policy that chose the action (0: the initial random or scripted one).
     pub policy_version: u64,
+    /// Driver time (s) when the step ended.
+    pub time: f64,
     /// Step within the episode.
     pub step: u32,
     /// Used length of `obs` and `next_obs`.
@@ -115,7 +131,21 @@ pub struct TransitionMsg {
 
 impl Default for TransitionMsg {
     fn default() -> Self {
-        Self { seq: 0, episode: 0, policy_version: 0, step: 0, obs_dim: 0, act_dim: 0, done: 0, success: 0, reward: 0.0, obs: [0.0; MAX_OBS], action: [0.0; MAX_ACT], next_obs: [0.0; MAX_OBS] }
+        Self {
+            seq: 0,
+            episode: 0,
+            policy_version: 0,
+            time: 0.0,
+            step: 0,
+            obs_dim: 0,
+            act_dim: 0,
+            done: 0,
+            success: 0,
+            reward: 0.0,
+            obs: [0.0; MAX_OBS],
+            action: [0.0; MAX_ACT],
+            next_obs: [0.0; MAX_OBS],
+        }
     }
 }
 
@@ -163,15 +193,23 @@ pub fn service_name(run: &str, leaf: &str) -> Result<ServiceName, IpcError> {
 
 /// A node that leaves SIGINT/SIGTERM to the process.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    set_log_level(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(err(format!("node name {name}")))?;
-    NodeBuilder::new().name(&node_name).signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>().map_err(err("creating node"))
+    NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(err("creating node"))
 }
 
 fn open_pubsub<T: std::fmt::Debug + ZeroCopySend>(
     node: &Node<ipc::Service>,
     run: &str,
     leaf: &str,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError> {
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    IpcError,
+> {
     node.service_builder(&service_name(run, leaf)?)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(TRANSITION_BUFFER)
@@ -183,7 +221,13 @@ fn open_pubsub<T: std::fmt::Debug + ZeroCopySend>(
         .map_err(err(format!("opening service advice/{run}/{leaf}")))
 }
 
-fn open_blobs(node: &Node<ipc::Service>, run: &str) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>, IpcError> {
+fn open_blobs(
+    node: &Node<ipc::Service>,
+    run: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>,
+    IpcError,
+> {
     node.service_builder(&service_name(run, "policy")?)
         .publish_subscribe::<[u8]>()
         .subscriber_max_buffer_size(2)
@@ -195,8 +239,16 @@ fn open_blobs(node: &Node<ipc::Service>, run: &str) -> Result<iceoryx2::service:
         .map_err(err(format!("opening service advice/{run}/policy")))
 }
 
-fn open_wake(node: &Node<ipc::Service>, run: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
-    node.service_builder(&service_name(run, "wake")?).event().max_listeners(8).max_notifiers(4).open_or_create().map_err(err(format!("opening event advice/{run}/wake")))
+fn open_wake(
+    node: &Node<ipc::Service>,
+    run: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    node.service_builder(&service_name(run, "wake")?)
+        .event()
+        .max_listeners(8)
+        .max_notifiers(4)
+        .open_or_create()
+        .map_err(err(format!("opening event advice/{run}/wake")))
 }
 
 /// Counts messages missed on a stream from the gaps in its sequence numbers.
@@ -212,7 +264,11 @@ pub struct SeqTracker {
 impl SeqTracker {
     /// Takes note of message `seq`; returns how many were missed just before it.
     pub fn see(&mut self, seq: u64) -> u64 {
-        let gap = if self.last == 0 || seq <= self.last { 0 } else { seq - self.last - 1 };
+        let gap = if self.last == 0 || seq <= self.last {
+            0
+        } else {
+            seq - self.last - 1
+        };
         self.received += 1;
         self.missed += gap;
         self.last = seq;
@@ -236,13 +292,36 @@ impl ControlLink {
     /// Creates (or joins) the services of run `run`.
     pub fn create(run: &str) -> Result<Self, IpcError> {
         let node = node(&format!("advice-control-{run}"))?;
-        let state = open_pubsub::<StateMsg>(&node, run, "state")?.publisher_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create().map_err(err("state publisher"))?;
-        let transitions = open_pubsub::<TransitionMsg>(&node, run, "transitions")?.publisher_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create().map_err(err("transition publisher"))?;
-        let episodes = open_pubsub::<EpisodeMsg>(&node, run, "episodes")?.publisher_builder().backpressure_strategy(BackpressureStrategy::DiscardData).create().map_err(err("episode publisher"))?;
-        let wake = open_wake(&node, run)?.notifier_builder().create().map_err(err("wake notifier"))?;
+        let state = open_pubsub::<StateMsg>(&node, run, "state")?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(err("state publisher"))?;
+        let transitions = open_pubsub::<TransitionMsg>(&node, run, "transitions")?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(err("transition publisher"))?;
+        let episodes = open_pubsub::<EpisodeMsg>(&node, run, "episodes")?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(err("episode publisher"))?;
+        let wake = open_wake(&node, run)?
+            .notifier_builder()
+            .create()
+            .map_err(err("wake notifier"))?;
         // Make sure the policy service exists so a learner can publish before we subscribe.
         open_blobs(&node, run)?;
-        Ok(Self { _node: node, state, transitions, episodes, wake, seq: [0; 3], send_errors: 0 })
+        Ok(Self {
+            _node: node,
+            state,
+            transitions,
+            episodes,
+            wake,
+            seq: [0; 3],
+            send_errors: 0,
+        })
     }
 
     fn next(&mut self, stream: usize) -> u64 {
@@ -253,7 +332,12 @@ impl ControlLink {
     /// Publishes one state sample. Real-time: in place, no allocation, never blocks.
     pub fn publish_state(&mut self, tick: u64, state: &RobotState) {
         let msg = StateMsg::new(self.next(0), tick, state);
-        let sent = self.state.loan_uninit().map(|s| s.write_payload(msg)).map_err(|_| ()).and_then(|s| s.send().map_err(|_| ()));
+        let sent = self
+            .state
+            .loan_uninit()
+            .map(|s| s.write_payload(msg))
+            .map_err(|_| ())
+            .and_then(|s| s.send().map_err(|_| ()));
         self.send_errors += u64::from(sent.is_err());
     }
 
@@ -279,7 +363,12 @@ impl ControlLink {
     /// Publishes an episode record and wakes the learners.
     pub fn publish_episode(&mut self, mut msg: EpisodeMsg) {
         msg.seq = self.next(2);
-        let sent = self.episodes.loan_uninit().map(|s| s.write_payload(msg)).map_err(|_| ()).and_then(|s| s.send().map_err(|_| ()));
+        let sent = self
+            .episodes
+            .loan_uninit()
+            .map(|s| s.write_payload(msg))
+            .map_err(|_| ())
+            .and_then(|s| s.send().map_err(|_| ()));
         self.send_errors += u64::from(sent.is_err());
         let _ = self.wake.notify();
     }
@@ -300,14 +389,24 @@ impl PolicyInbox {
     /// Subscribes to the policy service of `run`.
     pub fn create(run: &str) -> Result<Self, IpcError> {
         let node = node(&format!("advice-policy-inbox-{run}"))?;
-        let subscriber = open_blobs(&node, run)?.subscriber_builder().create().map_err(err("policy subscriber"))?;
-        Ok(Self { _node: node, subscriber })
+        let subscriber = open_blobs(&node, run)?
+            .subscriber_builder()
+            .create()
+            .map_err(err("policy subscriber"))?;
+        Ok(Self {
+            _node: node,
+            subscriber,
+        })
     }
 
     /// The newest blob received since the last call, if any (copied out).
     pub fn latest(&self) -> Result<Option<Vec<u8>>, IpcError> {
         let mut latest = None;
-        while let Some(sample) = self.subscriber.receive().map_err(err("receiving a weight blob"))? {
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(err("receiving a weight blob"))?
+        {
             latest = Some(sample.payload().to_vec());
         }
         Ok(latest)
@@ -332,8 +431,16 @@ impl LearnerClient {
     pub fn attach(run: &str) -> Result<Self, IpcError> {
         let node = node(&format!("advice-learner-{run}"))?;
         node.try_cleanup_dead_nodes();
-        let transitions = open_pubsub::<TransitionMsg>(&node, run, "transitions")?.subscriber_builder().buffer_size(TRANSITION_BUFFER).create().map_err(err("transition subscriber"))?;
-        let episodes = open_pubsub::<EpisodeMsg>(&node, run, "episodes")?.subscriber_builder().buffer_size(TRANSITION_BUFFER).create().map_err(err("episode subscriber"))?;
+        let transitions = open_pubsub::<TransitionMsg>(&node, run, "transitions")?
+            .subscriber_builder()
+            .buffer_size(TRANSITION_BUFFER)
+            .create()
+            .map_err(err("transition subscriber"))?;
+        let episodes = open_pubsub::<EpisodeMsg>(&node, run, "episodes")?
+            .subscriber_builder()
+            .buffer_size(TRANSITION_BUFFER)
+            .create()
+            .map_err(err("episode subscriber"))?;
         let policy = open_blobs(&node, run)?
             .publisher_builder()
             .initial_max_slice_len(1 << 16)
@@ -341,19 +448,37 @@ impl LearnerClient {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(err("policy publisher"))?;
-        let wake = open_wake(&node, run)?.listener_builder().create().map_err(err("wake listener"))?;
-        Ok(Self { node, transitions, episodes, policy, wake, transition_seq: SeqTracker::default(), episode_seq: SeqTracker::default() })
+        let wake = open_wake(&node, run)?
+            .listener_builder()
+            .create()
+            .map_err(err("wake listener"))?;
+        Ok(Self {
+            node,
+            transitions,
+            episodes,
+            policy,
+            wake,
+            transition_seq: SeqTracker::default(),
+            episode_seq: SeqTracker::default(),
+        })
     }
 
     /// Blocks until the control process signals new data or `timeout` passes.
     pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
-        self.wake.timed_wait(|_| {}, timeout).map(|_| ()).map_err(err("waiting for the control process"))
+        self.wake
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(err("waiting for the control process"))
     }
 
     /// Appends every transition received since the last call to `out`; returns how many.
     pub fn recv_transitions(&mut self, out: &mut Vec<TransitionMsg>) -> Result<usize, IpcError> {
         let mut n = 0;
-        while let Some(sample) = self.transitions.receive().map_err(err("receiving transitions"))? {
+        while let Some(sample) = self
+            .transitions
+            .receive()
+            .map_err(err("receiving transitions"))?
+        {
             self.transition_seq.see(sample.seq);
             out.push(*sample.payload());
             n += 1;
@@ -375,10 +500,19 @@ impl LearnerClient {
     /// Publishes a weight blob (see `advice_policy::ActorWeights::to_blob`).
     pub fn publish_blob(&self, blob: &[u8]) -> Result<(), IpcError> {
         if blob.len() > MAX_BLOB {
-            return Err(IpcError { what: "publishing weights".into(), message: format!("blob of {} bytes exceeds {MAX_BLOB}", blob.len()) });
+            return Err(IpcError {
+                what: "publishing weights".into(),
+                message: format!("blob of {} bytes exceeds {MAX_BLOB}", blob.len()),
+            });
         }
-        let sample = self.policy.loan_slice_uninit(blob.len()).map_err(err("loaning a weight sample"))?;
-        sample.write_from_slice(blob).send().map_err(err("sending weights"))?;
+        let sample = self
+            .policy
+            .loan_slice_uninit(blob.len())
+            .map_err(err("loaning a weight sample"))?;
+        sample
+            .write_from_slice(blob)
+            .send()
+            .map_err(err("sending weights"))?;
         Ok(())
     }
 

@@ -15,9 +15,12 @@
 
 pub mod bench;
 pub mod config;
+pub mod control;
 pub mod demo;
 pub mod episode;
 pub mod expert;
 pub mod ipc;
+pub mod log;
+pub mod probe;
 pub mod rt;
 pub mod task;

@@ -67,6 +67,38 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// The real-time control process: runs the task's episodes on the arm at a fixed rate with
+    /// the current policy (the initial one until a learner sends weights), streams transitions
+    /// over iceoryx2 and logs to MCAP, until the episode count, the duration, or Ctrl-C.
+    Control {
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
+    /// Attach to a running control process as a learner would: count transitions and gaps, and
+    /// optionally publish random actor weights (a diagnostics tool, and the tests' consumer).
+    Probe {
+        /// Run name (`control.run` of the control process).
+        #[arg(long, default_value = "default")]
+        run: String,
+        /// Stop after this many seconds.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Publish random weights for an actor `obs_dim,hidden...,act_dim` (e.g. 6,64,64,3),
+        /// versions 1, 2, ..., every `--publish-every` seconds.
+        #[arg(long, value_delimiter = ',')]
+        publish: Vec<usize>,
+        /// Seconds between publications.
+        #[arg(long, default_value_t = 1.0)]
+        publish_every: f64,
+        /// Stop reading (but stay attached) from this second on, to test a stalled consumer.
+        #[arg(long)]
+        stall_after: Option<f64>,
+    },
+    /// MCAP logs.
+    Log {
+        #[command(subcommand)]
+        what: LogCommand,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -82,6 +114,18 @@ enum Command {
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Physics steps per second (free motion, peg contact) and whole-episode time.
+    /// The control loop at its wall-clock rate with the sim arm and an actor (default
+    /// 256x256): tick jitter, compute time, missed deadlines; and actor inference time.
+    Loop {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Hidden layer widths of the actor.
+        #[arg(long, value_delimiter = ',', default_value = "256,256")]
+        hidden: Vec<usize>,
+    },
     Sim {
         #[command(flatten)]
         config: ConfigArgs,
@@ -91,6 +135,16 @@ enum BenchCommand {
         /// Expert episodes timed.
         #[arg(long, default_value_t = 20)]
         episodes: usize,
+    },
+}
+
+#[derive(Subcommand)]
+enum LogCommand {
+    /// Channels, message counts, time span and episode statistics of a log, also of one whose
+    /// writer was killed (every complete chunk is recovered).
+    Info {
+        /// The MCAP file.
+        file: PathBuf,
     },
 }
 
@@ -111,6 +165,36 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn print_summary(s: &advice_runtime::control::ControlSummary) {
+    println!("stopped: {}", s.stop_reason);
+    println!(
+        "episodes {} (success rate {:.1}%), ticks {}, driver time {:.3} s",
+        s.episodes,
+        if s.episodes > 0 {
+            100.0 * s.successes as f64 / s.episodes as f64
+        } else {
+            0.0
+        },
+        s.ticks,
+        s.driver_time
+    );
+    println!(
+        "missed deadlines {} (worst run {}), jitter p50/p99/p99.9/max {:?} us, compute p50/p99/max {:?} us",
+        s.missed_deadlines, s.worst_consecutive_missed, s.jitter_us, s.compute_us
+    );
+    println!(
+        "transitions published {}, log records dropped {}, policy version {} ({} accepted)",
+        s.transitions_published, s.log_dropped, s.policy_version, s.policies_accepted
+    );
+    for f in &s.log_files {
+        println!("log: {}", f.display());
+    }
+    println!(
+        "summary: {}",
+        serde_json::to_string(s).expect("summary serializes")
+    );
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -198,6 +282,39 @@ fn run(cli: Cli) -> Result<()> {
                 sim_seconds / e50
             );
             Ok(())
+        }
+        Command::Control { config } => {
+            let cfg = config.load(&[])?;
+            advice_runtime::control::install_signal_handlers();
+            let summary = advice_runtime::control::run(&cfg).context("advice control")?;
+            print_summary(&summary);
+            Ok(())
+        }
+        Command::Probe {
+            run,
+            seconds,
+            publish,
+            publish_every,
+            stall_after,
+        } => advice_runtime::probe::run(&run, seconds, &publish, publish_every, stall_after),
+        Command::Log {
+            what: LogCommand::Info { file },
+        } => {
+            let info = advice_runtime::log::read_log(&file, false)?;
+            advice_runtime::log::print_info(&file, &info);
+            Ok(())
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Loop {
+                    config,
+                    seconds,
+                    hidden,
+                },
+        } => {
+            let cfg = config.load(&[])?;
+            advice_runtime::control::install_signal_handlers();
+            advice_runtime::bench::run_loop(&cfg, seconds, &hidden)
         }
         Command::Config {
             what: ConfigCommand::Show { config },

@@ -17,15 +17,21 @@ pub struct WallClock {
 }
 
 fn monotonic() -> libc::timespec {
-    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `t` is a valid timespec to write into; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
     t
 }
 
 impl WallClock {
-    /// A clock whose zero is now.
+    /// A clock whose zero is now. Sets the calling thread's timer slack to 1 ns (Linux's
+    /// default of 50 us would add that much to every wake-up).
     pub fn start() -> Self {
+        // SAFETY: PR_SET_TIMERSLACK takes a plain integer.
+        unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
         Self { start: monotonic() }
     }
 }
@@ -44,9 +50,20 @@ impl Clock for WallClock {
 
     fn sleep_until(&mut self, deadline: f64) {
         let ns = (deadline * 1e9) as i64 + self.start.tv_nsec;
-        let t = libc::timespec { tv_sec: self.start.tv_sec + ns.div_euclid(1_000_000_000), tv_nsec: ns.rem_euclid(1_000_000_000) };
+        let t = libc::timespec {
+            tv_sec: self.start.tv_sec + ns.div_euclid(1_000_000_000),
+            tv_nsec: ns.rem_euclid(1_000_000_000),
+        };
         // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-        while unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &t, std::ptr::null_mut()) } == libc::EINTR {}
+        while unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &t,
+                std::ptr::null_mut(),
+            )
+        } == libc::EINTR
+        {}
     }
 
     fn is_wall(&self) -> bool {
@@ -94,7 +111,10 @@ pub fn apply_realtime(config: &RealtimeConfig) -> Vec<String> {
     if config.lock_memory {
         // SAFETY: plain syscall with constant flags.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-            warnings.push(format!("mlockall refused ({}); memory may page-fault", os_error()));
+            warnings.push(format!(
+                "mlockall refused ({}); memory may page-fault",
+                os_error()
+            ));
         }
     }
     if config.cpu >= 0 {
@@ -105,14 +125,24 @@ pub fn apply_realtime(config: &RealtimeConfig) -> Vec<String> {
             libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
         };
         if !ok {
-            warnings.push(format!("pinning to CPU {} refused ({})", config.cpu, os_error()));
+            warnings.push(format!(
+                "pinning to CPU {} refused ({})",
+                config.cpu,
+                os_error()
+            ));
         }
     }
     if config.fifo_priority > 0 {
-        let param = libc::sched_param { sched_priority: config.fifo_priority };
+        let param = libc::sched_param {
+            sched_priority: config.fifo_priority,
+        };
         // SAFETY: valid sched_param for the calling thread.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            warnings.push(format!("SCHED_FIFO priority {} refused ({}); running with the default scheduler", config.fifo_priority, os_error()));
+            warnings.push(format!(
+                "SCHED_FIFO priority {} refused ({}); running with the default scheduler",
+                config.fifo_priority,
+                os_error()
+            ));
         }
     }
     warnings

@@ -39,20 +39,50 @@ impl SafetyConfig {
     /// Checks each limit against the Panda's and the box's corners.
     pub fn validate(&self) -> Result<(), String> {
         let checks = [
-            ("safety.max_velocity", self.max_velocity, PANDA_TRANSLATION[0]),
-            ("safety.max_acceleration", self.max_acceleration, PANDA_TRANSLATION[1]),
+            (
+                "safety.max_velocity",
+                self.max_velocity,
+                PANDA_TRANSLATION[0],
+            ),
+            (
+                "safety.max_acceleration",
+                self.max_acceleration,
+                PANDA_TRANSLATION[1],
+            ),
             ("safety.max_jerk", self.max_jerk, PANDA_TRANSLATION[2]),
-            ("safety.max_angular_velocity", self.max_angular_velocity, PANDA_ROTATION[0]),
-            ("safety.max_angular_acceleration", self.max_angular_acceleration, PANDA_ROTATION[1]),
-            ("safety.max_angular_jerk", self.max_angular_jerk, PANDA_ROTATION[2]),
+            (
+                "safety.max_angular_velocity",
+                self.max_angular_velocity,
+                PANDA_ROTATION[0],
+            ),
+            (
+                "safety.max_angular_acceleration",
+                self.max_angular_acceleration,
+                PANDA_ROTATION[1],
+            ),
+            (
+                "safety.max_angular_jerk",
+                self.max_angular_jerk,
+                PANDA_ROTATION[2],
+            ),
         ];
         for (key, value, max) in checks {
             if !(value > 0.0 && value <= max) {
-                return Err(format!("config field `{key}` = {value} is out of range: allowed (0, {max}] (the Panda's limit)"));
+                return Err(format!(
+                    "config field `{key}` = {value} is out of range: allowed (0, {max}] (the Panda's limit)"
+                ));
             }
         }
-        if !self.workspace_low.iter().zip(&self.workspace_high).all(|(l, h)| l < h) {
-            return Err(format!("`safety.workspace_low` {:?} must be below `safety.workspace_high` {:?} on every axis", self.workspace_low, self.workspace_high));
+        if !self
+            .workspace_low
+            .iter()
+            .zip(&self.workspace_high)
+            .all(|(l, h)| l < h)
+        {
+            return Err(format!(
+                "`safety.workspace_low` {:?} must be below `safety.workspace_high` {:?} on every axis",
+                self.workspace_low, self.workspace_high
+            ));
         }
         Ok(())
     }
@@ -95,7 +125,14 @@ pub struct SafetyFilter {
 impl SafetyFilter {
     /// A filter at rest for control period `dt`.
     pub fn new(config: SafetyConfig, dt: f64) -> Self {
-        Self { config, dt, v: [0.0; 6], a: [0.0; 6], phase: Phase::Running, rejected: 0 }
+        Self {
+            config,
+            dt,
+            v: [0.0; 6],
+            a: [0.0; 6],
+            phase: Phase::Running,
+            rejected: 0,
+        }
     }
 
     /// The last commanded twist.
@@ -126,7 +163,11 @@ impl SafetyFilter {
         if axis < 3 {
             (c.max_velocity, c.max_acceleration, c.max_jerk)
         } else {
-            (c.max_angular_velocity, c.max_angular_acceleration, c.max_angular_jerk)
+            (
+                c.max_angular_velocity,
+                c.max_angular_acceleration,
+                c.max_angular_jerk,
+            )
         }
     }
 
@@ -151,8 +192,10 @@ impl SafetyFilter {
             if i < 3 && position[i].is_finite() {
                 // Never move out of the box; approach its walls no faster than one can brake.
                 let brake = 0.5 * amax;
-                let up = (2.0 * brake * (self.config.workspace_high[i] - position[i]).max(0.0)).sqrt();
-                let down = (2.0 * brake * (position[i] - self.config.workspace_low[i]).max(0.0)).sqrt();
+                let up =
+                    (2.0 * brake * (self.config.workspace_high[i] - position[i]).max(0.0)).sqrt();
+                let down =
+                    (2.0 * brake * (position[i] - self.config.workspace_low[i]).max(0.0)).sqrt();
                 let cut = target[i].clamp(-down, up);
                 if cut != target[i] {
                     info.workspace = true;
@@ -164,8 +207,13 @@ impl SafetyFilter {
             let (vmax, amax, jmax) = self.limits(i);
             let error = target[i] - self.v[i];
             // The acceleration that still lets the jerk bound stop it on the target.
-            let wanted = error.signum() * amax.min((2.0 * jmax * error.abs()).sqrt()).min(error.abs() / self.dt);
-            let a = wanted.clamp(self.a[i] - jmax * self.dt, self.a[i] + jmax * self.dt).clamp(-amax, amax);
+            let wanted = error.signum()
+                * amax
+                    .min((2.0 * jmax * error.abs()).sqrt())
+                    .min(error.abs() / self.dt);
+            let a = wanted
+                .clamp(self.a[i] - jmax * self.dt, self.a[i] + jmax * self.dt)
+                .clamp(-amax, amax);
             let v = (self.v[i] + a * self.dt).clamp(-vmax, vmax);
             self.a[i] = (v - self.v[i]) / self.dt;
             self.v[i] = v;
@@ -201,7 +249,13 @@ mod tests {
     fn wild(rng: &mut Rng) -> f64 {
         match (rng.uniform() * 8.0) as u32 {
             0 => f64::NAN,
-            1 => if rng.uniform() < 0.5 { f64::INFINITY } else { f64::NEG_INFINITY },
+            1 => {
+                if rng.uniform() < 0.5 {
+                    f64::INFINITY
+                } else {
+                    f64::NEG_INFINITY
+                }
+            }
             2 => rng.range(-1e12, 1e12),
             3 => 0.0,
             _ => rng.range(-3.0, 3.0),
@@ -215,7 +269,11 @@ mod tests {
         let mut rng = Rng::new(9);
         for _ in 0..200 {
             let mut f = SafetyFilter::new(c.clone(), dt);
-            let mut p = [rng.range(0.3, 0.7), rng.range(-0.3, 0.3), rng.range(0.05, 0.5)];
+            let mut p = [
+                rng.range(0.3, 0.7),
+                rng.range(-0.3, 0.3),
+                rng.range(0.05, 0.5),
+            ];
             let (mut v_prev, mut a_prev) = ([0.0; 6], [0.0; 6]);
             for tick in 0..2000 {
                 let desired: [f64; 6] = std::array::from_fn(|_| wild(&mut rng));
@@ -226,18 +284,33 @@ mod tests {
                 for i in 0..6 {
                     let (vmax, amax, jmax) = f.limits(i);
                     let a = (v[i] - v_prev[i]) / dt;
-                    assert!(v[i].is_finite() && v[i].abs() <= vmax + 1e-12, "v[{i}] = {}", v[i]);
+                    assert!(
+                        v[i].is_finite() && v[i].abs() <= vmax + 1e-12,
+                        "v[{i}] = {}",
+                        v[i]
+                    );
                     assert!(a.abs() <= amax + 1e-6, "a[{i}] = {a}");
-                    assert!((a - a_prev[i]).abs() / dt <= jmax * (1.0 + 1e-6) + 1e-3, "jerk[{i}] = {}", (a - a_prev[i]) / dt);
+                    assert!(
+                        (a - a_prev[i]).abs() / dt <= jmax * (1.0 + 1e-6) + 1e-3,
+                        "jerk[{i}] = {}",
+                        (a - a_prev[i]) / dt
+                    );
                     a_prev[i] = a;
                 }
                 v_prev = v;
                 for i in 0..3 {
                     p[i] += v[i] * dt;
-                    assert!(p[i] >= c.workspace_low[i] - 1e-3 && p[i] <= c.workspace_high[i] + 1e-3, "left the box: {p:?}");
+                    assert!(
+                        p[i] >= c.workspace_low[i] - 1e-3 && p[i] <= c.workspace_high[i] + 1e-3,
+                        "left the box: {p:?}"
+                    );
                 }
             }
-            assert_eq!(f.phase(), Phase::Stopped, "did not come to rest within 0.5 s of stop");
+            assert_eq!(
+                f.phase(),
+                Phase::Stopped,
+                "did not come to rest within 0.5 s of stop"
+            );
             assert_eq!(f.velocity(), [0.0; 6]);
         }
     }
@@ -246,10 +319,16 @@ mod tests {
     fn starts_from_rest_and_tracks_a_steady_command() {
         let mut f = SafetyFilter::new(config(), 1e-3);
         let (v, _) = f.filter(&[0.2, 0.0, 0.0, 0.0, 0.0, 0.0], &[0.5, 0.0, 0.3]);
-        assert!(v[0] > 0.0 && v[0] <= 1000.0 * 1e-6 + 1e-12, "first tick jumps to {}", v[0]);
+        assert!(
+            v[0] > 0.0 && v[0] <= 1000.0 * 1e-6 + 1e-12,
+            "first tick jumps to {}",
+            v[0]
+        );
         let mut v = v;
         for _ in 0..200 {
-            v = f.filter(&[0.2, 0.0, 0.0, 0.0, 0.0, 0.0], &[0.5, 0.0, 0.3]).0;
+            v = f
+                .filter(&[0.2, 0.0, 0.0, 0.0, 0.0, 0.0], &[0.5, 0.0, 0.3])
+                .0;
         }
         assert!((v[0] - 0.2).abs() < 1e-9, "settled at {}", v[0]);
         let (_, info) = f.filter(&[f64::NAN; 6], &[0.5, 0.0, 0.3]);

@@ -14,7 +14,12 @@ const BUCKETS: usize = 10_000;
 
 impl Default for Histogram {
     fn default() -> Self {
-        Self { buckets: vec![0; BUCKETS], overflow: 0, count: 0, max: 0.0 }
+        Self {
+            buckets: vec![0; BUCKETS],
+            overflow: 0,
+            count: 0,
+            max: 0.0,
+        }
     }
 }
 
@@ -115,6 +120,9 @@ mod tests {
         for late in [1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0] {
             s.tick(0.0, 0.0, None, late);
         }
-        assert_eq!((s.missed, s.worst_consecutive, s.consecutive_missed), (5, 3, 0));
+        assert_eq!(
+            (s.missed, s.worst_consecutive, s.consecutive_missed),
+            (5, 3, 0)
+        );
     }
 }
