@@ -9,12 +9,17 @@ from mcap.reader import make_reader
 
 def main(path):
     counts = {}
+    validators = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages():
             assert schema.encoding == "jsonschema", schema.encoding
             assert channel.message_encoding == "json", channel.message_encoding
-            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            if schema.id not in validators:
+                body = json.loads(schema.data)
+                jsonschema.validators.validator_for(body).check_schema(body)
+                validators[schema.id] = jsonschema.validators.validator_for(body)(body)
+            validators[schema.id].validate(json.loads(message.data))
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     print(json.dumps({"messages": sum(counts.values()), "topics": counts, "metadata": sorted(meta)}))

@@ -1,58 +1,9 @@
 //! The `advice` binary end to end: demonstration files, their independent decoding, and the
 //! errors for bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-/// The `advice` binary built beside this test (`cargo test --workspace` builds it), or
-/// `$ADVICE_BIN`.
-fn binary() -> PathBuf {
-    if let Some(bin) = std::env::var_os("ADVICE_BIN") {
-        return bin.into();
-    }
-    let exe = std::env::current_exe().unwrap();
-    let bin = exe.parent().and_then(Path::parent).unwrap().join("advice");
-    assert!(
-        bin.exists(),
-        "{} is missing: run `cargo test --workspace` (or set ADVICE_BIN)",
-        bin.display()
-    );
-    bin
-}
-
-fn advice(args: &[&str]) -> Output {
-    Command::new(binary())
-        .args(args)
-        .output()
-        .expect("run advice")
-}
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn python() -> PathBuf {
-    std::env::var_os("ADVICE_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace().join(".venv/bin/python"))
-}
-
-fn temp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("advice-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use common::{advice, python, temp, text, workspace};
 
 #[test]
 fn same_seed_gives_identical_demonstration_files() {

@@ -1,0 +1,399 @@
+//! `advice control` as a real process beside a real learner-side client (this test process, or
+//! `advice probe`), over iceoryx2 shared memory, with its MCAP log.
+
+mod common;
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use advice_policy::ActorWeights;
+use advice_runtime::ipc::{EpisodeMsg, LearnerClient, TransitionMsg};
+use common::{advice, binary, python, summary, temp, text, workspace};
+
+fn run_name(test: &str) -> String {
+    format!("t{}-{test}", std::process::id())
+}
+
+/// `advice control` on peg2d with `sets` (each `key=value`), stdout piped.
+fn spawn_control(run: &str, log_dir: &str, sets: &[&str]) -> Child {
+    let mut cmd = Command::new(binary());
+    cmd.args([
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &format!("control.run=\"{run}\""),
+        "--set",
+        &format!("control.log_dir=\"{log_dir}\""),
+    ]);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn advice control")
+}
+
+fn finish(child: Child) -> (serde_json::Value, String) {
+    let out = child.wait_with_output().unwrap();
+    let t = text(&out);
+    assert!(out.status.success(), "advice control failed:\n{t}");
+    (summary(&String::from_utf8_lossy(&out.stdout)), t)
+}
+
+fn running(child: &mut Child) -> bool {
+    child.try_wait().unwrap().is_none()
+}
+
+#[test]
+fn every_transition_crosses_and_weights_come_back() {
+    let run = run_name("cross");
+    let dir = temp("cross");
+    let mut client = LearnerClient::attach(&run).unwrap();
+    let mut control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=4",
+            "task.policy_period=20",
+        ],
+    );
+    let (mut got, mut episodes) = (Vec::<TransitionMsg>::new(), Vec::<EpisodeMsg>::new());
+    let start = Instant::now();
+    let mut published = false;
+    while running(&mut control) {
+        client.wait(Duration::from_millis(20)).unwrap();
+        client.recv_transitions(&mut got).unwrap();
+        client.recv_episodes(&mut episodes).unwrap();
+        if !published && start.elapsed() > Duration::from_millis(800) {
+            client
+                .publish_blob(&ActorWeights::random(&[4, 32, 2], 1, 5).to_blob())
+                .unwrap();
+            published = true;
+        }
+    }
+    client.recv_transitions(&mut got).unwrap();
+    client.recv_episodes(&mut episodes).unwrap();
+    let (s, log) = finish(control);
+    let sent = s["transitions_published"].as_u64().unwrap();
+    assert_eq!(sent, 160, "{log}");
+    assert_eq!(got.len() as u64, sent, "received {} of {sent}", got.len());
+    assert_eq!(client.transition_seq.missed, 0);
+    assert!(
+        got.windows(2).all(|w| w[1].seq == w[0].seq + 1),
+        "sequence gaps"
+    );
+    assert_eq!(episodes.len(), 4);
+    assert_eq!(s["policies_accepted"], 1, "{log}");
+    assert!(
+        got.iter().any(|t| t.policy_version == 1),
+        "no transition was made with the learner's weights"
+    );
+    assert!(got.iter().take(10).all(|t| t.policy_version == 0));
+    assert_eq!(got[0].obs().len(), 4);
+}
+
+#[test]
+fn a_stalled_consumer_does_not_slow_the_loop_and_its_gaps_are_counted() {
+    let run = run_name("stall");
+    let dir = temp("stall");
+    let mut client = LearnerClient::attach(&run).unwrap();
+    // A transition every tick (1 kHz), long episodes so resets are rare.
+    let mut control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=0",
+            "control.duration=7",
+            "task.policy_period=1",
+            "task.episode_steps=3500",
+            "log.enabled=false",
+        ],
+    );
+    let mut got = Vec::new();
+    let start = Instant::now();
+    while running(&mut control) {
+        let t = start.elapsed();
+        if t < Duration::from_millis(500) || t > Duration::from_secs(5) {
+            client.wait(Duration::from_millis(5)).unwrap();
+            client.recv_transitions(&mut got).unwrap();
+        } else {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    client.recv_transitions(&mut got).unwrap();
+    let (s, log) = finish(control);
+    let sent = s["transitions_published"].as_u64().unwrap();
+    let seq = client.transition_seq;
+    assert!(
+        seq.missed > 0,
+        "a 4.5 s stall at 1 kHz must overflow the {} buffer",
+        advice_runtime::ipc::TRANSITION_BUFFER
+    );
+    assert_eq!(
+        seq.received + seq.missed,
+        got.last().unwrap().seq,
+        "every sequence number is either received or counted missed"
+    );
+    assert!(got.last().unwrap().seq >= sent - 1, "{log}");
+    let interval = s["interval_us"][0].as_f64().unwrap();
+    assert!(
+        (interval - 1000.0).abs() < 50.0,
+        "median tick interval {interval} us while the consumer stalled"
+    );
+}
+
+#[test]
+fn a_killed_consumer_leaves_the_loop_running_and_a_new_one_attaches() {
+    let run = run_name("kill-consumer");
+    let dir = temp("kill-consumer");
+    let mut control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=0",
+            "control.duration=9",
+            "task.policy_period=10",
+            "log.enabled=false",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let mut probe = Command::new(binary())
+        .args([
+            "probe",
+            "--run",
+            &run,
+            "--seconds",
+            "30",
+            "--publish",
+            "4,32,2",
+            "--publish-every",
+            "0.3",
+        ])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    probe.kill().unwrap(); // SIGKILL
+    probe.wait().unwrap();
+    assert!(
+        running(&mut control),
+        "advice control died with its consumer"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let second = advice(&["probe", "--run", &run, "--seconds", "2"]);
+    assert!(second.status.success(), "{}", text(&second));
+    let last = String::from_utf8_lossy(&second.stdout)
+        .lines()
+        .last()
+        .unwrap()
+        .to_string();
+    let report: serde_json::Value = serde_json::from_str(&last).unwrap();
+    assert!(
+        report["received"].as_u64().unwrap() > 50,
+        "new consumer got {report}"
+    );
+    assert_eq!(report["missed"], 0);
+    assert!(
+        report["last_policy_version"].as_u64().unwrap() >= 1,
+        "the loop must keep the killed learner's last policy: {report}"
+    );
+    let (s, log) = finish(control);
+    assert_eq!(s["stop_reason"], "duration reached", "{log}");
+    assert!(s["policy_version"].as_u64().unwrap() >= 1);
+}
+
+#[test]
+fn a_killed_control_process_leaves_a_log_that_recovers_to_the_last_flush() {
+    let run = run_name("kill-control");
+    let dir = temp("kill-control");
+    let mut client = LearnerClient::attach(&run).unwrap();
+    let mut control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=0",
+            "control.duration=60",
+            "task.policy_period=10",
+            "log.flush_seconds=0.5",
+        ],
+    );
+    let mut got = Vec::new();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(4) {
+        client.wait(Duration::from_millis(5)).unwrap();
+        client.recv_transitions(&mut got).unwrap();
+    }
+    control.kill().unwrap(); // SIGKILL
+    control.wait().unwrap();
+    client.recv_transitions(&mut got).unwrap();
+    let last_sent = got.last().expect("transitions before the kill").time;
+    let file = dir.join("control.mcap");
+    let info = advice_runtime::log::read_log(&file, true).unwrap();
+    assert!(
+        !info.complete,
+        "a killed writer cannot have finished the file"
+    );
+    let logged: Vec<f64> = info
+        .messages
+        .iter()
+        .filter(|(t, _, _)| t == "/control/transition")
+        .map(|(_, _, v)| v["seq"].as_f64().unwrap())
+        .collect();
+    let last_logged_time = info
+        .messages
+        .iter()
+        .filter(|(t, _, _)| t == "/control/transition")
+        .map(|(_, time, _)| *time)
+        .fold(0.0, f64::max);
+    assert!(!logged.is_empty());
+    assert!(
+        last_logged_time >= last_sent - 0.5 - 0.05,
+        "log ends at {last_logged_time} s, the last transition sent was at {last_sent} s"
+    );
+    assert!(
+        logged.windows(2).all(|w| w[1] == w[0] + 1.0),
+        "recovered transitions have gaps"
+    );
+    let o = advice(&["log", "info", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("recovered") && text(&o).contains("/control/transition"));
+}
+
+#[test]
+fn bad_weight_blobs_are_refused_and_the_old_policy_keeps_acting() {
+    let run = run_name("bad-blobs");
+    let dir = temp("bad-blobs");
+    let client = LearnerClient::attach(&run).unwrap();
+    let control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=0",
+            "control.duration=4",
+            "task.policy_period=10",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(700));
+    client
+        .publish_blob(&ActorWeights::random(&[4, 32, 2], 1, 1).to_blob())
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let mut nan = ActorWeights::random(&[4, 32, 2], 2, 2);
+    nan.layers[0].0[3] = f32::NAN;
+    let wrong = ActorWeights::random(&[5, 32, 2], 3, 3);
+    let mut corrupt = ActorWeights::random(&[4, 32, 2], 4, 4).to_blob();
+    corrupt[40] ^= 0x10;
+    for blob in [nan.to_blob(), wrong.to_blob(), corrupt, b"garbage".to_vec()] {
+        client.publish_blob(&blob).unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (s, log) = finish(control);
+    assert_eq!(s["policy_version"], 1, "{log}");
+    assert_eq!(s["policies_accepted"], 1);
+    for reason in [
+        "non-finite",
+        "the task needs 4 -> 2",
+        "checksum",
+        "not a weight blob",
+    ] {
+        assert!(
+            log.contains(reason),
+            "no refusal mentioning `{reason}` in\n{log}"
+        );
+    }
+    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+    let refused = info
+        .messages
+        .iter()
+        .filter(|(t, _, v)| t == "/control/policy" && v["accepted"] == false)
+        .count();
+    assert_eq!(refused, 4, "refusals logged");
+    let late: Vec<u64> = info
+        .messages
+        .iter()
+        .filter(|(t, time, _)| t == "/control/transition" && *time > 2.5)
+        .map(|(_, _, v)| v["policy_version"].as_u64().unwrap())
+        .collect();
+    assert!(
+        !late.is_empty() && late.iter().all(|&v| v == 1),
+        "after the bad blobs the policy must still be version 1"
+    );
+}
+
+#[test]
+fn the_log_decodes_with_the_python_mcap_reader_and_lockstep_runs_repeat() {
+    let transitions = |tag: &str| -> Vec<serde_json::Value> {
+        let run = run_name(tag);
+        let dir = temp(tag);
+        let mut client = LearnerClient::attach(&run).unwrap();
+        let mut control = spawn_control(
+            &run,
+            dir.to_str().unwrap(),
+            &[
+                "control.episodes=4",
+                "control.lockstep_episodes=1",
+                "control.lockstep_timeout=20",
+                "log.state_every=10",
+            ],
+        );
+        // A deterministic learner: after episode n it publishes version n + 1.
+        let mut episodes = Vec::new();
+        let mut ignored = Vec::new();
+        while running(&mut control) {
+            client.wait(Duration::from_millis(5)).unwrap();
+            client.recv_transitions(&mut ignored).unwrap();
+            let before = episodes.len();
+            client.recv_episodes(&mut episodes).unwrap();
+            for n in before..episodes.len() {
+                let v = n as u64 + 1;
+                client
+                    .publish_blob(&ActorWeights::random(&[4, 16, 2], v, v).to_blob())
+                    .unwrap();
+            }
+        }
+        let (s, log) = finish(control);
+        assert_eq!(s["episodes"], 4, "{log}");
+        let file = dir.join("control.mcap");
+        let check = Command::new(python())
+            .arg(workspace().join("tests/python/check_mcap.py"))
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert!(check.status.success(), "{}", text(&check));
+        let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+        for topic in [
+            "/robot/state",
+            "/tf",
+            "/control/transition",
+            "/control/episode",
+            "/control/policy",
+            "/control/timing",
+            "/control/command",
+        ] {
+            assert!(
+                report["topics"][topic].as_u64().unwrap_or(0) > 0,
+                "no {topic} in {report}"
+            );
+        }
+        let info = advice_runtime::log::read_log(&file, true).unwrap();
+        info.messages
+            .into_iter()
+            .filter(|(t, _, _)| t == "/control/transition")
+            .map(|(_, _, v)| v)
+            .collect()
+    };
+    let (a, b) = (transitions("lockstep-a"), transitions("lockstep-b"));
+    assert_eq!(a.len(), 160);
+    assert_eq!(a, b, "two lockstep runs with the same seed differ");
+    assert!(
+        a.iter().any(|t| t["policy_version"] == 3),
+        "weights were not swapped in"
+    );
+}
