@@ -187,7 +187,7 @@ pub struct Actor {
     version: u64,
     activation: Activation,
     sizes: Vec<usize>,
-    /// mean, std, then per layer W and b, contiguous.
+    /// mean, std, then per layer W (input-major: column i of W is contiguous) and b.
     params: Vec<f32>,
     /// Offsets of each layer's W in `params`.
     offsets: Vec<usize>,
@@ -261,11 +261,20 @@ impl Actor {
         if !params[2 * n..].iter().all(|x| x.is_finite()) {
             return Err(BlobError::NonFinite("layer weights"));
         }
+        let mut params = params;
         let mut offsets = Vec::with_capacity(layers);
         let mut at = 2 * n;
         for w in sizes.windows(2) {
             offsets.push(at);
-            at += w[0] * w[1] + w[1];
+            let (inp, out) = (w[0], w[1]);
+            // Row-major (out x in) in the blob; input-major in memory for the forward pass.
+            let rows = params[at..at + inp * out].to_vec();
+            for o in 0..out {
+                for i in 0..inp {
+                    params[at + i * out + o] = rows[o * inp + i];
+                }
+            }
+            at += inp * out + out;
         }
         let widest = *sizes.iter().max().expect("sizes");
         Ok(Self {
@@ -313,31 +322,27 @@ impl Actor {
         let last = self.offsets.len() - 1;
         for (l, &off) in self.offsets.iter().enumerate() {
             let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
+            // Weights are stored input-major (transposed at load), so each input adds one
+            // contiguous column: y += x_i * W[:, i]. Inputs that ReLU made zero are skipped.
             let w = &self.params[off..off + inp * out];
-            let bias = &self.params[off + inp * out..off + inp * out + out];
-            let x = &a[..inp];
-            for o in 0..out {
-                let row = &w[o * inp..(o + 1) * inp];
-                let mut acc = [0.0f32; 8];
-                let chunks = row.chunks_exact(8).zip(x.chunks_exact(8));
-                for (rw, xv) in chunks {
-                    for k in 0..8 {
-                        acc[k] += rw[k] * xv[k];
+            let y = &mut b[..out];
+            y.copy_from_slice(&self.params[off + inp * out..off + inp * out + out]);
+            for (i, &xi) in a[..inp].iter().enumerate() {
+                if xi != 0.0 {
+                    let column = &w[i * out..(i + 1) * out];
+                    for (yo, wo) in y.iter_mut().zip(column) {
+                        *yo += xi * wo;
                     }
                 }
-                let tail = inp - inp % 8;
-                let mut sum: f32 = acc.iter().sum::<f32>() + bias[o];
-                for k in tail..inp {
-                    sum += row[k] * x[k];
-                }
-                b[o] = if l == last {
-                    sum.tanh()
-                } else {
-                    match self.activation {
-                        Activation::Relu => sum.max(0.0),
-                        Activation::Tanh => sum.tanh(),
-                    }
-                };
+            }
+            let activation = if l == last {
+                Activation::Tanh
+            } else {
+                self.activation
+            };
+            match activation {
+                Activation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+                Activation::Tanh => y.iter_mut().for_each(|v| *v = v.tanh()),
             }
             std::mem::swap(a, b);
         }

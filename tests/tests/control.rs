@@ -397,3 +397,70 @@ fn the_log_decodes_with_the_python_mcap_reader_and_lockstep_runs_repeat() {
         "weights were not swapped in"
     );
 }
+
+#[test]
+fn sigterm_stops_with_a_ramp_and_closes_the_log() {
+    let run = run_name("sigterm");
+    let dir = temp("sigterm");
+    let control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=0",
+            "control.duration=60",
+            "task.policy_period=10",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-TERM", &control.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let (s, log) = finish(control);
+    assert_eq!(s["stop_reason"], "signal", "{log}");
+    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+    assert!(info.complete, "the log was not closed cleanly");
+    // The last commanded twists ramp down to zero.
+    let last = info
+        .messages
+        .iter()
+        .rev()
+        .find(|(t, _, _)| t == "/robot/state")
+        .unwrap();
+    let v = last.2["ee_velocity"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap().abs())
+        .fold(0.0, f64::max);
+    assert!(v < 0.02, "arm still moving at {v} m/s when the loop ended");
+}
+
+#[test]
+fn the_log_rotates_at_its_size_bound_and_every_file_reads_back() {
+    let run = run_name("rotate");
+    let dir = temp("rotate");
+    let control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.episodes=6",
+            "log.rotate_bytes=65536",
+            "log.flush_seconds=0.02",
+            "control.ipc=false",
+        ],
+    );
+    let (s, log) = finish(control);
+    let files = s["log_files"].as_array().unwrap();
+    assert!(files.len() > 1, "no rotation: {log}");
+    let mut episodes = 0;
+    for f in files {
+        let info = advice_runtime::log::read_log(std::path::Path::new(f.as_str().unwrap()), false)
+            .unwrap();
+        assert!(info.complete, "{f} not closed");
+        episodes += info.episodes.len();
+    }
+    assert_eq!(episodes, 6, "episodes across the rotated files");
+}
