@@ -459,6 +459,7 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         let mut tick = 0u64;
         let mut stopping: Option<String> = None;
         let mut lockstep_since = 0u64;
+        let mut settle = 0u32;
         if let Err(e) = self.task.reset(&mut self.driver, &mut self.rng.fork(0)) {
             self.summary.stop_reason = format!("reset failed: {e}");
             return self.finish();
@@ -565,9 +566,14 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                 ));
                 self.safety.stop();
             }
+            // After the ramp, hold zero until the arm has come to rest (at most 0.5 s).
             if stopping.is_some() && self.safety.phase() == Phase::Stopped {
-                self.summary.stop_reason = stopping.take().unwrap_or_default();
-                break;
+                settle += 1;
+                let speed = state.ee_velocity.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if speed < 1e-3 || settle as f64 * period > 0.5 {
+                    self.summary.stop_reason = stopping.take().unwrap_or_default();
+                    break;
+                }
             }
         }
         self.summary.driver_time = self.driver.read().map(|s| s.time).unwrap_or_default();
