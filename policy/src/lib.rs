@@ -4,7 +4,11 @@
 //! [`Policy`] interface the episode loop calls. It does no IPC and no I/O.
 
 pub mod actor;
+pub mod gan;
+pub mod nets;
+pub mod replay;
 mod rng;
+pub mod td3;
 
 pub use actor::{Actor, ActorWeights, BlobError};
 pub use rng::Rng;

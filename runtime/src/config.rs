@@ -111,6 +111,8 @@ pub struct Config {
     pub realtime: crate::rt::RealtimeConfig,
     /// The run log.
     pub log: crate::log::LogConfig,
+    /// The learner.
+    pub learn: crate::learn::LearnConfig,
 }
 
 /// Which clock drives the control loop.
@@ -609,6 +611,30 @@ impl Config {
         range("log.rotate_bytes", l.rotate_bytes, 1 << 16, 1 << 40)?;
         range("log.state_every", l.state_every, 1, 1_000_000)?;
         range("log.tf_every", l.tf_every, 1, 1_000_000)?;
+        let td3 = &self.learn.td3;
+        if td3.hidden.is_empty() || td3.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            return Err(ConfigError::Invalid(format!(
+                "`learn.td3.hidden` = {:?}: one or more widths in [1, 4096]",
+                td3.hidden
+            )));
+        }
+        range("learn.td3.actor_lr", td3.actor_lr, 1e-7, 1.0)?;
+        range("learn.td3.critic_lr", td3.critic_lr, 1e-7, 1.0)?;
+        range("learn.td3.batch_size", td3.batch_size, 1, 65_536)?;
+        range("learn.td3.demo_batch_size", td3.demo_batch_size, 0, 65_536)?;
+        range("learn.td3.gamma", td3.gamma, 0.0, 1.0)?;
+        range("learn.td3.tau", td3.tau, 0.0, 1.0)?;
+        range("learn.td3.policy_delay", td3.policy_delay, 1, 100)?;
+        range("learn.td3.target_noise", td3.target_noise, 0.0, 2.0)?;
+        range("learn.td3.noise_clip", td3.noise_clip, 0.0, 2.0)?;
+        range("learn.td3.action_l2", td3.action_l2, 0.0, 100.0)?;
+        range(
+            "learn.replay_capacity",
+            self.learn.replay_capacity,
+            1,
+            100_000_000,
+        )?;
+        range("learn.idle_timeout", self.learn.idle_timeout, 0.1, 86_400.0)?;
         if e.kind == ExpertKind::Suboptimal && t.kind != TaskKind::Peg2d {
             return Err(ConfigError::Invalid(
                 "`expert.kind = \"suboptimal\"` is defined for peg2d only".into(),

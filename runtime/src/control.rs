@@ -161,6 +161,11 @@ extern "C" fn on_signal(_: libc::c_int) {
     TERMINATE.store(true, Ordering::Relaxed);
 }
 
+/// Whether SIGINT or SIGTERM arrived.
+pub fn terminate_requested() -> bool {
+    TERMINATE.load(Ordering::Relaxed)
+}
+
 /// Makes SIGINT and SIGTERM request a clean stop.
 pub fn install_signal_handlers() {
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.

@@ -20,6 +20,7 @@ pub mod demo;
 pub mod episode;
 pub mod expert;
 pub mod ipc;
+pub mod learn;
 pub mod log;
 pub mod probe;
 pub mod rt;

@@ -74,6 +74,15 @@ enum Command {
         #[command(flatten)]
         config: ConfigArgs,
     },
+    /// The learner process: trains TD3 on the transitions `advice control` streams (same
+    /// `control.run`) and publishes the actor after every episode.
+    Learn {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Rebuild the replay buffer from the transitions in the MCAP logs of this folder first.
+        #[arg(long, value_name = "DIR")]
+        from_logs: Option<PathBuf>,
+    },
     /// Attach to a running control process as a learner would: count transitions and gaps, and
     /// optionally publish random actor weights (a diagnostics tool, and the tests' consumer).
     Probe {
@@ -289,6 +298,11 @@ fn run(cli: Cli) -> Result<()> {
             let summary = advice_runtime::control::run(&cfg).context("advice control")?;
             print_summary(&summary);
             Ok(())
+        }
+        Command::Learn { config, from_logs } => {
+            let cfg = config.load(&[])?;
+            advice_runtime::control::install_signal_handlers();
+            advice_runtime::learn::run(&cfg, from_logs.as_deref())
         }
         Command::Probe {
             run,

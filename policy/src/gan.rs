@@ -1,0 +1,246 @@
+//! The GAN potential: a WGAN-GP critic `D` trained on demonstration pairs `x = (s, a)`;
+//! `Phi(s, a) = eta * D(normalise(s), a)`.
+//!
+//! Critic loss `E[D(fake)] - E[D(real)] + lambda_gp * E[(||grad_xhat D(xhat)|| - 1)^2]` with
+//! `xhat = e * real + (1 - e) * fake`. burn differentiates only once, so the input gradient of
+//! the ReLU critic is written out as tensor operations over the same weights:
+//! `grad_x D = (((1 * W_L^T) . m_{L-1}) W_{L-1}^T . ... . m_1) W_1^T`, where `m_l` are the
+//! 0/1 masks of the hidden pre-activations (constant almost everywhere). Backpropagating the
+//! penalty through that expression gives its exact parameter gradient.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::Rng;
+use crate::nets::{Mlp, RunningNorm, tensor2};
+use crate::td3::Potential;
+
+/// WGAN-GP settings (reference values in the docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GanConfig {
+    /// Hidden widths of critic and generator (ref 3 x 256).
+    pub hidden: Vec<usize>,
+    /// Latent dimension of the generator (uniform noise, ref 6).
+    pub latent: usize,
+    /// Gradient penalty weight (ref 0.1).
+    pub lambda_gp: f64,
+    /// Critic steps per generator step (ref 5).
+    pub critic_steps: usize,
+    /// Adam learning rate (ref 1e-4).
+    pub lr: f64,
+    /// Batch size.
+    pub batch_size: usize,
+    /// Generator steps.
+    pub steps: usize,
+    /// Scale of the potential: `Phi = eta * D`.
+    pub eta: f64,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for GanConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256, 256],
+            latent: 6,
+            lambda_gp: 0.1,
+            critic_steps: 5,
+            lr: 1e-4,
+            batch_size: 128,
+            steps: 2000,
+            eta: 3.0,
+            seed: 1,
+        }
+    }
+}
+
+/// The input gradient `grad_x D(x)` of a ReLU MLP critic `D` at a batch `x` (`[B, in]`), as a
+/// differentiable expression of the critic's weights.
+pub fn input_gradient(critic: &Mlp, x: Tensor<2>) -> Tensor<2> {
+    // Forward, keeping the masks of the hidden pre-activations.
+    let mut masks = Vec::new();
+    let mut h = x;
+    let last = critic.layers.len() - 1;
+    for (i, layer) in critic.layers.iter().enumerate() {
+        h = layer.forward(h);
+        if i < last {
+            masks.push(h.clone().detach().greater_elem(0.0).float());
+            h = relu(h);
+        }
+    }
+    // Backward: start from dD/dout = 1 for every row.
+    let rows = h.dims()[0];
+    let mut g = Tensor::<2>::ones([rows, 1], &h.device());
+    for (i, layer) in critic.layers.iter().enumerate().rev() {
+        g = g.matmul(layer.weight.val().transpose());
+        if i > 0 {
+            g = g * masks[i - 1].clone();
+        }
+    }
+    g
+}
+
+/// The WGAN-GP gradient penalty `mean((||grad_x D(x)|| - 1)^2)`.
+pub fn gradient_penalty(critic: &Mlp, x: Tensor<2>) -> Tensor<1> {
+    let g = input_gradient(critic, x);
+    let norm = (g.powi_scalar(2).sum_dim(1) + 1e-12).sqrt();
+    (norm - 1.0).powi_scalar(2).mean()
+}
+
+/// A trained GAN potential.
+pub struct GanPotential {
+    /// The critic `D` on `(normalise(s), a)`.
+    pub critic: Mlp,
+    /// Observation statistics of the demonstrations.
+    pub norm: RunningNorm,
+    /// `Phi = eta * D`.
+    pub eta: f64,
+    obs_dim: usize,
+}
+
+/// Loss curves of training.
+#[derive(Debug, Clone, Default)]
+pub struct GanHistory {
+    /// Critic loss per generator step.
+    pub critic_loss: Vec<f32>,
+    /// Generator loss per generator step.
+    pub generator_loss: Vec<f32>,
+    /// Gradient penalty per generator step.
+    pub penalty: Vec<f32>,
+}
+
+impl GanPotential {
+    /// Trains a potential on demonstration observations and actions (row-major, raw).
+    pub fn train(
+        config: &GanConfig,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        mut progress: impl FnMut(usize, f32),
+    ) -> (Self, GanHistory) {
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(config.seed);
+        let rows = obs.len() / obs_dim;
+        let mut norm = RunningNorm::new(obs_dim);
+        for r in 0..rows {
+            let o: Vec<f64> = obs[r * obs_dim..(r + 1) * obs_dim]
+                .iter()
+                .map(|&x| x as f64)
+                .collect();
+            norm.update(&o);
+        }
+        let normalized = norm.normalize(obs);
+        let dim = obs_dim + act_dim;
+        let data: Vec<f32> = (0..rows)
+            .flat_map(|r| {
+                normalized[r * obs_dim..(r + 1) * obs_dim]
+                    .iter()
+                    .chain(&actions[r * act_dim..(r + 1) * act_dim])
+                    .copied()
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let sizes = |i: usize, o: usize| {
+            let mut s = vec![i];
+            s.extend(&config.hidden);
+            s.push(o);
+            s
+        };
+        let mut critic = Mlp::new(&sizes(dim, 1), &device, &mut rng);
+        let mut generator = Mlp::new(&sizes(config.latent, dim), &device, &mut rng);
+        let adam = AdamConfig::new()
+            .with_beta_1(0.5)
+            .with_beta_2(0.9)
+            .with_epsilon(1e-8);
+        let (mut d_opt, mut g_opt): (ModuleOptimizer, ModuleOptimizer) = (adam.init(), adam.init());
+        let b = config.batch_size;
+        let mut history = GanHistory::default();
+        let real_batch = |rng: &mut Rng| {
+            let mut v = Vec::with_capacity(b * dim);
+            for _ in 0..b {
+                let r = (rng.uniform() * rows as f64) as usize % rows;
+                v.extend_from_slice(&data[r * dim..(r + 1) * dim]);
+            }
+            tensor2(v, b, dim, &device)
+        };
+        let latent = |rng: &mut Rng| {
+            tensor2(
+                (0..b * config.latent)
+                    .map(|_| rng.range(-1.0, 1.0) as f32)
+                    .collect(),
+                b,
+                config.latent,
+                &device,
+            )
+        };
+        for step in 0..config.steps {
+            let (mut d_loss_value, mut gp_value) = (0.0, 0.0);
+            for _ in 0..config.critic_steps {
+                let real = real_batch(&mut rng);
+                let fake = generator.forward(latent(&mut rng)).detach();
+                let e = tensor2(
+                    (0..b).map(|_| rng.uniform() as f32).collect(),
+                    b,
+                    1,
+                    &device,
+                );
+                let xhat = (real.clone() * e.clone() + fake.clone() * (e.neg() + 1.0)).detach();
+                let gp = gradient_penalty(&critic, xhat);
+                let loss = critic.forward(fake).mean() - critic.forward(real).mean()
+                    + gp.clone().mul_scalar(config.lambda_gp);
+                d_loss_value = loss.clone().detach().into_scalar::<f32>();
+                gp_value = gp.detach().into_scalar::<f32>();
+                let grads = GradientsParams::from_grads(loss.backward(), &critic);
+                critic = d_opt.step(config.lr, critic, grads);
+            }
+            let g_loss = critic
+                .forward(generator.forward(latent(&mut rng)))
+                .mean()
+                .neg();
+            let g_value = g_loss.clone().detach().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(g_loss.backward(), &generator);
+            generator = g_opt.step(config.lr, generator, grads);
+            history.critic_loss.push(d_loss_value);
+            history.generator_loss.push(g_value);
+            history.penalty.push(gp_value);
+            progress(step, d_loss_value);
+        }
+        (
+            Self {
+                critic: critic.no_grad(),
+                norm,
+                eta: config.eta,
+                obs_dim,
+            },
+            history,
+        )
+    }
+
+    /// `Phi` for raw observation and action rows (f32, row-major).
+    pub fn values(&self, obs: &[f32], actions: &[f32], act_dim: usize) -> Vec<f32> {
+        let rows = obs.len() / self.obs_dim;
+        let device = Device::flex().autodiff();
+        let o = tensor2(obs.to_vec(), rows, self.obs_dim, &device);
+        let a = tensor2(actions.to_vec(), rows, act_dim, &device);
+        crate::nets::values(&self.phi(o, a).detach())
+    }
+}
+
+impl Potential for GanPotential {
+    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let [rows, n] = obs.dims();
+        let device = obs.device();
+        let mean = tensor2(self.norm.mean().repeat(rows), rows, n, &device);
+        let std = tensor2(self.norm.std().repeat(rows), rows, n, &device);
+        let normalized =
+            ((obs - mean) / std).clamp(-crate::actor::OBS_CLIP, crate::actor::OBS_CLIP);
+        self.critic
+            .forward(Tensor::cat(vec![normalized, action], 1))
+            .mul_scalar(self.eta)
+    }
+}

@@ -1,0 +1,186 @@
+//! Networks for learning (burn, CPU): a ReLU MLP with seeded initialisation, polyak averaging,
+//! and export to the real-time actor's weight blob.
+
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::Rng;
+use crate::actor::{Activation, ActorWeights};
+
+/// A multilayer perceptron: ReLU between layers, the last layer linear.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    /// The layers, input first. Weights are `[in, out]`.
+    pub layers: Vec<Linear>,
+}
+
+/// A `[rows, cols]` tensor of `values` (row-major).
+pub fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(values, [rows, cols]), device)
+}
+
+/// The values of a tensor, row-major.
+pub fn values<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+    t.to_data().as_slice::<f32>().expect("f32 tensor").to_vec()
+}
+
+impl Mlp {
+    /// Layers of `sizes` (input first), initialised like PyTorch's `nn.Linear`
+    /// (uniform in +-1/sqrt(fan_in)) from `rng`.
+    pub fn new(sizes: &[usize], device: &Device, rng: &mut Rng) -> Self {
+        let layers = sizes
+            .windows(2)
+            .map(|w| {
+                let bound = 1.0 / (w[0] as f64).sqrt();
+                let mut draw = |n: usize| {
+                    (0..n)
+                        .map(|_| rng.range(-bound, bound) as f32)
+                        .collect::<Vec<_>>()
+                };
+                let weight = tensor2(draw(w[0] * w[1]), w[0], w[1], device);
+                let bias = Tensor::<1>::from_data(TensorData::new(draw(w[1]), [w[1]]), device);
+                Linear {
+                    weight: Param::from_tensor(weight),
+                    bias: Some(Param::from_tensor(bias)),
+                }
+            })
+            .collect();
+        Self { layers }
+    }
+
+    /// The output for a `[batch, in]` input.
+    pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i < last {
+                x = relu(x);
+            }
+        }
+        x
+    }
+
+    /// `self = tau * source + (1 - tau) * self`, parameter by parameter (no gradient).
+    pub fn polyak(self, source: &Mlp, tau: f32) -> Self {
+        let layers = self
+            .layers
+            .into_iter()
+            .zip(&source.layers)
+            .map(|(t, s)| {
+                let sw = s.weight.val().detach();
+                let weight = t
+                    .weight
+                    .map(|w| (w.detach() * (1.0 - tau) + sw * tau).detach());
+                let bias = match (t.bias, &s.bias) {
+                    (Some(tb), Some(sb)) => {
+                        let sb = sb.val().detach();
+                        Some(tb.map(|b| (b.detach() * (1.0 - tau) + sb * tau).detach()))
+                    }
+                    (b, _) => b,
+                };
+                Linear { weight, bias }
+            })
+            .collect();
+        Self { layers }
+    }
+
+    /// Layer widths, input first.
+    pub fn sizes(&self) -> Vec<usize> {
+        let mut s = vec![self.layers[0].weight.val().dims()[0]];
+        s.extend(self.layers.iter().map(|l| l.weight.val().dims()[1]));
+        s
+    }
+
+    /// The weights as a real-time actor blob (`tanh` output), with observation statistics.
+    pub fn to_actor_weights(
+        &self,
+        version: u64,
+        obs_mean: &[f32],
+        obs_std: &[f32],
+    ) -> ActorWeights {
+        let sizes = self.sizes();
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| {
+                let [inp, out] = l.weight.val().dims();
+                let w = values(&l.weight.val());
+                // burn stores [in, out]; the blob holds one row per output.
+                let mut rows = vec![0.0; inp * out];
+                for i in 0..inp {
+                    for o in 0..out {
+                        rows[o * inp + i] = w[i * out + o];
+                    }
+                }
+                let b = l.bias.as_ref().map_or(vec![0.0; out], |b| values(&b.val()));
+                (rows, b)
+            })
+            .collect();
+        ActorWeights {
+            version,
+            activation: Activation::Relu,
+            sizes,
+            obs_mean: obs_mean.to_vec(),
+            obs_std: obs_std.to_vec(),
+            layers,
+        }
+    }
+}
+
+/// Running mean and standard deviation of observations (Welford), as the learner normalises
+/// its inputs and exports them with the actor.
+#[derive(Debug, Clone)]
+pub struct RunningNorm {
+    count: f64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+}
+
+impl RunningNorm {
+    /// Statistics of `dim`-vectors, empty.
+    pub fn new(dim: usize) -> Self {
+        Self {
+            count: 0.0,
+            mean: vec![0.0; dim],
+            m2: vec![0.0; dim],
+        }
+    }
+
+    /// Adds one observation.
+    pub fn update(&mut self, x: &[f64]) {
+        self.count += 1.0;
+        for i in 0..self.mean.len() {
+            let d = x[i] - self.mean[i];
+            self.mean[i] += d / self.count;
+            self.m2[i] += d * (x[i] - self.mean[i]);
+        }
+    }
+
+    /// Mean (f32).
+    pub fn mean(&self) -> Vec<f32> {
+        self.mean.iter().map(|&m| m as f32).collect()
+    }
+
+    /// Standard deviation (f32), at least 1e-2 so a constant input does not blow up.
+    pub fn std(&self) -> Vec<f32> {
+        self.m2
+            .iter()
+            .map(|&m| ((m / self.count.max(1.0)).sqrt().max(1e-2)) as f32)
+            .collect()
+    }
+
+    /// `clamp((x - mean) / std, -5, 5)` of a row-major `[n, dim]` batch, as the actor does.
+    pub fn normalize(&self, x: &[f32]) -> Vec<f32> {
+        let (mean, std) = (self.mean(), self.std());
+        let d = mean.len();
+        x.iter()
+            .enumerate()
+            .map(|(k, v)| {
+                ((v - mean[k % d]) / std[k % d])
+                    .clamp(-crate::actor::OBS_CLIP, crate::actor::OBS_CLIP)
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,297 @@
+//! TD3 on a shaped reward (the paper's Algorithm 1), one file, names from the paper.
+//!
+//! Per update, with a batch from the replay buffer:
+//! - `a' = clip(pi'(s') + clip(N(0, target_noise), -noise_clip, noise_clip), -1, 1)`
+//! - shaped reward `r~ = r + (1 - done) * (gamma * Phi(s', a') - Phi(s, a))` (Wiewiora's
+//!   state-action advice; `a'` is the target policy's smoothed action)
+//! - `y = r~ + gamma * (1 - done_cut) * min(Q1'(s', a'), Q2'(s', a'))`, where `done_cut` is
+//!   `done` unless `bootstrap_on_timeout` (episodes end by a time limit, not a terminal state)
+//! - critics minimise `(Q1(s, a) - y)^2 + (Q2(s, a) - y)^2`
+//! - every `policy_delay` updates the actor maximises `Q1(s, pi(s)) + Phi(s, pi(s))` over the
+//!   batch's states and a batch of demonstration states, minus `action_l2 * pi(s)^2`; then the
+//!   targets move by polyak averaging.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+
+use crate::Rng;
+use crate::nets::{Mlp, RunningNorm, tensor2, values};
+use crate::replay::Batch;
+
+/// A state-action potential `Phi(s, a)` for shaping. `obs` are raw observations.
+pub trait Potential {
+    /// `Phi` of each row, `[batch, 1]`; differentiable with respect to `action`.
+    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2>;
+}
+
+/// TD3 hyperparameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Td3Config {
+    /// Hidden layer widths of actor and critics (ref: 3 x 256).
+    pub hidden: Vec<usize>,
+    /// Actor learning rate (ref 1e-3).
+    pub actor_lr: f64,
+    /// Critic learning rate (ref 1e-3).
+    pub critic_lr: f64,
+    /// Replay batch size (ref 256).
+    pub batch_size: usize,
+    /// Demonstration states added to each actor batch (ref 128; 0 without demos).
+    pub demo_batch_size: usize,
+    /// Discount (ref 1 - 1/T).
+    pub gamma: f64,
+    /// Polyak rate per update: target = tau * online + (1 - tau) * target.
+    pub tau: f64,
+    /// Critic updates per actor update.
+    pub policy_delay: usize,
+    /// Std of the target policy smoothing noise, in action units.
+    pub target_noise: f64,
+    /// Clip of that noise.
+    pub noise_clip: f64,
+    /// Weight of the L2 penalty on the actor's actions (ref 0.4... as a mean square, 0 off).
+    pub action_l2: f64,
+    /// Bootstrap through the time limit (the tasks have no terminal states).
+    pub bootstrap_on_timeout: bool,
+    /// Seed of initialisation and sampling noise.
+    pub seed: u64,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256, 256],
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            batch_size: 256,
+            demo_batch_size: 128,
+            gamma: 0.975,
+            tau: 0.005,
+            policy_delay: 2,
+            target_noise: 0.2,
+            noise_clip: 0.5,
+            action_l2: 0.0,
+            bootstrap_on_timeout: true,
+            seed: 1,
+        }
+    }
+}
+
+/// The twin critics, one module so one optimizer steps both.
+#[derive(Module, Debug)]
+pub struct Critics {
+    /// Q1.
+    pub q1: Mlp,
+    /// Q2.
+    pub q2: Mlp,
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct UpdateStats {
+    /// Critic loss (sum of both critics' MSE).
+    pub critic_loss: f32,
+    /// Actor loss, when the actor was updated.
+    pub actor_loss: Option<f32>,
+    /// Mean Q1 on the batch.
+    pub q_mean: f32,
+    /// Mean shaping term `gamma * Phi(s', a') - Phi(s, a)`.
+    pub shaping_mean: f32,
+    /// Mean `Phi(s, a)` on the batch.
+    pub phi_mean: f32,
+}
+
+/// The learner's state.
+pub struct Td3 {
+    /// Settings.
+    pub config: Td3Config,
+    device: Device,
+    obs_dim: usize,
+    act_dim: usize,
+    /// The policy `pi`.
+    pub actor: Mlp,
+    actor_target: Mlp,
+    /// The twin critics.
+    pub critics: Critics,
+    critics_target: Critics,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    /// Observation statistics the networks see through.
+    pub norm: RunningNorm,
+    rng: Rng,
+    /// Updates done.
+    pub updates: u64,
+}
+
+impl Td3 {
+    /// A fresh learner for `obs_dim` observations and `act_dim` actions.
+    pub fn new(config: Td3Config, obs_dim: usize, act_dim: usize) -> Self {
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(config.seed);
+        let sizes = |i: usize, o: usize| {
+            let mut s = vec![i];
+            s.extend(&config.hidden);
+            s.push(o);
+            s
+        };
+        let actor = Mlp::new(&sizes(obs_dim, act_dim), &device, &mut rng);
+        let critics = Critics {
+            q1: Mlp::new(&sizes(obs_dim + act_dim, 1), &device, &mut rng),
+            q2: Mlp::new(&sizes(obs_dim + act_dim, 1), &device, &mut rng),
+        };
+        let adam = AdamConfig::new().with_epsilon(1e-8);
+        Self {
+            actor_target: actor.clone().no_grad(),
+            critics_target: critics.clone().no_grad(),
+            actor,
+            critics,
+            actor_opt: adam.init(),
+            critic_opt: adam.init(),
+            norm: RunningNorm::new(obs_dim),
+            rng,
+            updates: 0,
+            device,
+            obs_dim,
+            act_dim,
+            config,
+        }
+    }
+
+    /// The device tensors live on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    fn pi(actor: &Mlp, obs: Tensor<2>) -> Tensor<2> {
+        actor.forward(obs).tanh()
+    }
+
+    fn q(critic: &Mlp, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        critic.forward(Tensor::cat(vec![obs, action], 1))
+    }
+
+    /// One TD3 update on `batch`, shaped by `potential` if given, with `demo_obs` (raw,
+    /// row-major) as extra actor states.
+    pub fn update(
+        &mut self,
+        batch: &Batch,
+        potential: Option<&dyn Potential>,
+        demo_obs: Option<&[f32]>,
+    ) -> UpdateStats {
+        let (n, m, b) = (self.obs_dim, self.act_dim, batch.size);
+        let c = self.config.clone();
+        let dev = self.device.clone();
+        let raw_obs = tensor2(batch.obs.clone(), b, n, &dev);
+        let raw_next = tensor2(batch.next_obs.clone(), b, n, &dev);
+        let obs = tensor2(self.norm.normalize(&batch.obs), b, n, &dev);
+        let next_obs = tensor2(self.norm.normalize(&batch.next_obs), b, n, &dev);
+        let action = tensor2(batch.action.clone(), b, m, &dev);
+        let reward = tensor2(batch.reward.clone(), b, 1, &dev);
+        let done = tensor2(batch.done.clone(), b, 1, &dev);
+        let not_done = done.clone().neg().add_scalar(1.0);
+
+        // Target policy smoothing.
+        let noise: Vec<f32> = (0..b * m)
+            .map(|_| (c.target_noise * self.rng.normal()).clamp(-c.noise_clip, c.noise_clip) as f32)
+            .collect();
+        let next_action = (Self::pi(&self.actor_target, next_obs.clone())
+            + tensor2(noise, b, m, &dev))
+        .clamp(-1.0, 1.0)
+        .detach();
+
+        // Shaped reward.
+        let mut stats = UpdateStats::default();
+        let mut shaped = reward;
+        if let Some(p) = potential {
+            let phi_now = p.phi(raw_obs.clone(), action.clone()).detach();
+            let phi_next = p.phi(raw_next, next_action.clone()).detach();
+            let shaping = (phi_next.mul_scalar(c.gamma) - phi_now.clone()) * not_done.clone();
+            stats.shaping_mean = shaping.clone().mean().into_scalar::<f32>();
+            stats.phi_mean = phi_now.mean().into_scalar::<f32>();
+            shaped = shaped + shaping;
+        }
+        let q_next = Self::q(
+            &self.critics_target.q1,
+            next_obs.clone(),
+            next_action.clone(),
+        )
+        .min_pair(Self::q(&self.critics_target.q2, next_obs, next_action));
+        let continuing = if c.bootstrap_on_timeout {
+            not_done.ones_like()
+        } else {
+            not_done
+        };
+        let y = (shaped + q_next * continuing.mul_scalar(c.gamma)).detach();
+
+        // Critics.
+        let q1 = Self::q(&self.critics.q1, obs.clone(), action.clone());
+        let q2 = Self::q(&self.critics.q2, obs.clone(), action);
+        stats.q_mean = q1.clone().detach().mean().into_scalar::<f32>();
+        let critic_loss = (q1 - y.clone()).powi_scalar(2).mean() + (q2 - y).powi_scalar(2).mean();
+        stats.critic_loss = critic_loss.clone().detach().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
+        self.critics = self.critic_opt.step(c.critic_lr, critics, grads);
+        self.updates += 1;
+
+        // Delayed actor and targets.
+        if self.updates.is_multiple_of(c.policy_delay as u64) {
+            let (actor_obs, actor_raw, rows) = match demo_obs {
+                Some(d) if c.demo_batch_size > 0 && !d.is_empty() => {
+                    let rows_total = d.len() / n;
+                    let mut demo = Vec::with_capacity(c.demo_batch_size * n);
+                    for _ in 0..c.demo_batch_size {
+                        let i = (self.rng.uniform() * rows_total as f64) as usize % rows_total;
+                        demo.extend_from_slice(&d[i * n..(i + 1) * n]);
+                    }
+                    let mut raw = batch.obs.clone();
+                    raw.extend_from_slice(&demo);
+                    let rows = b + c.demo_batch_size;
+                    (
+                        tensor2(self.norm.normalize(&raw), rows, n, &dev),
+                        tensor2(raw, rows, n, &dev),
+                        rows,
+                    )
+                }
+                _ => (obs, raw_obs, b),
+            };
+            let pi = Self::pi(&self.actor, actor_obs.clone());
+            let mut objective = Self::q(&self.critics.q1, actor_obs, pi.clone());
+            if let Some(p) = potential {
+                objective = objective + p.phi(actor_raw, pi.clone());
+            }
+            let mut actor_loss = objective.mean().neg();
+            if c.action_l2 > 0.0 {
+                actor_loss = actor_loss + pi.powi_scalar(2).mean().mul_scalar(c.action_l2);
+            }
+            let _ = rows;
+            stats.actor_loss = Some(actor_loss.clone().detach().into_scalar::<f32>());
+            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
+            self.actor = self.actor_opt.step(c.actor_lr, actor, grads);
+            let tau = c.tau as f32;
+            self.actor_target = std::mem::replace(&mut self.actor_target, self.actor.clone())
+                .polyak(&self.actor, tau);
+            let target = std::mem::replace(&mut self.critics_target, self.critics.clone());
+            self.critics_target = Critics {
+                q1: target.q1.polyak(&self.critics.q1, tau),
+                q2: target.q2.polyak(&self.critics.q2, tau),
+            };
+        }
+        stats
+    }
+
+    /// The deterministic policy's action for one raw observation.
+    pub fn act(&self, obs: &[f64]) -> Vec<f32> {
+        let x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let t = tensor2(self.norm.normalize(&x), 1, self.obs_dim, &self.device);
+        values(&Self::pi(&self.actor, t).detach())
+    }
+
+    /// The actor as a real-time weight blob of `version`.
+    pub fn actor_blob(&self, version: u64) -> Vec<u8> {
+        self.actor
+            .to_actor_weights(version, &self.norm.mean(), &self.norm.std())
+            .to_blob()
+    }
+}
