@@ -244,3 +244,79 @@ impl Potential for GanPotential {
             .mul_scalar(self.eta)
     }
 }
+
+impl GanPotential {
+    /// Saves the critic, the observation statistics and the settings to `path` (safetensors).
+    pub fn save(
+        &self,
+        path: &std::path::Path,
+        config: &GanConfig,
+        act_dim: usize,
+    ) -> Result<(), crate::checkpoint::CheckpointError> {
+        let meta = std::collections::HashMap::from([
+            ("kind".to_string(), "gan".to_string()),
+            ("eta".to_string(), self.eta.to_string()),
+            ("obs_dim".to_string(), self.obs_dim.to_string()),
+            ("act_dim".to_string(), act_dim.to_string()),
+            (
+                "hidden".to_string(),
+                config
+                    .hidden
+                    .iter()
+                    .map(|h| h.to_string())
+                    .collect::<Vec<_>>()
+                    .join(","),
+            ),
+        ]);
+        let (mean, std) = (self.norm.mean(), self.norm.std());
+        crate::checkpoint::save(
+            path,
+            &[("critic", &self.critic)],
+            &[("obs_mean", &mean), ("obs_std", &std)],
+            meta,
+        )
+    }
+
+    /// Loads a potential saved by [`GanPotential::save`] for `obs_dim` observations and
+    /// `act_dim` actions; a file of another shape is refused.
+    pub fn load(
+        path: &std::path::Path,
+        obs_dim: usize,
+        act_dim: usize,
+    ) -> Result<Self, crate::checkpoint::CheckpointError> {
+        use crate::checkpoint::{Checkpoint, CheckpointError};
+        let ck = Checkpoint::open(path)?;
+        let kind = ck.meta("kind")?;
+        if kind != "gan" {
+            return Err(CheckpointError::Missing {
+                path: path.to_path_buf(),
+                name: format!("a GAN potential (the file holds `{kind}`)"),
+            });
+        }
+        let hidden: Vec<usize> = ck
+            .meta("hidden")?
+            .split(',')
+            .filter_map(|h| h.parse().ok())
+            .collect();
+        let eta: f64 = ck
+            .meta("eta")?
+            .parse()
+            .map_err(|_| CheckpointError::Missing {
+                path: path.to_path_buf(),
+                name: "a numeric eta".into(),
+            })?;
+        let mut sizes = vec![obs_dim + act_dim];
+        sizes.extend(&hidden);
+        sizes.push(1);
+        let device = Device::flex().autodiff();
+        let critic = ck.mlp("critic", &sizes, &device)?.no_grad();
+        let mean = ck.vector("obs_mean", &[obs_dim])?;
+        let std = ck.vector("obs_std", &[obs_dim])?;
+        Ok(Self {
+            critic,
+            norm: RunningNorm::from_stats(&mean, &std),
+            eta,
+            obs_dim,
+        })
+    }
+}

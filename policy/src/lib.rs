@@ -4,6 +4,7 @@
 //! [`Policy`] interface the episode loop calls. It does no IPC and no I/O.
 
 pub mod actor;
+pub mod checkpoint;
 pub mod gan;
 pub mod nets;
 pub mod replay;

@@ -184,3 +184,15 @@ impl RunningNorm {
             .collect()
     }
 }
+
+impl RunningNorm {
+    /// Statistics fixed to `mean` and `std` (as loaded from a checkpoint).
+    pub fn from_stats(mean: &[f32], std: &[f32]) -> Self {
+        let count = 1.0;
+        Self {
+            count,
+            mean: mean.iter().map(|&m| m as f64).collect(),
+            m2: std.iter().map(|&s| (s as f64).powi(2) * count).collect(),
+        }
+    }
+}

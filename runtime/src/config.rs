@@ -113,6 +113,16 @@ pub struct Config {
     pub log: crate::log::LogConfig,
     /// The learner.
     pub learn: crate::learn::LearnConfig,
+    /// Training of shaping potentials (`advice potential`).
+    pub potential: PotentialConfig,
+}
+
+/// The `[potential]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PotentialConfig {
+    /// WGAN-GP settings.
+    pub gan: advice_policy::gan::GanConfig,
 }
 
 /// Which clock drives the control loop.
@@ -336,9 +346,11 @@ pub fn load(
     for set in sets {
         apply_set(&mut merged, set)?;
     }
-    let config: Config = Value::Table(merged)
-        .try_into()
-        .map_err(|e: toml::de::Error| ConfigError::Invalid(e.message().to_string()))?;
+    // Deserialise from the merged text so that an error shows the offending line.
+    let text = toml::to_string(&merged).expect("a TOML table serializes");
+    let config: Config = toml::from_str(&text).map_err(|e: toml::de::Error| {
+        ConfigError::Invalid(format!("in the resolved config: {e}"))
+    })?;
     config.validate()?;
     Ok(config)
 }
@@ -363,6 +375,13 @@ fn coerce(old: &Value, new: Value) -> Option<Value> {
             .iter()
             .zip(n)
             .map(|(o, n)| coerce(o, n))
+            .collect::<Option<Vec<_>>>()
+            .map(Value::Array),
+        // A list of another length (e.g. hidden layer widths): every item must fit the type
+        // of the items there; fixed-size fields refuse a wrong length when deserialised.
+        (Value::Array(o), Value::Array(n)) if !o.is_empty() => n
+            .into_iter()
+            .map(|n| coerce(&o[0], n))
             .collect::<Option<Vec<_>>>()
             .map(Value::Array),
         (Value::Array(_), _) | (Value::Table(_), _) => None,

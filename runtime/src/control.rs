@@ -474,7 +474,7 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         loop {
             self.clock.sleep_until(deadline);
             let start = self.clock.now();
-            let work = Instant::now();
+            let mut work = Instant::now();
             let state = match self.driver.read() {
                 Ok(s) => s,
                 Err(e) => {
@@ -515,6 +515,8 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                             stopping = Some("lockstep: no newer weights in time".into());
                             self.safety.stop();
                         }
+                        // Waiting for the learner is not the tick's work.
+                        work = Instant::now();
                         lockstep_since = self.version;
                     }
                     if stopping.is_none() {

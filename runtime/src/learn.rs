@@ -32,6 +32,11 @@ pub struct LearnConfig {
     pub episodes: u64,
     /// Stop when no data arrived for this many seconds.
     pub idle_timeout: f64,
+    /// A trained potential (`advice potential --out`): its `potential.safetensors` shapes the
+    /// reward. Empty: no shaping (plain TD3).
+    pub potential: String,
+    /// A demonstration MCAP whose states join every actor batch. Empty: none.
+    pub demos: String,
 }
 
 fn push(buffer: &mut ReplayBuffer, td3: &mut Td3, t: &TransitionMsg) {
@@ -96,6 +101,20 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
         let loaded = load_logs(dir, &mut buffer, &mut td3)?;
         println!("{{\"charts/replay_loaded\": {loaded}}}");
     }
+    let potential = if l.potential.is_empty() {
+        None
+    } else {
+        let file = Path::new(&l.potential).join("potential.safetensors");
+        Some(
+            advice_policy::gan::GanPotential::load(&file, n, m)
+                .with_context(|| format!("loading the potential {}", file.display()))?,
+        )
+    };
+    let demo_obs = if l.demos.is_empty() {
+        None
+    } else {
+        Some(crate::potential::demo_arrays(Path::new(&l.demos))?.0)
+    };
     let mut client = LearnerClient::attach(&config.control.run)?;
     let mut rng = Rng::new(l.td3.seed.wrapping_add(17));
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
@@ -129,26 +148,35 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
             if buffer.len() >= l.warmup.max(1) {
                 for _ in 0..l.updates_per_episode {
                     let batch = buffer.sample(l.td3.batch_size, &mut rng);
-                    last = td3.update(&batch, None, None);
+                    last = td3.update(
+                        &batch,
+                        potential
+                            .as_ref()
+                            .map(|p| p as &dyn advice_policy::td3::Potential),
+                        demo_obs.as_deref(),
+                    );
                     done += 1;
                 }
             }
             version += 1;
             client.publish_blob(&td3.actor_blob(version))?;
             let secs = start.elapsed().as_secs_f64();
-            println!(
-                "{{\"episode\": {}, \"charts/return\": {}, \"charts/success\": {}, \"losses/critic\": {}, \"losses/actor\": {}, \"charts/q_mean\": {}, \"charts/updates\": {}, \"charts/updates_per_s\": {:.1}, \"charts/replay\": {}, \"charts/policy_version\": {version}, \"charts/transitions_missed\": {}}}",
-                e.episode,
-                e.ret,
-                e.success,
-                last.critic_loss,
-                last.actor_loss.unwrap_or(f32::NAN),
-                last.q_mean,
-                td3.updates,
-                done as f64 / secs.max(1e-9),
-                buffer.len(),
-                client.transition_seq.missed
-            );
+            let metrics = serde_json::json!({
+                "episode": e.episode,
+                "charts/return": e.ret,
+                "charts/success": e.success,
+                "losses/critic": last.critic_loss,
+                "losses/actor": last.actor_loss,
+                "charts/q_mean": last.q_mean,
+                "charts/phi_mean": last.phi_mean,
+                "charts/shaping_mean": last.shaping_mean,
+                "charts/updates": td3.updates,
+                "charts/updates_per_s": done as f64 / secs.max(1e-9),
+                "charts/replay": buffer.len(),
+                "charts/policy_version": version,
+                "charts/transitions_missed": client.transition_seq.missed,
+            });
+            println!("{metrics}");
         }
         if l.episodes > 0 && received >= l.episodes {
             break;

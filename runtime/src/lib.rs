@@ -22,6 +22,7 @@ pub mod expert;
 pub mod ipc;
 pub mod learn;
 pub mod log;
+pub mod potential;
 pub mod probe;
 pub mod rt;
 pub mod task;

@@ -83,6 +83,20 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         from_logs: Option<PathBuf>,
     },
+    /// Train a shaping potential offline from a demonstration MCAP (`advice demo --out`).
+    Potential {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Which potential: gan (WGAN-GP critic).
+        #[arg(long, default_value = "gan")]
+        kind: String,
+        /// The demonstration file.
+        #[arg(long, value_name = "FILE")]
+        demos: PathBuf,
+        /// Output folder (created; its parent must exist).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Attach to a running control process as a learner would: count transitions and gaps, and
     /// optionally publish random actor weights (a diagnostics tool, and the tests' consumer).
     Probe {
@@ -298,6 +312,15 @@ fn run(cli: Cli) -> Result<()> {
             let summary = advice_runtime::control::run(&cfg).context("advice control")?;
             print_summary(&summary);
             Ok(())
+        }
+        Command::Potential {
+            config,
+            kind,
+            demos,
+            out,
+        } => {
+            let cfg = config.load(&[])?;
+            advice_runtime::potential::run(&cfg, &kind, &demos, &out)
         }
         Command::Learn { config, from_logs } => {
             let cfg = config.load(&[])?;

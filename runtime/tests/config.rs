@@ -77,10 +77,21 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         load(None, None, &sets(&["task.max_speed=fast"])),
         Err(ConfigError::Type { .. })
     ));
-    assert!(matches!(
-        load(None, None, &sets(&["task.start_low=[1, 2]"])),
-        Err(ConfigError::Type { .. })
-    ));
+    let msg = load(None, None, &sets(&["task.start_low=[1, 2]"]))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("start_low") && msg.contains("length 3"),
+        "{msg}"
+    );
+    assert_eq!(
+        load(None, None, &sets(&["learn.td3.hidden=[64, 32]"]))
+            .unwrap()
+            .learn
+            .td3
+            .hidden,
+        vec![64, 32]
+    );
     assert!(matches!(
         load(None, None, &sets(&["task.max_speed"])),
         Err(ConfigError::BadSet(_))

@@ -1,0 +1,228 @@
+//! Checkpoints as safetensors (readable from PyTorch: `safetensors.torch.load_file`), with the
+//! settings that produced them in the file's metadata.
+//!
+//! An MLP `name` is stored as `name.layers.{i}.weight` (`[in, out]`, f32) and
+//! `name.layers.{i}.bias` (`[out]`); plain vectors under their own names.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::tensor::{Device, Tensor, TensorData};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::nets::{Mlp, values};
+
+/// Why a checkpoint could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// File system.
+    #[error("{path}: {error}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        error: std::io::Error,
+    },
+    /// Not a safetensors file, or a corrupt one.
+    #[error("{path}: not a valid safetensors file: {message}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A tensor or metadata entry the model needs is missing.
+    #[error("{path}: missing `{name}`")]
+    Missing {
+        /// The file.
+        path: PathBuf,
+        /// The entry.
+        name: String,
+    },
+    /// A tensor of the wrong shape or type (a checkpoint of another architecture).
+    #[error("{path}: `{name}` has shape {got:?}, this model needs {expected:?}")]
+    Shape {
+        /// The file.
+        path: PathBuf,
+        /// The tensor.
+        name: String,
+        /// What the model needs.
+        expected: Vec<usize>,
+        /// What the file has.
+        got: Vec<usize>,
+    },
+    /// NaN or infinity in a tensor.
+    #[error("{path}: `{name}` holds non-finite values")]
+    NonFinite {
+        /// The file.
+        path: PathBuf,
+        /// The tensor.
+        name: String,
+    },
+}
+
+fn bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Writes `mlps` and `vectors` with `meta` to `path` (through a temporary file, so a failed
+/// write leaves an existing checkpoint as it was).
+pub fn save(
+    path: &Path,
+    mlps: &[(&str, &Mlp)],
+    vectors: &[(&str, &[f32])],
+    meta: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, mlp) in mlps {
+        for (i, l) in mlp.layers.iter().enumerate() {
+            owned.push((
+                format!("{name}.layers.{i}.weight"),
+                l.weight.val().dims().to_vec(),
+                bytes(&values(&l.weight.val())),
+            ));
+            if let Some(b) = &l.bias {
+                owned.push((
+                    format!("{name}.layers.{i}.bias"),
+                    b.val().dims().to_vec(),
+                    bytes(&values(&b.val())),
+                ));
+            }
+        }
+    }
+    for (name, v) in vectors {
+        owned.push((name.to_string(), vec![v.len()], bytes(v)));
+    }
+    let views: Vec<(String, TensorView)> = owned
+        .iter()
+        .map(|(n, s, b)| {
+            (
+                n.clone(),
+                TensorView::new(Dtype::F32, s.clone(), b).expect("consistent view"),
+            )
+        })
+        .collect();
+    let data =
+        safetensors::tensor::serialize(views, Some(meta)).map_err(|e| CheckpointError::Format {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    let partial = path.with_extension("safetensors.partial");
+    std::fs::write(&partial, data).map_err(|error| CheckpointError::Io {
+        path: partial.clone(),
+        error,
+    })?;
+    std::fs::rename(&partial, path).map_err(|error| CheckpointError::Io {
+        path: path.to_path_buf(),
+        error,
+    })
+}
+
+/// A checkpoint read into memory.
+pub struct Checkpoint {
+    path: PathBuf,
+    bytes: Vec<u8>,
+}
+
+impl Checkpoint {
+    /// Reads `path` and checks that it parses.
+    pub fn open(path: &Path) -> Result<Self, CheckpointError> {
+        let bytes = std::fs::read(path).map_err(|error| CheckpointError::Io {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        SafeTensors::deserialize(&bytes).map_err(|e| CheckpointError::Format {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            bytes,
+        })
+    }
+
+    fn tensors(&self) -> SafeTensors<'_> {
+        SafeTensors::deserialize(&self.bytes).expect("checked in open")
+    }
+
+    /// A metadata entry.
+    pub fn meta(&self, key: &str) -> Result<String, CheckpointError> {
+        let (_, m) =
+            SafeTensors::read_metadata(&self.bytes).map_err(|e| CheckpointError::Format {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+        m.metadata()
+            .as_ref()
+            .and_then(|m| m.get(key).cloned())
+            .ok_or_else(|| CheckpointError::Missing {
+                path: self.path.clone(),
+                name: format!("metadata {key}"),
+            })
+    }
+
+    /// A tensor's values, checked to have `shape` and to be finite.
+    pub fn vector(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, CheckpointError> {
+        let st = self.tensors();
+        let t = st.tensor(name).map_err(|_| CheckpointError::Missing {
+            path: self.path.clone(),
+            name: name.to_string(),
+        })?;
+        if t.shape() != shape || t.dtype() != Dtype::F32 {
+            return Err(CheckpointError::Shape {
+                path: self.path.clone(),
+                name: name.to_string(),
+                expected: shape.to_vec(),
+                got: t.shape().to_vec(),
+            });
+        }
+        let v: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(CheckpointError::NonFinite {
+                path: self.path.clone(),
+                name: name.to_string(),
+            });
+        }
+        Ok(v)
+    }
+
+    /// The MLP `name` with layer widths `sizes`.
+    pub fn mlp(
+        &self,
+        name: &str,
+        sizes: &[usize],
+        device: &Device,
+    ) -> Result<Mlp, CheckpointError> {
+        let mut layers = Vec::new();
+        for (i, w) in sizes.windows(2).enumerate() {
+            let weight = self.vector(&format!("{name}.layers.{i}.weight"), &[w[0], w[1]])?;
+            let bias = self.vector(&format!("{name}.layers.{i}.bias"), &[w[1]])?;
+            layers.push(Linear {
+                weight: Param::from_tensor(Tensor::<2>::from_data(
+                    TensorData::new(weight, [w[0], w[1]]),
+                    device,
+                )),
+                bias: Some(Param::from_tensor(Tensor::<1>::from_data(
+                    TensorData::new(bias, [w[1]]),
+                    device,
+                ))),
+            });
+        }
+        let extra = format!("{name}.layers.{}.weight", sizes.len() - 1);
+        if self.tensors().tensor(&extra).is_ok() {
+            return Err(CheckpointError::Shape {
+                path: self.path.clone(),
+                name: extra,
+                expected: vec![],
+                got: vec![1],
+            });
+        }
+        Ok(Mlp { layers })
+    }
+}

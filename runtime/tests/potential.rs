@@ -1,0 +1,113 @@
+//! The GAN potential trained on recorded demonstrations ranks demonstrated (s, a) pairs above
+//! the same states with other actions; checkpoints round-trip and bad files are refused.
+
+use std::path::PathBuf;
+
+use advice_policy::Rng;
+use advice_policy::checkpoint::CheckpointError;
+use advice_policy::gan::{GanConfig, GanPotential};
+use advice_runtime::config::Config;
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("advice-potential-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn demos(task: &str, expert: &str, file: &std::path::Path) -> (Vec<f32>, Vec<f32>, usize, usize) {
+    let sets = vec![
+        format!("expert.kind=\"{expert}\""),
+        "expert.noise=0.05".to_string(),
+    ];
+    let config: Config = advice_runtime::config::load(Some(task), None, &sets).unwrap();
+    advice_runtime::demo::record(&config, 10, 3, Some(file), |_| {}).unwrap();
+    advice_runtime::potential::demo_arrays(file).unwrap()
+}
+
+/// P(Phi(s, a_demo) > Phi(s, a_other)) over demonstration states, with 5 uniformly random
+/// other actions per state: the AUC of telling the demonstrated action from another one at the
+/// same state.
+fn auc(p: &GanPotential, obs: &[f32], actions: &[f32], n: usize, m: usize) -> f64 {
+    let rows = obs.len() / n;
+    let mut rng = Rng::new(8);
+    let good = p.values(obs, actions, m);
+    let (mut wins, mut total) = (0.0, 0.0);
+    for _ in 0..5 {
+        let random: Vec<f32> = (0..rows * m).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+        let bad = p.values(obs, &random, m);
+        for (g, b) in good.iter().zip(&bad) {
+            wins += if g > b {
+                1.0
+            } else if g == b {
+                0.5
+            } else {
+                0.0
+            };
+            total += 1.0;
+        }
+    }
+    wins / total
+}
+
+#[test]
+fn gan_potential_ranks_demonstrated_actions_above_other_actions() {
+    let file = temp("peg2d-sub.mcap");
+    let (obs, actions, n, m) = demos("peg2d", "suboptimal", &file);
+    let config = GanConfig {
+        hidden: vec![128, 128],
+        steps: 400,
+        lr: 1e-3,
+        ..Default::default()
+    };
+    let (potential, history) = GanPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    assert_eq!(history.critic_loss.len(), config.steps);
+    let score = auc(&potential, &obs, &actions, n, m);
+    eprintln!("AUC demo vs random actions: {score:.3}");
+    assert!(score >= 0.9, "AUC {score}");
+
+    // Round trip through safetensors: the same values.
+    let path = temp("phi.safetensors");
+    potential.save(&path, &config, m).unwrap();
+    let loaded = GanPotential::load(&path, n, m).unwrap();
+    assert_eq!(
+        loaded.values(&obs[..40], &actions[..20], m),
+        potential.values(&obs[..40], &actions[..20], m)
+    );
+    // Another architecture, a corrupt file, a missing file: clear errors.
+    assert!(matches!(
+        GanPotential::load(&path, n + 1, m),
+        Err(CheckpointError::Shape { .. })
+    ));
+    let corrupt = temp("corrupt.safetensors");
+    std::fs::write(&corrupt, b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}").unwrap();
+    assert!(matches!(
+        GanPotential::load(&corrupt, n, m),
+        Err(CheckpointError::Format { .. })
+    ));
+    assert!(matches!(
+        GanPotential::load(&temp("none.safetensors"), n, m),
+        Err(CheckpointError::Io { .. })
+    ));
+}
+
+#[test]
+fn bad_demonstration_files_are_refused() {
+    let file = temp("good.mcap");
+    demos("peg2d", "optimal", &file);
+    let bytes = std::fs::read(&file).unwrap();
+    let truncated = temp("truncated.mcap");
+    std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let err = advice_runtime::potential::demo_arrays(&truncated)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("truncated.mcap"), "{err}");
+    // A log without demonstration steps.
+    let empty = temp("no-episodes.mcap");
+    let config = advice_runtime::config::load(Some("peg2d"), None, &[]).unwrap();
+    advice_runtime::demo::record(&config, 0, 1, Some(&empty), |_| {}).unwrap();
+    let err = format!(
+        "{:#}",
+        advice_runtime::potential::demo_arrays(&empty).unwrap_err()
+    );
+    assert!(err.contains("no demonstration steps"), "{err}");
+}
