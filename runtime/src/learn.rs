@@ -44,9 +44,12 @@ fn push(buffer: &mut ReplayBuffer, td3: &mut Td3, t: &TransitionMsg) {
     buffer.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
 }
 
-/// Rebuilds the replay buffer from the transitions in the MCAP logs under `dir`.
-fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<usize> {
+/// Rebuilds the replay buffer from the transitions in the MCAP logs under `dir`; returns the
+/// transitions loaded and the newest policy version the control process accepted, so a
+/// restarted learner publishes versions the control process takes.
+fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(usize, u64)> {
     let mut n = 0;
+    let mut newest = 0;
     let mut files: Vec<_> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -55,12 +58,18 @@ fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<usi
     files.sort();
     for file in files {
         let info = crate::log::read_log(&file, true)?;
-        for (topic, _, v) in info
+        for (_, _, v) in info
+            .messages
+            .iter()
+            .filter(|(t, _, v)| t == "/control/policy" && v["accepted"] == true)
+        {
+            newest = newest.max(v["version"].as_u64().unwrap_or(0));
+        }
+        for (_, _, v) in info
             .messages
             .iter()
             .filter(|(t, _, _)| t == "/control/transition")
         {
-            let _ = topic;
             let f = |k: &str| -> Vec<f64> {
                 v[k].as_array()
                     .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
@@ -87,7 +96,7 @@ fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<usi
             }
         }
     }
-    Ok(n)
+    Ok((n, newest))
 }
 
 /// Runs the learner for `config` until its episode count, an idle timeout or a signal.
@@ -97,9 +106,14 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
     let (n, m) = (task.obs_dim(), task.act_dim());
     let mut td3 = Td3::new(l.td3.clone(), n, m);
     let mut buffer = ReplayBuffer::new(n, m, l.replay_capacity);
+    let mut version = 0u64;
     if let Some(dir) = from_logs {
-        let loaded = load_logs(dir, &mut buffer, &mut td3)?;
-        println!("{{\"charts/replay_loaded\": {loaded}}}");
+        let (loaded, newest) = load_logs(dir, &mut buffer, &mut td3)?;
+        version = newest;
+        println!(
+            "{}",
+            serde_json::json!({"charts/replay_loaded": loaded, "charts/policy_version": version})
+        );
     }
     let potential = if l.potential.is_empty() {
         None
@@ -118,7 +132,6 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
     let mut client = LearnerClient::attach(&config.control.run)?;
     let mut rng = Rng::new(l.td3.seed.wrapping_add(17));
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
-    let mut version = 0u64;
     let mut received = 0u64;
     let mut last_data = Instant::now();
     while !crate::control::terminate_requested() {

@@ -1,0 +1,168 @@
+//! `advice learn` beside `advice control`: lockstep training, and a learner crash survived by
+//! both processes (the restarted learner rebuilds its replay buffer from the control log).
+
+mod common;
+
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use common::{binary, summary, temp, text};
+
+fn advice_spawn(args: &[&str]) -> Child {
+    Command::new(binary())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn advice")
+}
+
+fn metrics(stdout: &str) -> Vec<serde_json::Value> {
+    stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("episode").is_some())
+        .collect()
+}
+
+const SMALL: [&str; 6] = [
+    "--set",
+    "learn.td3.hidden=[32, 32]",
+    "--set",
+    "learn.warmup=60",
+    "--set",
+    "learn.updates_per_episode=10",
+];
+
+#[test]
+fn control_and_learner_train_in_lockstep() {
+    let run = format!("t{}-lockstep-learn", std::process::id());
+    let dir = temp("lockstep-learn");
+    let run_set = format!("control.run=\"{run}\"");
+    let mut learn_args = vec![
+        "learn",
+        "--task",
+        "peg2d",
+        "--set",
+        &run_set,
+        "--set",
+        "learn.episodes=4",
+        "--set",
+        "learn.idle_timeout=20",
+    ];
+    learn_args.extend(SMALL);
+    let learner = advice_spawn(&learn_args);
+    std::thread::sleep(Duration::from_millis(300));
+    let log_set = format!("control.log_dir=\"{}\"", dir.display());
+    let control = advice_spawn(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &run_set,
+        "--set",
+        &log_set,
+        "--set",
+        "control.episodes=4",
+        "--set",
+        "control.lockstep_episodes=1",
+    ]);
+    let c = control.wait_with_output().unwrap();
+    assert!(c.status.success(), "{}", text(&c));
+    let s = summary(&String::from_utf8_lossy(&c.stdout));
+    assert_eq!(s["episodes"], 4);
+    assert_eq!(
+        s["policy_version"], 3,
+        "control took a new policy after each of its first 3 episodes"
+    );
+    let l = learner.wait_with_output().unwrap();
+    assert!(l.status.success(), "{}", text(&l));
+    let m = metrics(&String::from_utf8_lossy(&l.stdout));
+    assert_eq!(m.len(), 4, "{}", text(&l));
+    assert_eq!(m[3]["charts/replay"], 160);
+    assert_eq!(m[3]["charts/transitions_missed"], 0);
+    assert!(
+        m[3]["charts/updates"].as_u64().unwrap() >= 10,
+        "the learner never updated: {}",
+        m[3]
+    );
+    assert!(m[3]["losses/critic"].as_f64().unwrap().is_finite());
+}
+
+#[test]
+fn a_learner_crash_and_restart_is_survived_by_both() {
+    let run = format!("t{}-crash-learn", std::process::id());
+    let dir = temp("crash-learn");
+    let run_set = format!("control.run=\"{run}\"");
+    let log_set = format!("control.log_dir=\"{}\"", dir.display());
+    let mut control = advice_spawn(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &run_set,
+        "--set",
+        &log_set,
+        "--set",
+        "control.clock=\"wall\"",
+        "--set",
+        "control.episodes=0",
+        "--set",
+        "control.duration=14",
+        "--set",
+        "task.policy_period=20",
+        "--set",
+        "log.flush_seconds=0.2",
+    ]);
+    let mut learn_args = vec![
+        "learn",
+        "--task",
+        "peg2d",
+        "--set",
+        &run_set,
+        "--set",
+        "learn.idle_timeout=3",
+    ];
+    learn_args.extend(SMALL);
+    let mut first = advice_spawn(&learn_args);
+    std::thread::sleep(Duration::from_secs(5));
+    first.kill().unwrap(); // SIGKILL, mid-training
+    first.wait().unwrap();
+    assert!(
+        control.try_wait().unwrap().is_none(),
+        "advice control died with its learner"
+    );
+    let dir_arg = dir.display().to_string();
+    let mut restart_args = learn_args.clone();
+    restart_args.extend(["--from-logs", &dir_arg]);
+    let second = advice_spawn(&restart_args);
+    let c = control.wait_with_output().unwrap();
+    assert!(c.status.success(), "{}", text(&c));
+    let s = summary(&String::from_utf8_lossy(&c.stdout));
+    assert_eq!(s["stop_reason"], "duration reached");
+    let l = second.wait_with_output().unwrap();
+    assert!(l.status.success(), "{}", text(&l));
+    let out = String::from_utf8_lossy(&l.stdout);
+    let resumed: serde_json::Value = serde_json::from_str(out.lines().next().unwrap()).unwrap();
+    let loaded = resumed["charts/replay_loaded"].as_u64().unwrap();
+    let before = resumed["charts/policy_version"].as_u64().unwrap();
+    assert!(
+        loaded > 100,
+        "the restarted learner rebuilt only {loaded} transitions: {out}"
+    );
+    assert!(
+        before >= 1,
+        "no accepted version in the log before the crash"
+    );
+    let m = metrics(&out);
+    assert!(
+        !m.is_empty(),
+        "the restarted learner published nothing: {}",
+        text(&l)
+    );
+    assert!(m[0]["charts/replay"].as_u64().unwrap() > loaded);
+    assert!(
+        s["policy_version"].as_u64().unwrap() > before,
+        "control did not take the restarted learner's weights: {s}"
+    );
+}
