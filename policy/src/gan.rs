@@ -320,3 +320,26 @@ impl GanPotential {
         })
     }
 }
+
+impl GanPotential {
+    /// An untrained potential with random critic weights (for benchmarks and tests).
+    pub fn untrained(
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        eta: f64,
+        seed: u64,
+    ) -> Self {
+        let device = Device::flex().autodiff();
+        let mut sizes = vec![obs_dim + act_dim];
+        sizes.extend(hidden);
+        sizes.push(1);
+        let critic = Mlp::new(&sizes, &device, &mut Rng::new(seed)).no_grad();
+        Self {
+            critic,
+            norm: RunningNorm::from_stats(&vec![0.0; obs_dim], &vec![1.0; obs_dim]),
+            eta,
+            obs_dim,
+        }
+    }
+}

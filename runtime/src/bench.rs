@@ -158,3 +158,83 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Resu
     }
     Ok(())
 }
+
+/// Multiply-add FLOPs (2 per multiply-add) of one forward pass of an MLP of `sizes` on `rows`.
+fn mlp_flops(sizes: &[usize], rows: usize) -> f64 {
+    sizes
+        .windows(2)
+        .map(|w| 2.0 * (rows * w[0] * w[1]) as f64)
+        .sum()
+}
+
+/// `advice bench learn`: TD3 updates per second at the given sizes, with and without the
+/// shaping potential, and the matmul FLOP rate they reach.
+pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize, updates: usize) {
+    use advice_policy::gan::GanPotential;
+    use advice_policy::replay::ReplayBuffer;
+    use advice_policy::td3::{Potential, Td3, Td3Config};
+    let mut buffer = ReplayBuffer::new(obs_dim, act_dim, 10_000);
+    let mut rng = Rng::new(1);
+    for i in 0..10_000 {
+        let o: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
+        let a: Vec<f64> = (0..act_dim).map(|_| rng.range(-1.0, 1.0)).collect();
+        let n: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
+        buffer.push(&o, &a, -1.0, &n, i % 40 == 39);
+    }
+    let demo: Vec<f32> = (0..1000 * obs_dim).map(|_| rng.normal() as f32).collect();
+    let potential = GanPotential::untrained(obs_dim, act_dim, hidden, 1.0, 2);
+    let sizes = |i: usize, o: usize| {
+        let mut s = vec![i];
+        s.extend(hidden);
+        s.push(o);
+        s
+    };
+    let (actor, critic) = (sizes(obs_dim, act_dim), sizes(obs_dim + act_dim, 1));
+    println!(
+        "TD3 update, hidden {hidden:?}, batch {batch}, obs {obs_dim}, act {act_dim}, policy delay 2, {} thread(s) available",
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    for shaped in [false, true] {
+        let config = Td3Config {
+            hidden: hidden.to_vec(),
+            batch_size: batch,
+            demo_batch_size: if shaped { batch / 2 } else { 0 },
+            ..Default::default()
+        };
+        let mut td3 = Td3::new(config, obs_dim, act_dim);
+        let p: Option<&dyn Potential> = if shaped { Some(&potential) } else { None };
+        let d = if shaped { Some(demo.as_slice()) } else { None };
+        for _ in 0..10 {
+            let b = buffer.sample(batch, &mut rng);
+            td3.update(&b, p, d);
+        }
+        let start = Instant::now();
+        for _ in 0..updates {
+            let b = buffer.sample(batch, &mut rng);
+            td3.update(&b, p, d);
+        }
+        let secs = start.elapsed().as_secs_f64();
+        // Forward passes of one critic step (target actor, 2 target critics, 2 critics with a
+        // backward of about twice the forward), plus half an actor step (actor and critic
+        // forward and backward on batch + demo rows), plus the potential's two forwards.
+        let actor_rows = batch + if shaped { batch / 2 } else { 0 };
+        let mut flops = mlp_flops(&actor, batch)
+            + 2.0 * mlp_flops(&critic, batch)
+            + 2.0 * 3.0 * mlp_flops(&critic, batch);
+        flops += 0.5 * 3.0 * (mlp_flops(&actor, actor_rows) + mlp_flops(&critic, actor_rows));
+        if shaped {
+            flops += 2.0 * mlp_flops(&critic, batch) + 0.5 * 3.0 * mlp_flops(&critic, actor_rows);
+        }
+        let rate = updates as f64 / secs;
+        println!(
+            "  {}: {rate:.1} updates/s ({:.2} ms each), about {:.1} GFLOP/s in matmuls",
+            if shaped {
+                "with the GAN potential and demo states"
+            } else {
+                "without shaping"
+            },
+            1e3 / rate,
+            rate * flops / 1e9
+        );
+    }
+}

@@ -137,6 +137,24 @@ enum Command {
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Physics steps per second (free motion, peg contact) and whole-episode time.
+    /// TD3 updates per second (burn, CPU) with and without the shaping potential.
+    Learn {
+        /// Hidden layer widths of actor, critics and potential.
+        #[arg(long, value_delimiter = ',', default_value = "256,256,256")]
+        hidden: Vec<usize>,
+        /// Batch size.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Observation size.
+        #[arg(long, default_value_t = 30)]
+        obs: usize,
+        /// Action size.
+        #[arg(long, default_value_t = 4)]
+        act: usize,
+        /// Updates timed per variant.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+    },
     /// The control loop at its wall-clock rate with the sim arm and an actor (default
     /// 256x256): tick jitter, compute time, missed deadlines; and actor inference time.
     Loop {
@@ -270,6 +288,19 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(out) = out {
                 println!("wrote {}", out.display());
             }
+            Ok(())
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Learn {
+                    hidden,
+                    batch,
+                    obs,
+                    act,
+                    updates,
+                },
+        } => {
+            advice_runtime::bench::run_learn(&hidden, batch, obs, act, updates);
             Ok(())
         }
         Command::Bench {
