@@ -53,6 +53,14 @@ pub struct Td3Config {
     pub action_l2: f64,
     /// Bootstrap through the time limit (the tasks have no terminal states).
     pub bootstrap_on_timeout: bool,
+    /// What the actor optimises: `td3` (Q + Phi, the method), `bc` (behaviour cloning on the
+    /// demonstrations), `td3_bc` (`-bc_lambda * Q + BC`, the lambda-TD3+BC baseline).
+    pub objective: Objective,
+    /// lambda of `td3_bc`.
+    pub bc_lambda: f64,
+    /// `td3_bc`: clone a demonstrated action only where the critic rates it above the actor's
+    /// (the Q-filter of Nair et al. 2018).
+    pub q_filter: bool,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -72,9 +80,33 @@ impl Default for Td3Config {
             noise_clip: 0.5,
             action_l2: 0.0,
             bootstrap_on_timeout: true,
+            objective: Objective::Td3,
+            bc_lambda: 1e-2,
+            q_filter: false,
             seed: 1,
         }
     }
+}
+
+/// The actor's objective.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// Maximise `Q1(s, pi(s)) + Phi(s, pi(s))` (plain TD3 without a potential).
+    Td3,
+    /// Minimise `(pi(s_d) - a_d)^2` over demonstrations.
+    Bc,
+    /// Minimise `-lambda * Q1(s, pi(s)) + (pi(s_d) - a_d)^2`.
+    Td3Bc,
+}
+
+/// Demonstrations for the actor: raw observations and actions, row-major.
+#[derive(Debug, Clone, Default)]
+pub struct Demos {
+    /// `[rows, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// `[rows, act_dim]`.
+    pub actions: Vec<f32>,
 }
 
 /// The twin critics, one module so one optimizer steps both.
@@ -170,13 +202,13 @@ impl Td3 {
         critic.forward(Tensor::cat(vec![obs, action], 1))
     }
 
-    /// One TD3 update on `batch`, shaped by `potential` if given, with `demo_obs` (raw,
+    /// One TD3 update on `batch`, shaped by `potential` if given, with `demos` (raw,
     /// row-major) as extra actor states.
     pub fn update(
         &mut self,
         batch: &Batch,
         potential: Option<&dyn Potential>,
-        demo_obs: Option<&[f32]>,
+        demos: Option<&Demos>,
     ) -> UpdateStats {
         let (n, m, b) = (self.obs_dim, self.act_dim, batch.size);
         let c = self.config.clone();
@@ -236,35 +268,72 @@ impl Td3 {
 
         // Delayed actor and targets.
         if self.updates.is_multiple_of(c.policy_delay as u64) {
-            let (actor_obs, actor_raw, rows) = match demo_obs {
-                Some(d) if c.demo_batch_size > 0 && !d.is_empty() => {
-                    let rows_total = d.len() / n;
-                    let mut demo = Vec::with_capacity(c.demo_batch_size * n);
+            // A demonstration batch, if there are demonstrations.
+            let demo = demos
+                .filter(|d| c.demo_batch_size > 0 && !d.obs.is_empty())
+                .map(|d| {
+                    let rows_total = d.obs.len() / n;
+                    let (mut o, mut a) = (
+                        Vec::with_capacity(c.demo_batch_size * n),
+                        Vec::with_capacity(c.demo_batch_size * m),
+                    );
                     for _ in 0..c.demo_batch_size {
                         let i = (self.rng.uniform() * rows_total as f64) as usize % rows_total;
-                        demo.extend_from_slice(&d[i * n..(i + 1) * n]);
+                        o.extend_from_slice(&d.obs[i * n..(i + 1) * n]);
+                        a.extend_from_slice(&d.actions[i * m..(i + 1) * m]);
                     }
-                    let mut raw = batch.obs.clone();
-                    raw.extend_from_slice(&demo);
-                    let rows = b + c.demo_batch_size;
-                    (
-                        tensor2(self.norm.normalize(&raw), rows, n, &dev),
-                        tensor2(raw, rows, n, &dev),
-                        rows,
-                    )
+                    (o, a)
+                });
+            let bc = |this: &Self, (o, a): &(Vec<f32>, Vec<f32>)| -> Tensor<1> {
+                let rows = o.len() / n;
+                let s = tensor2(this.norm.normalize(o), rows, n, &dev);
+                let target = tensor2(a.clone(), rows, m, &dev);
+                let pi = Self::pi(&this.actor, s.clone());
+                let error = (pi.clone() - target.clone()).powi_scalar(2).sum_dim(1);
+                if c.q_filter && c.objective == Objective::Td3Bc {
+                    let q_demo = Self::q(&this.critics.q1, s.clone(), target).detach();
+                    let q_pi = Self::q(&this.critics.q1, s, pi.detach()).detach();
+                    let keep = q_demo.greater(q_pi).float();
+                    (error * keep).mean()
+                } else {
+                    error.mean()
                 }
-                _ => (obs, raw_obs, b),
             };
-            let pi = Self::pi(&self.actor, actor_obs.clone());
-            let mut objective = Self::q(&self.critics.q1, actor_obs, pi.clone());
-            if let Some(p) = potential {
-                objective = objective + p.phi(actor_raw, pi.clone());
-            }
-            let mut actor_loss = objective.mean().neg();
+            let mut actor_loss = match (c.objective, &demo) {
+                (Objective::Bc, Some(d)) => bc(self, d),
+                (Objective::Td3Bc, Some(d)) => {
+                    let pi = Self::pi(&self.actor, obs.clone());
+                    Self::q(&self.critics.q1, obs.clone(), pi)
+                        .mean()
+                        .mul_scalar(-c.bc_lambda)
+                        + bc(self, d)
+                }
+                _ => {
+                    // The method: Q1 + Phi over replay and demonstration states.
+                    let (actor_obs, actor_raw) = match &demo {
+                        Some((o, _)) => {
+                            let mut raw = batch.obs.clone();
+                            raw.extend_from_slice(o);
+                            let rows = b + o.len() / n;
+                            (
+                                tensor2(self.norm.normalize(&raw), rows, n, &dev),
+                                tensor2(raw, rows, n, &dev),
+                            )
+                        }
+                        None => (obs.clone(), raw_obs.clone()),
+                    };
+                    let pi = Self::pi(&self.actor, actor_obs.clone());
+                    let mut objective = Self::q(&self.critics.q1, actor_obs, pi.clone());
+                    if let Some(p) = potential {
+                        objective = objective + p.phi(actor_raw, pi);
+                    }
+                    objective.mean().neg()
+                }
+            };
             if c.action_l2 > 0.0 {
+                let pi = Self::pi(&self.actor, obs.clone());
                 actor_loss = actor_loss + pi.powi_scalar(2).mean().mul_scalar(c.action_l2);
             }
-            let _ = rows;
             stats.actor_loss = Some(actor_loss.clone().detach().into_scalar::<f32>());
             let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
             let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());

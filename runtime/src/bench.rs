@@ -181,7 +181,12 @@ pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize,
         let n: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
         buffer.push(&o, &a, -1.0, &n, i % 40 == 39);
     }
-    let demo: Vec<f32> = (0..1000 * obs_dim).map(|_| rng.normal() as f32).collect();
+    let demo = advice_policy::td3::Demos {
+        obs: (0..1000 * obs_dim).map(|_| rng.normal() as f32).collect(),
+        actions: (0..1000 * act_dim)
+            .map(|_| rng.range(-1.0, 1.0) as f32)
+            .collect(),
+    };
     let potential = GanPotential::untrained(obs_dim, act_dim, hidden, 1.0, 2);
     let sizes = |i: usize, o: usize| {
         let mut s = vec![i];
@@ -203,7 +208,7 @@ pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize,
         };
         let mut td3 = Td3::new(config, obs_dim, act_dim);
         let p: Option<&dyn Potential> = if shaped { Some(&potential) } else { None };
-        let d = if shaped { Some(demo.as_slice()) } else { None };
+        let d = if shaped { Some(&demo) } else { None };
         for _ in 0..10 {
             let b = buffer.sample(batch, &mut rng);
             td3.update(&b, p, d);

@@ -124,10 +124,11 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
                 .with_context(|| format!("loading the potential {}", file.display()))?,
         )
     };
-    let demo_obs = if l.demos.is_empty() {
+    let demos = if l.demos.is_empty() {
         None
     } else {
-        Some(crate::potential::demo_arrays(Path::new(&l.demos))?.0)
+        let (obs, actions, _, _) = crate::potential::demo_arrays(Path::new(&l.demos))?;
+        Some(advice_policy::td3::Demos { obs, actions })
     };
     let mut client = LearnerClient::attach(&config.control.run)?;
     let mut rng = Rng::new(l.td3.seed.wrapping_add(17));
@@ -166,7 +167,7 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
                         potential
                             .as_ref()
                             .map(|p| p as &dyn advice_policy::td3::Potential),
-                        demo_obs.as_deref(),
+                        demos.as_ref(),
                     );
                     done += 1;
                 }
