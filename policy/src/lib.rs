@@ -5,6 +5,7 @@
 
 pub mod actor;
 pub mod checkpoint;
+pub mod flow;
 pub mod gan;
 pub mod nets;
 pub mod replay;

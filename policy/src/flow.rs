@@ -1,0 +1,379 @@
+//! The flow potential: a Masked Autoregressive Flow (Papamakarios et al. 2017) on
+//! `z = (normalise(s), a)`, trained by maximum likelihood plus `eta_reg * ||grad_z log p(z)||^2`;
+//! `Phi(s, a) = c * log(p(z) + eps)`, or the reference's bounded form
+//! `Phi = c * (log(p + e^-k) + k) / k`.
+//!
+//! Each of the `layers` MADE blocks maps its input `v` to `u = (v - mu(v)) * exp(-alpha(v))`
+//! with `mu`, `alpha` autoregressive in `v`; the order is reversed between blocks, and
+//! `log p(z) = log N(u_K; 0, I) - sum_k sum_i alpha_k,i`. The penalty needs the input gradient of
+//! `log p`, written here as an explicit vector-Jacobian product (`input_gradient`) so that one
+//! first-order `backward()` differentiates it exactly.
+
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::Rng;
+use crate::nets::{RunningNorm, tensor2};
+use crate::td3::Potential;
+
+/// Flow settings (reference values in the docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlowConfig {
+    /// MADE blocks (ref 4).
+    pub layers: usize,
+    /// Hidden width of each MADE (two hidden layers; ref 256).
+    pub hidden: usize,
+    /// Weight of the Jacobian penalty.
+    pub eta_reg: f64,
+    /// Adam learning rate (ref 2e-4).
+    pub lr: f64,
+    /// Batch size (ref 128).
+    pub batch_size: usize,
+    /// Training steps.
+    pub steps: usize,
+    /// Scale `c` of the potential.
+    pub scale: f64,
+    /// Use the bounded form with this `k` (0: `c * log(p + eps)`).
+    pub bounded_k: f64,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl Default for FlowConfig {
+    fn default() -> Self {
+        Self {
+            layers: 4,
+            hidden: 256,
+            eta_reg: 0.0,
+            lr: 2e-4,
+            batch_size: 128,
+            steps: 2000,
+            scale: 3.0,
+            bounded_k: 5.0,
+            seed: 1,
+        }
+    }
+}
+
+/// One MADE block: two masked hidden layers, then `mu` and `alpha` heads.
+#[derive(Module, Debug)]
+pub struct Made {
+    /// Masked layers: input -> hidden, hidden -> hidden, hidden -> mu, hidden -> alpha.
+    pub layers: Vec<Linear>,
+}
+
+/// The flow: MADE blocks with order reversal between them.
+#[derive(Module, Debug)]
+pub struct Maf {
+    /// The blocks, applied in order to the data.
+    pub blocks: Vec<Made>,
+}
+
+/// Autoregressive masks `[in, out]` of one MADE on `d` inputs with `h` hidden units.
+pub fn made_masks(d: usize, h: usize) -> [Vec<f32>; 3] {
+    let input: Vec<usize> = (1..=d).collect();
+    let hidden: Vec<usize> = (0..h)
+        .map(|k| if d > 1 { k % (d - 1) + 1 } else { 1 })
+        .collect();
+    let mask = |from: &[usize], to: &[usize], strict: bool| -> Vec<f32> {
+        let mut m = vec![0.0; from.len() * to.len()];
+        for (i, &a) in from.iter().enumerate() {
+            for (j, &b) in to.iter().enumerate() {
+                if (strict && b > a) || (!strict && b >= a) {
+                    m[i * to.len() + j] = 1.0;
+                }
+            }
+        }
+        m
+    };
+    [
+        mask(&input, &hidden, false),
+        mask(&hidden, &hidden, false),
+        mask(&hidden, &input, true),
+    ]
+}
+
+struct Masks {
+    m1: Tensor<2>,
+    m2: Tensor<2>,
+    out: Tensor<2>,
+}
+
+fn masked(layer: &Linear, mask: &Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    let w = layer.weight.val() * mask.clone();
+    let b = layer.bias.as_ref().expect("bias").val().unsqueeze::<2>();
+    (w, b)
+}
+
+/// Intermediate values of one block, for the backward pass of the input gradient.
+struct BlockTrace {
+    h1_mask: Tensor<2>,
+    h2_mask: Tensor<2>,
+    scale: Tensor<2>,
+    u: Tensor<2>,
+}
+
+/// A trained flow potential.
+pub struct FlowPotential {
+    /// The flow.
+    pub maf: Maf,
+    masks_data: [Vec<f32>; 3],
+    dim: usize,
+    hidden: usize,
+    /// Observation statistics of the demonstrations.
+    pub norm: RunningNorm,
+    /// Potential form.
+    pub scale: f64,
+    /// Bounded form's `k` (0: unbounded).
+    pub bounded_k: f64,
+    obs_dim: usize,
+}
+
+impl Maf {
+    /// A flow of `layers` blocks on `d` dimensions with `h` hidden units, seeded; `alpha` heads
+    /// start near zero so the flow starts near the identity.
+    pub fn new(d: usize, h: usize, layers: usize, device: &Device, rng: &mut Rng) -> Self {
+        let mut linear = |i: usize, o: usize, gain: f64| {
+            let bound = gain / (i as f64).sqrt();
+            let w: Vec<f32> = (0..i * o)
+                .map(|_| rng.range(-bound, bound) as f32)
+                .collect();
+            let b: Vec<f32> = (0..o)
+                .map(|_| rng.range(-bound, bound) as f32 * gain as f32)
+                .collect();
+            Linear {
+                weight: Param::from_tensor(tensor2(w, i, o, device)),
+                bias: Some(Param::from_tensor(Tensor::<1>::from_data(
+                    burn::tensor::TensorData::new(b, [o]),
+                    device,
+                ))),
+            }
+        };
+        let blocks = (0..layers)
+            .map(|_| Made {
+                layers: vec![
+                    linear(d, h, 1.0),
+                    linear(h, h, 1.0),
+                    linear(h, d, 1.0),
+                    linear(h, d, 0.01),
+                ],
+            })
+            .collect();
+        Self { blocks }
+    }
+
+    fn masks(data: &[Vec<f32>; 3], d: usize, h: usize, device: &Device) -> Masks {
+        Masks {
+            m1: tensor2(data[0].clone(), d, h, device),
+            m2: tensor2(data[1].clone(), h, h, device),
+            out: tensor2(data[2].clone(), h, d, device),
+        }
+    }
+
+    /// `log p(z)` per row `[B, 1]`, and the traces for [`Maf::input_gradient`].
+    fn log_prob_traced(&self, z: Tensor<2>, masks: &Masks) -> (Tensor<2>, Vec<BlockTrace>) {
+        let [rows, d] = z.dims();
+        let mut v = z;
+        let mut log_det = Tensor::<2>::zeros([rows, 1], &v.device());
+        let mut traces = Vec::new();
+        for (k, block) in self.blocks.iter().enumerate() {
+            if k > 0 {
+                v = v.flip([1]);
+            }
+            let (w1, b1) = masked(&block.layers[0], &masks.m1);
+            let (w2, b2) = masked(&block.layers[1], &masks.m2);
+            let (wm, bm) = masked(&block.layers[2], &masks.out);
+            let (wa, ba) = masked(&block.layers[3], &masks.out);
+            let p1 = v.clone().matmul(w1) + b1;
+            let h1_mask = p1.clone().detach().greater_elem(0.0).float();
+            let h1 = relu(p1);
+            let p2 = h1.matmul(w2) + b2;
+            let h2_mask = p2.clone().detach().greater_elem(0.0).float();
+            let h2 = relu(p2);
+            let mu = h2.clone().matmul(wm) + bm;
+            let alpha = h2.matmul(wa) + ba;
+            let scale = alpha.clone().neg().exp();
+            let u = (v - mu) * scale.clone();
+            log_det = log_det - alpha.sum_dim(1);
+            traces.push(BlockTrace {
+                h1_mask,
+                h2_mask,
+                scale,
+                u: u.clone(),
+            });
+            v = u;
+        }
+        let log_normal = v.powi_scalar(2).sum_dim(1).mul_scalar(-0.5)
+            - (d as f64) * 0.5 * (2.0 * std::f64::consts::PI).ln();
+        (log_normal + log_det, traces)
+    }
+
+    /// `grad_z log p(z)` `[B, d]` as a differentiable expression of the weights.
+    fn input_gradient(&self, traces: &[BlockTrace], masks: &Masks) -> Tensor<2> {
+        // d log N(u_K) / d u_K = -u_K.
+        let mut g = traces.last().expect("one block at least").u.clone().neg();
+        for (k, (block, t)) in self.blocks.iter().zip(traces).enumerate().rev() {
+            let (w1, _) = masked(&block.layers[0], &masks.m1);
+            let (w2, _) = masked(&block.layers[1], &masks.m2);
+            let (wm, _) = masked(&block.layers[2], &masks.out);
+            let (wa, _) = masked(&block.layers[3], &masks.out);
+            // u = (v - mu) * s: cotangents on v (direct), mu and alpha (with the -sum alpha term).
+            let direct = g.clone() * t.scale.clone();
+            let c_mu = direct.clone().neg();
+            let c_alpha = (g * t.u.clone() + 1.0).neg();
+            let d_h2 =
+                (c_mu.matmul(wm.transpose()) + c_alpha.matmul(wa.transpose())) * t.h2_mask.clone();
+            let d_h1 = d_h2.matmul(w2.transpose()) * t.h1_mask.clone();
+            g = direct + d_h1.matmul(w1.transpose());
+            if k > 0 {
+                g = g.flip([1]);
+            }
+        }
+        g
+    }
+}
+
+/// `log p(z)` and `grad_z log p(z)` of `maf` (explicit, differentiable) at `z`.
+pub fn log_prob_and_gradient(
+    maf: &Maf,
+    z: Tensor<2>,
+    masks_data: &[Vec<f32>; 3],
+    hidden: usize,
+) -> (Tensor<2>, Tensor<2>) {
+    let d = z.dims()[1];
+    let masks = Maf::masks(masks_data, d, hidden, &z.device());
+    let (lp, traces) = maf.log_prob_traced(z, &masks);
+    let g = maf.input_gradient(&traces, &masks);
+    (lp, g)
+}
+
+impl FlowPotential {
+    /// Trains a flow on demonstration observations and actions (row-major, raw); `progress`
+    /// gets the step and the NLL.
+    pub fn train(
+        config: &FlowConfig,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        mut progress: impl FnMut(usize, f32),
+    ) -> (Self, Vec<f32>) {
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(config.seed);
+        let rows = obs.len() / obs_dim;
+        let mut norm = RunningNorm::new(obs_dim);
+        for r in 0..rows {
+            norm.update(
+                &obs[r * obs_dim..(r + 1) * obs_dim]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .collect::<Vec<_>>(),
+            );
+        }
+        let normalized = norm.normalize(obs);
+        let d = obs_dim + act_dim;
+        let data: Vec<f32> = (0..rows)
+            .flat_map(|r| {
+                normalized[r * obs_dim..(r + 1) * obs_dim]
+                    .iter()
+                    .chain(&actions[r * act_dim..(r + 1) * act_dim])
+                    .copied()
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let masks_data = made_masks(d, config.hidden);
+        let mut maf = Maf::new(d, config.hidden, config.layers, &device, &mut rng);
+        let mut opt: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
+        let mut nll_curve = Vec::with_capacity(config.steps);
+        for step in 0..config.steps {
+            let mut batch = Vec::with_capacity(config.batch_size * d);
+            for _ in 0..config.batch_size {
+                let r = (rng.uniform() * rows as f64) as usize % rows;
+                batch.extend_from_slice(&data[r * d..(r + 1) * d]);
+            }
+            let z = tensor2(batch, config.batch_size, d, &device);
+            let (lp, g) = log_prob_and_gradient(&maf, z, &masks_data, config.hidden);
+            let nll = lp.mean().neg();
+            let nll_value = nll.clone().detach().into_scalar::<f32>();
+            let loss = if config.eta_reg > 0.0 {
+                nll + g
+                    .powi_scalar(2)
+                    .sum_dim(1)
+                    .mean()
+                    .mul_scalar(config.eta_reg)
+            } else {
+                nll
+            };
+            let grads = GradientsParams::from_grads(loss.backward(), &maf);
+            maf = opt.step(config.lr, maf, grads);
+            nll_curve.push(nll_value);
+            progress(step, nll_value);
+        }
+        (
+            Self {
+                maf: maf.no_grad(),
+                masks_data,
+                dim: d,
+                hidden: config.hidden,
+                norm,
+                scale: config.scale,
+                bounded_k: config.bounded_k,
+                obs_dim,
+            },
+            nll_curve,
+        )
+    }
+
+    /// `log p` of rows already in flow coordinates (normalised observation, action).
+    pub fn log_prob(&self, z: &[f32]) -> Vec<f32> {
+        let device = Device::flex().autodiff();
+        let rows = z.len() / self.dim;
+        let (lp, _) = log_prob_and_gradient(
+            &self.maf,
+            tensor2(z.to_vec(), rows, self.dim, &device),
+            &self.masks_data,
+            self.hidden,
+        );
+        crate::nets::values(&lp.detach())
+    }
+
+    fn phi_of_log_prob(&self, lp: Tensor<2>) -> Tensor<2> {
+        if self.bounded_k > 0.0 {
+            let k = self.bounded_k;
+            // log(p + e^-k) = logaddexp(log p, -k), computed stably.
+            let m = lp.clone().clamp_min(-k);
+            let lse = m.clone() + ((lp - m.clone()).exp() + (m.neg() - k).exp()).log();
+            (lse + k).mul_scalar(self.scale / k)
+        } else {
+            (lp.exp() + 1e-6).log().mul_scalar(self.scale)
+        }
+    }
+}
+
+impl Potential for FlowPotential {
+    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let [rows, n] = obs.dims();
+        let device = obs.device();
+        let mean = tensor2(self.norm.mean().repeat(rows), rows, n, &device);
+        let std = tensor2(self.norm.std().repeat(rows), rows, n, &device);
+        let normalized =
+            ((obs - mean) / std).clamp(-crate::actor::OBS_CLIP, crate::actor::OBS_CLIP);
+        let masks = Maf::masks(&self.masks_data, self.dim, self.hidden, &device);
+        let (lp, _) = self
+            .maf
+            .log_prob_traced(Tensor::cat(vec![normalized, action], 1), &masks);
+        self.phi_of_log_prob(lp)
+    }
+}
+
+impl FlowPotential {
+    /// Observation width the potential was trained on.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+}

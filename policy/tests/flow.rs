@@ -1,0 +1,217 @@
+//! The flow potential: its explicit input gradient against burn's own autodiff, its Jacobian
+//! penalty's parameter gradient against finite differences of a plain f64 implementation, and
+//! its density on a known 2-D Gaussian mixture.
+
+use advice_policy::Rng;
+use advice_policy::flow::{FlowConfig, FlowPotential, Maf, log_prob_and_gradient, made_masks};
+use advice_policy::nets::{tensor2, values};
+use burn::optim::GradientsParams;
+use burn::tensor::Device;
+
+#[test]
+fn explicit_input_gradient_matches_autodiff() {
+    let device = Device::flex().autodiff();
+    let (d, h) = (3, 16);
+    let maf = Maf::new(d, h, 3, &device, &mut Rng::new(1));
+    let masks = made_masks(d, h);
+    let mut rng = Rng::new(2);
+    let x: Vec<f32> = (0..10 * d).map(|_| rng.range(-1.5, 1.5) as f32).collect();
+    let z = tensor2(x, 10, d, &device).require_grad();
+    let (lp, g) = log_prob_and_gradient(&maf, z.clone(), &masks, h);
+    let explicit = values(&g.detach());
+    let grads = lp.sum().backward();
+    let auto = values(&z.grad(&grads).expect("input gradient"));
+    for (e, a) in explicit.iter().zip(&auto) {
+        assert!(
+            (e - a).abs() <= 1e-4 * (1.0 + a.abs()),
+            "explicit {e} vs autodiff {a}"
+        );
+    }
+}
+
+/// The same flow in plain f64.
+struct Plain {
+    blocks: Vec<Vec<(Vec<f64>, Vec<f64>, usize, usize)>>,
+    masks: [Vec<f64>; 3],
+    d: usize,
+}
+
+impl Plain {
+    fn from(maf: &Maf, d: usize, h: usize) -> Self {
+        let m = made_masks(d, h);
+        let blocks = maf
+            .blocks
+            .iter()
+            .map(|b| {
+                b.layers
+                    .iter()
+                    .map(|l| {
+                        let [i, o] = l.weight.val().dims();
+                        (
+                            values(&l.weight.val()).iter().map(|&x| x as f64).collect(),
+                            values(&l.bias.as_ref().unwrap().val())
+                                .iter()
+                                .map(|&x| x as f64)
+                                .collect(),
+                            i,
+                            o,
+                        )
+                    })
+                    .collect()
+            })
+            .collect();
+        Self {
+            blocks,
+            masks: m.map(|v| v.iter().map(|&x| x as f64).collect()),
+            d,
+        }
+    }
+
+    fn dense(
+        x: &[f64],
+        (w, b, i, o): &(Vec<f64>, Vec<f64>, usize, usize),
+        mask: &[f64],
+        relu: bool,
+    ) -> Vec<f64> {
+        (0..*o)
+            .map(|c| {
+                let s: f64 = (0..*i)
+                    .map(|a| x[a] * w[a * o + c] * mask[a * o + c])
+                    .sum::<f64>()
+                    + b[c];
+                if relu { s.max(0.0) } else { s }
+            })
+            .collect()
+    }
+
+    fn log_prob(&self, z: &[f64]) -> f64 {
+        let mut v = z.to_vec();
+        let mut log_det = 0.0;
+        for (k, layers) in self.blocks.iter().enumerate() {
+            if k > 0 {
+                v.reverse();
+            }
+            let h1 = Self::dense(&v, &layers[0], &self.masks[0], true);
+            let h2 = Self::dense(&h1, &layers[1], &self.masks[1], true);
+            let mu = Self::dense(&h2, &layers[2], &self.masks[2], false);
+            let alpha = Self::dense(&h2, &layers[3], &self.masks[2], false);
+            v = (0..self.d)
+                .map(|i| (v[i] - mu[i]) * (-alpha[i]).exp())
+                .collect();
+            log_det -= alpha.iter().sum::<f64>();
+        }
+        -0.5 * v.iter().map(|x| x * x).sum::<f64>()
+            - 0.5 * self.d as f64 * (2.0 * std::f64::consts::PI).ln()
+            + log_det
+    }
+
+    fn penalty(&self, xs: &[Vec<f64>]) -> f64 {
+        let h = 1e-6;
+        xs.iter()
+            .map(|x| {
+                (0..x.len())
+                    .map(|k| {
+                        let (mut p, mut m) = (x.clone(), x.clone());
+                        p[k] += h;
+                        m[k] -= h;
+                        ((self.log_prob(&p) - self.log_prob(&m)) / (2.0 * h)).powi(2)
+                    })
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / xs.len() as f64
+    }
+}
+
+#[test]
+fn jacobian_penalty_parameter_gradient_matches_finite_differences() {
+    let device = Device::flex().autodiff();
+    let (d, h) = (3, 8);
+    let maf = Maf::new(d, h, 2, &device, &mut Rng::new(4));
+    let masks = made_masks(d, h);
+    let mut rng = Rng::new(5);
+    let xs: Vec<Vec<f64>> = (0..6)
+        .map(|_| (0..d).map(|_| rng.range(-1.0, 1.0)).collect())
+        .collect();
+    let flat: Vec<f32> = xs.iter().flatten().map(|&v| v as f32).collect();
+    let (_, g) = log_prob_and_gradient(&maf, tensor2(flat, 6, d, &device), &masks, h);
+    let penalty = g.powi_scalar(2).sum_dim(1).mean();
+    let mut grads = GradientsParams::from_grads(penalty.backward(), &maf);
+    let plain = Plain::from(&maf, d, h);
+    let mut worst: f64 = 0.0;
+    let mut checked = 0;
+    for (bi, block) in maf.blocks.iter().enumerate() {
+        for (li, layer) in block.layers.iter().enumerate() {
+            let ours = values(&grads.remove::<2>(layer.weight.id).expect("weight gradient"));
+            let (i, o) = (plain.blocks[bi][li].2, plain.blocks[bi][li].3);
+            for idx in (0..i * o).step_by(5) {
+                if plain.masks[[0, 1, 2, 2][li]][idx] == 0.0 {
+                    continue; // a masked-out weight has no effect
+                }
+                let step = 1e-5;
+                let (mut p, mut m) = (Plain::from(&maf, d, h), Plain::from(&maf, d, h));
+                p.blocks[bi][li].0[idx] += step;
+                m.blocks[bi][li].0[idx] -= step;
+                let fd = (p.penalty(&xs) - m.penalty(&xs)) / (2.0 * step);
+                let scale = fd.abs().max((ours[idx] as f64).abs()).max(1e-2);
+                worst = worst.max((ours[idx] as f64 - fd).abs() / scale);
+                checked += 1;
+            }
+        }
+    }
+    eprintln!("checked {checked} weights, worst relative error {worst:e}");
+    assert!(checked > 20);
+    assert!(worst < 1e-3, "worst relative error {worst}");
+}
+
+#[test]
+fn log_density_of_a_gaussian_mixture_is_within_a_tenth_of_a_nat() {
+    // 0.5 N((-1, 0), 0.6^2 I) + 0.5 N((1, 0.5), 0.6^2 I): the first coordinate is the
+    // "observation", the second the "action".
+    let sigma = 0.6f64;
+    let mut rng = Rng::new(6);
+    let sample = |rng: &mut Rng| {
+        let (cx, cy) = if rng.uniform() < 0.5 {
+            (-1.0, 0.0)
+        } else {
+            (1.0, 0.5)
+        };
+        [cx + sigma * rng.normal(), cy + sigma * rng.normal()]
+    };
+    let density = |p: [f64; 2]| {
+        let n = |cx: f64, cy: f64| {
+            (-((p[0] - cx).powi(2) + (p[1] - cy).powi(2)) / (2.0 * sigma * sigma)).exp()
+                / (2.0 * std::f64::consts::PI * sigma * sigma)
+        };
+        0.5 * n(-1.0, 0.0) + 0.5 * n(1.0, 0.5)
+    };
+    let train: Vec<[f64; 2]> = (0..4000).map(|_| sample(&mut rng)).collect();
+    let obs: Vec<f32> = train.iter().map(|p| p[0] as f32).collect();
+    let act: Vec<f32> = train.iter().map(|p| p[1] as f32).collect();
+    let config = FlowConfig {
+        layers: 4,
+        hidden: 64,
+        lr: 1e-3,
+        batch_size: 256,
+        steps: 1500,
+        ..Default::default()
+    };
+    let (flow, curve) = FlowPotential::train(&config, &obs, &act, 1, 1, |_, _| {});
+    assert!(curve.last().unwrap() < &curve[0]);
+    let held_out: Vec<[f64; 2]> = (0..2000).map(|_| sample(&mut rng)).collect();
+    // The flow sees the normalised observation: undo that Jacobian to compare densities of x.
+    let (mean, std) = (flow.norm.mean()[0] as f64, flow.norm.std()[0] as f64);
+    let z: Vec<f32> = held_out
+        .iter()
+        .flat_map(|p| [((p[0] - mean) / std) as f32, p[1] as f32])
+        .collect();
+    let ours: f64 = flow
+        .log_prob(&z)
+        .iter()
+        .map(|&l| l as f64 - std.ln())
+        .sum::<f64>()
+        / 2000.0;
+    let truth: f64 = held_out.iter().map(|&p| density(p).ln()).sum::<f64>() / 2000.0;
+    eprintln!("held-out mean log-likelihood: flow {ours:.4}, truth {truth:.4}");
+    assert!((ours - truth).abs() < 0.1, "flow {ours} vs truth {truth}");
+}
