@@ -75,21 +75,38 @@ pub fn save(
     vectors: &[(&str, &[f32])],
     meta: HashMap<String, String>,
 ) -> Result<(), CheckpointError> {
+    let layers: Vec<(String, &Linear)> = mlps
+        .iter()
+        .flat_map(|(name, mlp)| {
+            mlp.layers
+                .iter()
+                .enumerate()
+                .map(move |(i, l)| (format!("{name}.layers.{i}"), l))
+        })
+        .collect();
+    save_layers(path, &layers, vectors, meta)
+}
+
+/// Writes single layers (`name.weight`, `name.bias`), `vectors` and `meta` to `path`.
+pub fn save_layers(
+    path: &Path,
+    layers: &[(String, &Linear)],
+    vectors: &[(&str, &[f32])],
+    meta: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
     let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
-    for (name, mlp) in mlps {
-        for (i, l) in mlp.layers.iter().enumerate() {
+    for (name, l) in layers {
+        owned.push((
+            format!("{name}.weight"),
+            l.weight.val().dims().to_vec(),
+            bytes(&values(&l.weight.val())),
+        ));
+        if let Some(b) = &l.bias {
             owned.push((
-                format!("{name}.layers.{i}.weight"),
-                l.weight.val().dims().to_vec(),
-                bytes(&values(&l.weight.val())),
+                format!("{name}.bias"),
+                b.val().dims().to_vec(),
+                bytes(&values(&b.val())),
             ));
-            if let Some(b) = &l.bias {
-                owned.push((
-                    format!("{name}.layers.{i}.bias"),
-                    b.val().dims().to_vec(),
-                    bytes(&values(&b.val())),
-                ));
-            }
         }
     }
     for (name, v) in vectors {
@@ -190,6 +207,28 @@ impl Checkpoint {
             });
         }
         Ok(v)
+    }
+
+    /// The layer `name` of `inp` inputs and `out` outputs.
+    pub fn linear(
+        &self,
+        name: &str,
+        inp: usize,
+        out: usize,
+        device: &Device,
+    ) -> Result<Linear, CheckpointError> {
+        let weight = self.vector(&format!("{name}.weight"), &[inp, out])?;
+        let bias = self.vector(&format!("{name}.bias"), &[out])?;
+        Ok(Linear {
+            weight: Param::from_tensor(Tensor::<2>::from_data(
+                TensorData::new(weight, [inp, out]),
+                device,
+            )),
+            bias: Some(Param::from_tensor(Tensor::<1>::from_data(
+                TensorData::new(bias, [out]),
+                device,
+            ))),
+        })
     }
 
     /// The MLP `name` with layer widths `sizes`.

@@ -343,6 +343,10 @@ impl FlowPotential {
     }
 
     fn phi_of_log_prob(&self, lp: Tensor<2>) -> Tensor<2> {
+        // Far outside the data the flow can overflow to NaN: such pairs are as unlikely as can
+        // be, so they get the lowest potential.
+        let nan = lp.clone().is_nan();
+        let lp = lp.mask_fill(nan, -1e30);
         if self.bounded_k > 0.0 {
             let k = self.bounded_k;
             // log(p + e^-k) = logaddexp(log p, -k), computed stably.
@@ -375,5 +379,100 @@ impl FlowPotential {
     /// Observation width the potential was trained on.
     pub fn obs_dim(&self) -> usize {
         self.obs_dim
+    }
+}
+
+impl FlowPotential {
+    /// Saves the flow, the observation statistics and the settings to `path` (safetensors).
+    pub fn save(
+        &self,
+        path: &std::path::Path,
+        act_dim: usize,
+    ) -> Result<(), crate::checkpoint::CheckpointError> {
+        let layers: Vec<(String, &Linear)> = self
+            .maf
+            .blocks
+            .iter()
+            .enumerate()
+            .flat_map(|(b, block)| {
+                block
+                    .layers
+                    .iter()
+                    .enumerate()
+                    .map(move |(l, layer)| (format!("maf.blocks.{b}.layers.{l}"), layer))
+            })
+            .collect();
+        let meta = std::collections::HashMap::from([
+            ("kind".to_string(), "flow".to_string()),
+            ("obs_dim".to_string(), self.obs_dim.to_string()),
+            ("act_dim".to_string(), act_dim.to_string()),
+            ("blocks".to_string(), self.maf.blocks.len().to_string()),
+            ("hidden".to_string(), self.hidden.to_string()),
+            ("scale".to_string(), self.scale.to_string()),
+            ("bounded_k".to_string(), self.bounded_k.to_string()),
+        ]);
+        let (mean, std) = (self.norm.mean(), self.norm.std());
+        crate::checkpoint::save_layers(
+            path,
+            &layers,
+            &[("obs_mean", &mean), ("obs_std", &std)],
+            meta,
+        )
+    }
+
+    /// Loads a flow saved by [`FlowPotential::save`]; a file of another shape is refused.
+    pub fn load(
+        path: &std::path::Path,
+        obs_dim: usize,
+        act_dim: usize,
+    ) -> Result<Self, crate::checkpoint::CheckpointError> {
+        use crate::checkpoint::{Checkpoint, CheckpointError};
+        let ck = Checkpoint::open(path)?;
+        let bad = |name: &str| CheckpointError::Missing {
+            path: path.to_path_buf(),
+            name: name.to_string(),
+        };
+        if ck.meta("kind")? != "flow" {
+            return Err(bad("a flow potential (kind = flow)"));
+        }
+        let number = |key: &str| -> Result<f64, CheckpointError> {
+            ck.meta(key)?
+                .parse()
+                .map_err(|_| bad(&format!("a numeric {key}")))
+        };
+        let (blocks, hidden) = (number("blocks")? as usize, number("hidden")? as usize);
+        let d = obs_dim + act_dim;
+        let device = Device::flex().autodiff();
+        let mut made = Vec::new();
+        for b in 0..blocks {
+            let shapes = [(d, hidden), (hidden, hidden), (hidden, d), (hidden, d)];
+            let layers = shapes
+                .iter()
+                .enumerate()
+                .map(|(l, &(i, o))| ck.linear(&format!("maf.blocks.{b}.layers.{l}"), i, o, &device))
+                .collect::<Result<Vec<_>, _>>()?;
+            made.push(Made { layers });
+        }
+        let mean = ck.vector("obs_mean", &[obs_dim])?;
+        let std = ck.vector("obs_std", &[obs_dim])?;
+        Ok(Self {
+            maf: Maf { blocks: made }.no_grad(),
+            masks_data: made_masks(d, hidden),
+            dim: d,
+            hidden,
+            norm: RunningNorm::from_stats(&mean, &std),
+            scale: number("scale")?,
+            bounded_k: number("bounded_k")?,
+            obs_dim,
+        })
+    }
+
+    /// `Phi` for raw observation and action rows (f32, row-major).
+    pub fn values(&self, obs: &[f32], actions: &[f32], act_dim: usize) -> Vec<f32> {
+        let rows = obs.len() / self.obs_dim;
+        let device = Device::flex().autodiff();
+        let o = tensor2(obs.to_vec(), rows, self.obs_dim, &device);
+        let a = tensor2(actions.to_vec(), rows, act_dim, &device);
+        crate::nets::values(&self.phi(o, a).detach())
     }
 }

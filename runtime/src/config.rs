@@ -123,6 +123,8 @@ pub struct Config {
 pub struct PotentialConfig {
     /// WGAN-GP settings.
     pub gan: advice_policy::gan::GanConfig,
+    /// Masked autoregressive flow settings.
+    pub flow: advice_policy::flow::FlowConfig,
 }
 
 /// Which clock drives the control loop.

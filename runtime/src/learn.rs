@@ -118,10 +118,9 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
     let potential = if l.potential.is_empty() {
         None
     } else {
-        let file = Path::new(&l.potential).join("potential.safetensors");
         Some(
-            advice_policy::gan::GanPotential::load(&file, n, m)
-                .with_context(|| format!("loading the potential {}", file.display()))?,
+            crate::potential::LoadedPotential::load(Path::new(&l.potential), n, m)
+                .with_context(|| format!("loading the potential in {}", l.potential))?,
         )
     };
     let demos = if l.demos.is_empty() {

@@ -87,7 +87,7 @@ enum Command {
     Potential {
         #[command(flatten)]
         config: ConfigArgs,
-        /// Which potential: gan (WGAN-GP critic).
+        /// Which potential: gan (WGAN-GP critic) or flow (masked autoregressive flow).
         #[arg(long, default_value = "gan")]
         kind: String,
         /// The demonstration file.

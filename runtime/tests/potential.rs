@@ -111,3 +111,51 @@ fn bad_demonstration_files_are_refused() {
     );
     assert!(err.contains("no demonstration steps"), "{err}");
 }
+
+#[test]
+fn flow_potential_round_trips_and_loads_by_kind() {
+    use advice_policy::flow::{FlowConfig, FlowPotential};
+    use advice_runtime::potential::LoadedPotential;
+    let file = temp("peg2d-flow.mcap");
+    let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
+    let config = FlowConfig {
+        hidden: 32,
+        steps: 150,
+        lr: 1e-3,
+        ..Default::default()
+    };
+    let (flow, nll) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    assert!(
+        nll.last().unwrap() < &nll[0],
+        "NLL did not fall: {} -> {}",
+        nll[0],
+        nll.last().unwrap()
+    );
+    let dir = temp("phi-flow");
+    std::fs::create_dir_all(&dir).unwrap();
+    flow.save(&dir.join("potential.safetensors"), m).unwrap();
+    let LoadedPotential::Flow(loaded) = LoadedPotential::load(&dir, n, m).unwrap() else {
+        panic!("not loaded as a flow")
+    };
+    assert_eq!(
+        loaded.values(&obs[..40], &actions[..20], m),
+        flow.values(&obs[..40], &actions[..20], m)
+    );
+    assert!(LoadedPotential::load(&dir, n, m + 1).is_err());
+    // Bounded form: Phi never goes below 0, however unlikely the pair (p -> 0 gives 0).
+    let mut rng = Rng::new(1);
+    let far: Vec<f32> = obs
+        .iter()
+        .map(|x| x + 50.0 * rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let phis: Vec<f32> = flow
+        .values(&far, &actions, m)
+        .into_iter()
+        .chain(flow.values(&obs, &actions, m))
+        .collect();
+    let low = phis.iter().copied().fold(f32::INFINITY, f32::min);
+    assert!(
+        phis.iter().all(|&p| p >= -1e-5),
+        "Phi down to {low} (or NaN)"
+    );
+}
