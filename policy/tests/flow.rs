@@ -29,9 +29,12 @@ fn explicit_input_gradient_matches_autodiff() {
     }
 }
 
+/// One plain layer: weights `[in x out]`, bias, in, out.
+type Layer = (Vec<f64>, Vec<f64>, usize, usize);
+
 /// The same flow in plain f64.
 struct Plain {
-    blocks: Vec<Vec<(Vec<f64>, Vec<f64>, usize, usize)>>,
+    blocks: Vec<Vec<Layer>>,
     masks: [Vec<f64>; 3],
     d: usize,
 }
