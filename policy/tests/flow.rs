@@ -70,12 +70,7 @@ impl Plain {
         }
     }
 
-    fn dense(
-        x: &[f64],
-        (w, b, i, o): &(Vec<f64>, Vec<f64>, usize, usize),
-        mask: &[f64],
-        relu: bool,
-    ) -> Vec<f64> {
+    fn dense(x: &[f64], (w, b, i, o): &Layer, mask: &[f64], relu: bool) -> Vec<f64> {
         (0..*o)
             .map(|c| {
                 let s: f64 = (0..*i)
