@@ -159,3 +159,54 @@ fn flow_potential_round_trips_and_loads_by_kind() {
         "Phi down to {low} (or NaN)"
     );
 }
+
+#[test]
+fn a_demonstration_with_a_nan_is_refused_naming_the_step() {
+    // JSON has no NaN: a NaN observation is written as null, or as a string by other tools.
+    let file = temp("nan.mcap");
+    let mut w = mcap::WriteOptions::new()
+        .create(std::io::BufWriter::new(
+            std::fs::File::create(&file).unwrap(),
+        ))
+        .unwrap();
+    let schema = w
+        .add_schema("advice.DemoStep", "jsonschema", b"{}")
+        .unwrap();
+    let channel = w
+        .add_channel(
+            schema,
+            advice_runtime::demo::STEP_TOPIC,
+            "json",
+            &Default::default(),
+        )
+        .unwrap();
+    let meta = std::collections::BTreeMap::from([("task".to_string(), "peg2d".to_string())]);
+    w.write_metadata(&mcap::records::Metadata {
+        name: advice_runtime::demo::META_NAME.into(),
+        metadata: meta,
+    })
+    .unwrap();
+    let good = r#"{"episode":0,"step":0,"time":0.0,"obs":[0.1,0.2,0.3,0.4],"action":[0.5,0.5],"reward":-1.0,"next_obs":[0.1,0.2,0.3,0.4],"done":false,"success":false}"#;
+    let bad = good
+        .replacen("0.3,", "null,", 1)
+        .replacen("\"step\":0", "\"step\":1", 1);
+    for (i, data) in [good.to_string(), bad].iter().enumerate() {
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: i as u32 + 1,
+            log_time: i as u64,
+            publish_time: i as u64,
+        };
+        w.write_to_known_channel(&header, data.as_bytes()).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    let err = format!(
+        "{:#}",
+        advice_runtime::potential::demo_arrays(&file).unwrap_err()
+    );
+    assert!(
+        err.contains("nan.mcap") && err.contains("message 2"),
+        "{err}"
+    );
+}
