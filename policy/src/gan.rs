@@ -223,22 +223,13 @@ impl GanPotential {
 
     /// `Phi` for raw observation and action rows (f32, row-major).
     pub fn values(&self, obs: &[f32], actions: &[f32], act_dim: usize) -> Vec<f32> {
-        let rows = obs.len() / self.obs_dim;
-        let device = Device::flex().autodiff();
-        let o = tensor2(obs.to_vec(), rows, self.obs_dim, &device);
-        let a = tensor2(actions.to_vec(), rows, act_dim, &device);
-        crate::nets::values(&self.phi(o, a).detach())
+        Potential::values(self, obs, actions, self.obs_dim, act_dim)
     }
 }
 
 impl Potential for GanPotential {
     fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        let [rows, n] = obs.dims();
-        let device = obs.device();
-        let mean = tensor2(self.norm.mean().repeat(rows), rows, n, &device);
-        let std = tensor2(self.norm.std().repeat(rows), rows, n, &device);
-        let normalized =
-            ((obs - mean) / std).clamp(-crate::actor::OBS_CLIP, crate::actor::OBS_CLIP);
+        let normalized = self.norm.normalize_tensor(obs);
         self.critic
             .forward(Tensor::cat(vec![normalized, action], 1))
             .mul_scalar(self.eta)

@@ -171,6 +171,15 @@ impl RunningNorm {
             .collect()
     }
 
+    /// `clamp((x - mean) / std, -5, 5)` of a `[rows, dim]` tensor (differentiable in `x`).
+    pub fn normalize_tensor(&self, x: Tensor<2>) -> Tensor<2> {
+        let [rows, n] = x.dims();
+        let device = x.device();
+        let mean = tensor2(self.mean().repeat(rows), rows, n, &device);
+        let std = tensor2(self.std().repeat(rows), rows, n, &device);
+        ((x - mean) / std).clamp(-crate::actor::OBS_CLIP, crate::actor::OBS_CLIP)
+    }
+
     /// `clamp((x - mean) / std, -5, 5)` of a row-major `[n, dim]` batch, as the actor does.
     pub fn normalize(&self, x: &[f32]) -> Vec<f32> {
         let (mean, std) = (self.mean(), self.std());

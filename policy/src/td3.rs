@@ -23,6 +23,15 @@ use crate::replay::Batch;
 pub trait Potential {
     /// `Phi` of each row, `[batch, 1]`; differentiable with respect to `action`.
     fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2>;
+
+    /// `Phi` for raw observation and action rows (f32, row-major).
+    fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
+        let rows = obs.len() / obs_dim;
+        let device = Device::flex().autodiff();
+        let o = tensor2(obs.to_vec(), rows, obs_dim, &device);
+        let a = tensor2(actions.to_vec(), rows, act_dim, &device);
+        values(&self.phi(o, a).detach())
+    }
 }
 
 /// TD3 hyperparameters.
