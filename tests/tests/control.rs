@@ -464,3 +464,30 @@ fn the_log_rotates_at_its_size_bound_and_every_file_reads_back() {
     }
     assert_eq!(episodes, 6, "episodes across the rotated files");
 }
+
+#[test]
+fn twenty_missed_deadlines_in_a_row_stop_the_arm() {
+    // A 0.5 ms period with 50 solver iterations per physics step: every tick overruns.
+    let run = run_name("overrun");
+    let dir = temp("overrun");
+    let control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.episodes=0",
+            "control.duration=30",
+            "sim.dt=0.0005",
+            "sim.solver_iterations=50",
+            "log.enabled=false",
+        ],
+    );
+    let (s, log) = finish(control);
+    assert_eq!(s["stop_reason"], "20 consecutive missed deadlines", "{log}");
+    assert!(s["worst_consecutive_missed"].as_u64().unwrap() >= 20);
+    assert!(
+        s["driver_time"].as_f64().unwrap() < 5.0,
+        "the loop ran on for {} s of driver time",
+        s["driver_time"]
+    );
+}
