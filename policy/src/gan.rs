@@ -36,8 +36,12 @@ pub struct GanConfig {
     pub batch_size: usize,
     /// Generator steps.
     pub steps: usize,
-    /// Scale of the potential: `Phi = eta * D`.
+    /// Scale of the potential: `Phi = eta * D`, or with `standardize`
+    /// `Phi = eta * (D - mean_demo D) / std_demo D`.
     pub eta: f64,
+    /// Standardise the critic's output by its mean and spread on the demonstrations, so that
+    /// `eta` means the same whatever scale the WGAN critic drifts to.
+    pub standardize: bool,
     /// Seed.
     pub seed: u64,
 }
@@ -53,6 +57,7 @@ impl Default for GanConfig {
             batch_size: 128,
             steps: 2000,
             eta: 3.0,
+            standardize: true,
             seed: 1,
         }
     }
@@ -97,8 +102,12 @@ pub struct GanPotential {
     pub critic: Mlp,
     /// Observation statistics of the demonstrations.
     pub norm: RunningNorm,
-    /// `Phi = eta * D`.
+    /// `Phi = eta * (D - d_mean) / d_std`.
     pub eta: f64,
+    /// Offset of the critic's output (its mean on the demonstrations, or 0).
+    pub d_mean: f64,
+    /// Spread of the critic's output (its std on the demonstrations, or 1).
+    pub d_std: f64,
     obs_dim: usize,
 }
 
@@ -210,15 +219,26 @@ impl GanPotential {
             history.penalty.push(gp_value);
             progress(step, d_loss_value);
         }
-        (
-            Self {
-                critic: critic.no_grad(),
-                norm,
-                eta: config.eta,
-                obs_dim,
-            },
-            history,
-        )
+        let mut potential = Self {
+            critic: critic.no_grad(),
+            norm,
+            eta: config.eta,
+            d_mean: 0.0,
+            d_std: 1.0,
+            obs_dim,
+        };
+        if config.standardize {
+            let d = crate::nets::values(
+                &potential
+                    .critic
+                    .forward(tensor2(data.clone(), rows, dim, &device))
+                    .detach(),
+            );
+            let mean = d.iter().map(|&x| x as f64).sum::<f64>() / rows as f64;
+            let var = d.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / rows as f64;
+            (potential.d_mean, potential.d_std) = (mean, var.sqrt().max(1e-6));
+        }
+        (potential, history)
     }
 
     /// `Phi` for raw observation and action rows (f32, row-major).
@@ -232,7 +252,8 @@ impl Potential for GanPotential {
         let normalized = self.norm.normalize_tensor(obs);
         self.critic
             .forward(Tensor::cat(vec![normalized, action], 1))
-            .mul_scalar(self.eta)
+            .sub_scalar(self.d_mean)
+            .mul_scalar(self.eta / self.d_std)
     }
 }
 
@@ -247,6 +268,8 @@ impl GanPotential {
         let meta = std::collections::HashMap::from([
             ("kind".to_string(), "gan".to_string()),
             ("eta".to_string(), self.eta.to_string()),
+            ("d_mean".to_string(), self.d_mean.to_string()),
+            ("d_std".to_string(), self.d_std.to_string()),
             ("obs_dim".to_string(), self.obs_dim.to_string()),
             ("act_dim".to_string(), act_dim.to_string()),
             (
@@ -296,6 +319,13 @@ impl GanPotential {
                 path: path.to_path_buf(),
                 name: "a numeric eta".into(),
             })?;
+        let number = |key: &str| -> Result<f64, CheckpointError> {
+            ck.meta(key)?.parse().map_err(|_| CheckpointError::Missing {
+                path: path.to_path_buf(),
+                name: format!("a numeric {key}"),
+            })
+        };
+        let (d_mean, d_std) = (number("d_mean")?, number("d_std")?);
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend(&hidden);
         sizes.push(1);
@@ -307,6 +337,8 @@ impl GanPotential {
             critic,
             norm: RunningNorm::from_stats(&mean, &std),
             eta,
+            d_mean,
+            d_std,
             obs_dim,
         })
     }
@@ -330,6 +362,8 @@ impl GanPotential {
             critic,
             norm: RunningNorm::from_stats(&vec![0.0; obs_dim], &vec![1.0; obs_dim]),
             eta,
+            d_mean: 0.0,
+            d_std: 1.0,
             obs_dim,
         }
     }
