@@ -37,6 +37,52 @@ pub struct LearnConfig {
     pub potential: String,
     /// A demonstration MCAP whose states join every actor batch. Empty: none.
     pub demos: String,
+    /// The learner's own MCAP log of its metrics (`/learn/metrics`). Empty: none.
+    pub log_file: String,
+}
+
+/// The learner's metrics log: one JSON message per episode on `/learn/metrics`, a chunk closed
+/// after each message so a killed learner loses nothing it printed.
+struct MetricsLog {
+    writer: mcap::Writer<std::io::BufWriter<std::fs::File>>,
+    channel: u16,
+    sequence: u32,
+}
+
+impl MetricsLog {
+    fn create(path: &Path) -> Result<Self> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let file =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .library("advice")
+            .create(std::io::BufWriter::new(file))?;
+        let schema = writer.add_schema("advice.LearnMetrics", "jsonschema", br#"{"type":"object","required":["episode"],"properties":{"episode":{"type":"integer"}}}"#)?;
+        let channel = writer.add_channel(schema, "/learn/metrics", "json", &Default::default())?;
+        Ok(Self {
+            writer,
+            channel,
+            sequence: 0,
+        })
+    }
+
+    fn write(&mut self, time: f64, metrics: &serde_json::Value) -> Result<()> {
+        self.sequence += 1;
+        let t = (time.max(0.0) * 1e9) as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
+        self.writer
+            .write_to_known_channel(&header, metrics.to_string().as_bytes())?;
+        self.writer.flush()?;
+        Ok(())
+    }
 }
 
 fn push(buffer: &mut ReplayBuffer, td3: &mut Td3, t: &TransitionMsg) {
@@ -129,6 +175,12 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
         let (obs, actions, _, _) = crate::potential::demo_arrays(Path::new(&l.demos))?;
         Some(advice_policy::td3::Demos { obs, actions })
     };
+    let mut metrics_log = if l.log_file.is_empty() {
+        None
+    } else {
+        Some(MetricsLog::create(Path::new(&l.log_file))?)
+    };
+    let started = Instant::now();
     let mut client = LearnerClient::attach(&config.control.run)?;
     let mut rng = Rng::new(l.td3.seed.wrapping_add(17));
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
@@ -190,10 +242,16 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
                 "charts/transitions_missed": client.transition_seq.missed,
             });
             println!("{metrics}");
+            if let Some(log) = metrics_log.as_mut() {
+                log.write(started.elapsed().as_secs_f64(), &metrics)?;
+            }
         }
         if l.episodes > 0 && received >= l.episodes {
             break;
         }
+    }
+    if let Some(mut log) = metrics_log {
+        log.writer.finish()?;
     }
     Ok(())
 }

@@ -39,6 +39,8 @@ fn control_and_learner_train_in_lockstep() {
     let run = format!("t{}-lockstep-learn", std::process::id());
     let dir = temp("lockstep-learn");
     let run_set = format!("control.run=\"{run}\"");
+    let metrics_file = dir.join("learn.mcap");
+    let metrics_set = format!("learn.log_file=\"{}\"", metrics_file.display());
     let mut learn_args = vec![
         "learn",
         "--task",
@@ -49,6 +51,8 @@ fn control_and_learner_train_in_lockstep() {
         "learn.episodes=4",
         "--set",
         "learn.idle_timeout=20",
+        "--set",
+        &metrics_set,
     ];
     learn_args.extend(SMALL);
     let learner = advice_spawn(&learn_args);
@@ -87,6 +91,10 @@ fn control_and_learner_train_in_lockstep() {
         m[3]
     );
     assert!(m[3]["losses/critic"].as_f64().unwrap().is_finite());
+    let log = advice_runtime::log::read_log(&metrics_file, true).unwrap();
+    assert!(log.complete);
+    assert_eq!(log.counts["/learn/metrics"], 4);
+    assert_eq!(log.messages[3].2["charts/replay"], 160);
 }
 
 #[test]
@@ -114,6 +122,7 @@ fn a_learner_crash_and_restart_is_survived_by_both() {
         "--set",
         "log.flush_seconds=0.2",
     ]);
+    let metrics_set = format!("learn.log_file=\"{}\"", dir.join("learn.mcap").display());
     let mut learn_args = vec![
         "learn",
         "--task",
@@ -122,6 +131,8 @@ fn a_learner_crash_and_restart_is_survived_by_both() {
         &run_set,
         "--set",
         "learn.idle_timeout=3",
+        "--set",
+        &metrics_set,
     ];
     learn_args.extend(SMALL);
     let mut first = advice_spawn(&learn_args);
