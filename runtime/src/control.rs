@@ -10,7 +10,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use advice_drivers::{ArmCommand, ArmDriver, SimArm};
@@ -112,6 +112,7 @@ fn spawn_policy_intake(
     act_dim: usize,
     log: LogSender,
     stop: Arc<AtomicBool>,
+    driver_time: Arc<AtomicU64>,
 ) -> Result<(Receiver<Box<Actor>>, Sender<ActivePolicy>), ControlError> {
     let inbox = PolicyInbox::create(&run)?;
     drop(inbox); // the service exists now; the thread opens its own ports
@@ -140,7 +141,8 @@ fn spawn_policy_intake(
                         if !accepted {
                             eprintln!("advice control: refused weights: {reason}; the current policy keeps acting");
                         }
-                        log.send(LogRecord::Policy { time: -1.0, version, accepted, reason });
+                        let time = f64::from_bits(driver_time.load(Ordering::Relaxed));
+                        log.send(LogRecord::Policy { time, version, accepted, reason });
                     }
                     Ok(None) => std::thread::sleep(Duration::from_millis(1)),
                     Err(e) => {
@@ -215,6 +217,8 @@ fn run_with<C: Clock>(config: &Config, clock: C) -> Result<ControlSummary, Contr
         eprintln!("advice control: warning: {warning}");
     }
     let stop_intake = Arc::new(AtomicBool::new(false));
+    // The loop publishes its driver time here so the intake thread can time-stamp its records.
+    let driver_time = Arc::new(AtomicU64::new(0.0f64.to_bits()));
     let (link, intake) = if config.control.ipc {
         (
             Some(ControlLink::create(&config.control.run)?),
@@ -224,12 +228,14 @@ fn run_with<C: Clock>(config: &Config, clock: C) -> Result<ControlSummary, Contr
                 act_dim,
                 log.clone(),
                 stop_intake.clone(),
+                driver_time.clone(),
             )?),
         )
     } else {
         (None, None)
     };
     let mut control = Loop::new(config, task, arm, clock, link, log.clone(), intake)?;
+    control.shared_time = Some(driver_time);
     let mut summary = control.run();
     stop_intake.store(true, Ordering::Relaxed);
     drop(control);
@@ -261,6 +267,8 @@ struct Loop<'a, D, C> {
     next_obs: Vec<f64>,
     action: Vec<f64>,
     desired: [f64; 6],
+    /// Where the loop publishes its driver time for the intake thread.
+    shared_time: Option<Arc<AtomicU64>>,
 }
 
 impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
@@ -307,6 +315,7 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
             next_obs: vec![0.0; n],
             action: vec![0.0; m],
             desired: [0.0; 6],
+            shared_time: None,
         })
     }
 
@@ -553,6 +562,9 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                 link.publish_state(tick, &state);
             }
             self.log.send(LogRecord::State { tick, state });
+            if let Some(t) = &self.shared_time {
+                t.store(state.time.to_bits(), Ordering::Relaxed);
+            }
             let end = self.clock.now();
             deadline += period;
             self.stats.tick(

@@ -315,6 +315,13 @@ fn bad_weight_blobs_are_refused_and_the_old_policy_keeps_acting() {
         .filter(|(t, _, v)| t == "/control/policy" && v["accepted"] == false)
         .count();
     assert_eq!(refused, 4, "refusals logged");
+    // Each refusal is stamped with the driver time it happened at (the blobs came after 1.2 s).
+    assert!(
+        info.messages
+            .iter()
+            .filter(|(t, _, v)| t == "/control/policy" && v["accepted"] == false)
+            .all(|(_, time, _)| *time > 1.0)
+    );
     let late: Vec<u64> = info
         .messages
         .iter()
