@@ -92,6 +92,18 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
+/// Weights (`in * out` values) and bias (`out`) of one layer drawn like PyTorch's
+/// `nn.Linear`: uniform in +-1/sqrt(in), weights first.
+pub fn pytorch_init(rng: &mut crate::Rng, inp: usize, out: usize) -> (Vec<f32>, Vec<f32>) {
+    let bound = 1.0 / (inp as f64).sqrt();
+    let mut draw = |n: usize| {
+        (0..n)
+            .map(|_| rng.range(-bound, bound) as f32)
+            .collect::<Vec<_>>()
+    };
+    (draw(inp * out), draw(out))
+}
+
 /// Actor weights in plain form, as the learner exports them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActorWeights {
@@ -115,15 +127,7 @@ impl ActorWeights {
         let mut rng = crate::Rng::new(seed);
         let layers = sizes
             .windows(2)
-            .map(|w| {
-                let bound = 1.0 / (w[0] as f64).sqrt();
-                let mut draw = |n: usize| {
-                    (0..n)
-                        .map(|_| rng.range(-bound, bound) as f32)
-                        .collect::<Vec<_>>()
-                };
-                (draw(w[0] * w[1]), draw(w[1]))
-            })
+            .map(|w| pytorch_init(&mut rng, w[0], w[1]))
             .collect();
         Self {
             version,

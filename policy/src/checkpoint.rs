@@ -180,6 +180,16 @@ impl Checkpoint {
             })
     }
 
+    /// A numeric metadata entry.
+    pub fn meta_number(&self, key: &str) -> Result<f64, CheckpointError> {
+        self.meta(key)?
+            .parse()
+            .map_err(|_| CheckpointError::Missing {
+                path: self.path.clone(),
+                name: format!("a numeric {key}"),
+            })
+    }
+
     /// A tensor's values, checked to have `shape` and to be finite.
     pub fn vector(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, CheckpointError> {
         let st = self.tensors();

@@ -431,12 +431,10 @@ impl FlowPotential {
         if ck.meta("kind")? != "flow" {
             return Err(bad("a flow potential (kind = flow)"));
         }
-        let number = |key: &str| -> Result<f64, CheckpointError> {
-            ck.meta(key)?
-                .parse()
-                .map_err(|_| bad(&format!("a numeric {key}")))
-        };
-        let (blocks, hidden) = (number("blocks")? as usize, number("hidden")? as usize);
+        let (blocks, hidden) = (
+            ck.meta_number("blocks")? as usize,
+            ck.meta_number("hidden")? as usize,
+        );
         let d = obs_dim + act_dim;
         let device = Device::flex().autodiff();
         let mut made = Vec::new();
@@ -457,8 +455,8 @@ impl FlowPotential {
             dim: d,
             hidden,
             norm: RunningNorm::from_stats(&mean, &std),
-            scale: number("scale")?,
-            bounded_k: number("bounded_k")?,
+            scale: ck.meta_number("scale")?,
+            bounded_k: ck.meta_number("bounded_k")?,
             obs_dim,
         })
     }

@@ -312,20 +312,8 @@ impl GanPotential {
             .split(',')
             .filter_map(|h| h.parse().ok())
             .collect();
-        let eta: f64 = ck
-            .meta("eta")?
-            .parse()
-            .map_err(|_| CheckpointError::Missing {
-                path: path.to_path_buf(),
-                name: "a numeric eta".into(),
-            })?;
-        let number = |key: &str| -> Result<f64, CheckpointError> {
-            ck.meta(key)?.parse().map_err(|_| CheckpointError::Missing {
-                path: path.to_path_buf(),
-                name: format!("a numeric {key}"),
-            })
-        };
-        let (d_mean, d_std) = (number("d_mean")?, number("d_std")?);
+        let eta = ck.meta_number("eta")?;
+        let (d_mean, d_std) = (ck.meta_number("d_mean")?, ck.meta_number("d_std")?);
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend(&hidden);
         sizes.push(1);

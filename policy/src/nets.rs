@@ -33,14 +33,9 @@ impl Mlp {
         let layers = sizes
             .windows(2)
             .map(|w| {
-                let bound = 1.0 / (w[0] as f64).sqrt();
-                let mut draw = |n: usize| {
-                    (0..n)
-                        .map(|_| rng.range(-bound, bound) as f32)
-                        .collect::<Vec<_>>()
-                };
-                let weight = tensor2(draw(w[0] * w[1]), w[0], w[1], device);
-                let bias = Tensor::<1>::from_data(TensorData::new(draw(w[1]), [w[1]]), device);
+                let (w_values, b_values) = crate::actor::pytorch_init(rng, w[0], w[1]);
+                let weight = tensor2(w_values, w[0], w[1], device);
+                let bias = Tensor::<1>::from_data(TensorData::new(b_values, [w[1]]), device);
                 Linear {
                     weight: Param::from_tensor(weight),
                     bias: Some(Param::from_tensor(bias)),
