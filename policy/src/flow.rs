@@ -60,6 +60,11 @@ impl Default for FlowConfig {
     }
 }
 
+/// Bound of `alpha` (log-scale) in each block.
+const ALPHA_MAX: f32 = 30.0;
+/// Bound of each block's output `u`.
+const U_MAX: f32 = 1e3;
+
 /// One MADE block: two masked hidden layers, then `mu` and `alpha` heads.
 #[derive(Module, Debug)]
 pub struct Made {
@@ -196,9 +201,11 @@ impl Maf {
             let h2_mask = p2.clone().detach().greater_elem(0.0).float();
             let h2 = relu(p2);
             let mu = h2.clone().matmul(wm) + bm;
-            let alpha = h2.matmul(wa) + ba;
+            // The clamps keep log p finite far outside the data (where an unbounded scale
+            // overflows f32); on the data they are inactive, so training is unchanged.
+            let alpha = (h2.matmul(wa) + ba).clamp(-ALPHA_MAX, ALPHA_MAX);
             let scale = alpha.clone().neg().exp();
-            let u = (v - mu) * scale.clone();
+            let u = ((v - mu) * scale.clone()).clamp(-U_MAX, U_MAX);
             log_det = log_det - alpha.sum_dim(1);
             traces.push(BlockTrace {
                 h1_mask,

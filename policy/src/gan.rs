@@ -15,7 +15,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::Rng;
-use crate::nets::{Mlp, RunningNorm, tensor2};
+use crate::nets::{Mlp, RunningNorm, tensor2, values};
 use crate::td3::Potential;
 
 /// WGAN-GP settings (reference values in the docs).
@@ -42,6 +42,11 @@ pub struct GanConfig {
     /// Standardise the critic's output by its mean and spread on the demonstrations, so that
     /// `eta` means the same whatever scale the WGAN critic drifts to.
     pub standardize: bool,
+    /// Fraction of each critic step's fake batch that is demonstrated states paired with
+    /// uniformly random actions instead of generator samples (0: the plain WGAN-GP). These
+    /// action negatives make `D(s, .)` peak at the demonstrated action, so that the advice
+    /// `argmax_a Phi(s, a)` imitates the demonstrator instead of pointing vaguely towards it.
+    pub action_negatives: f64,
     /// Seed.
     pub seed: u64,
 }
@@ -58,6 +63,7 @@ impl Default for GanConfig {
             steps: 2000,
             eta: 3.0,
             standardize: true,
+            action_negatives: 0.0,
             seed: 1,
         }
     }
@@ -191,7 +197,24 @@ impl GanPotential {
             let (mut d_loss_value, mut gp_value) = (0.0, 0.0);
             for _ in 0..config.critic_steps {
                 let real = real_batch(&mut rng);
-                let fake = generator.forward(latent(&mut rng)).detach();
+                let mut fake = generator.forward(latent(&mut rng)).detach();
+                let k = ((config.action_negatives * b as f64).round() as usize).min(b);
+                if k > 0 {
+                    // The first k real rows' states with uniformly random actions; the
+                    // interpolates below then run along the action axis of the same state.
+                    let mut v = values(&real.clone().slice([0..k, 0..dim]));
+                    for row in v.chunks_mut(dim) {
+                        for a in &mut row[dim - act_dim..] {
+                            *a = rng.range(-1.0, 1.0) as f32;
+                        }
+                    }
+                    let negatives = tensor2(v, k, dim, &device);
+                    fake = if k < b {
+                        Tensor::cat(vec![negatives, fake.slice([k..b, 0..dim])], 0)
+                    } else {
+                        negatives
+                    };
+                }
                 let e = tensor2(
                     (0..b).map(|_| rng.uniform() as f32).collect(),
                     b,

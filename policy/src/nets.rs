@@ -190,6 +190,28 @@ impl RunningNorm {
 }
 
 impl RunningNorm {
+    /// Observations counted.
+    pub fn count(&self) -> f64 {
+        self.count
+    }
+
+    /// The running mean and sum of squared deviations (Welford's `M2`), as saved.
+    pub fn moments(&self) -> (Vec<f32>, Vec<f32>) {
+        (
+            self.mean.iter().map(|&m| m as f32).collect(),
+            self.m2.iter().map(|&m| m as f32).collect(),
+        )
+    }
+
+    /// Statistics restored from [`RunningNorm::moments`] and [`RunningNorm::count`].
+    pub fn from_moments(count: f64, mean: &[f32], m2: &[f32]) -> Self {
+        Self {
+            count,
+            mean: mean.iter().map(|&m| m as f64).collect(),
+            m2: m2.iter().map(|&m| m as f64).collect(),
+        }
+    }
+
     /// Statistics fixed to `mean` and `std` (as loaded from a checkpoint).
     pub fn from_stats(mean: &[f32], std: &[f32]) -> Self {
         let count = 1.0;

@@ -70,6 +70,10 @@ pub struct Td3Config {
     /// `td3_bc`: clone a demonstrated action only where the critic rates it above the actor's
     /// (the Q-filter of Nair et al. 2018).
     pub q_filter: bool,
+    /// Actor steps on demonstration states before the first episode's updates: with a
+    /// potential, maximising `Phi(s, pi(s))` (the method's actor objective while the critic
+    /// is still zero); for `bc` and `td3_bc`, the BC loss. 0: none.
+    pub pretrain_steps: usize,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -92,6 +96,7 @@ impl Default for Td3Config {
             objective: Objective::Td3,
             bc_lambda: 1e-2,
             q_filter: false,
+            pretrain_steps: 0,
             seed: 1,
         }
     }
@@ -162,6 +167,18 @@ pub struct Td3 {
     rng: Rng,
     /// Updates done.
     pub updates: u64,
+    /// Network steps undone because they made a loss or a weight non-finite.
+    pub skipped: u64,
+}
+
+/// Whether every weight of `mlp` is finite.
+fn finite(mlp: &Mlp) -> bool {
+    mlp.layers.iter().all(|l| {
+        values(&l.weight.val()).iter().all(|v| v.is_finite())
+            && l.bias
+                .as_ref()
+                .is_none_or(|b| values(&b.val()).iter().all(|v| v.is_finite()))
+    })
 }
 
 impl Td3 {
@@ -191,6 +208,7 @@ impl Td3 {
             norm: RunningNorm::new(obs_dim),
             rng,
             updates: 0,
+            skipped: 0,
             device,
             obs_dim,
             act_dim,
@@ -271,8 +289,15 @@ impl Td3 {
         let critic_loss = (q1 - y.clone()).powi_scalar(2).mean() + (q2 - y).powi_scalar(2).mean();
         stats.critic_loss = critic_loss.clone().detach().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        let before = self.critics.clone();
         let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
         self.critics = self.critic_opt.step(c.critic_lr, critics, grads);
+        if !(stats.critic_loss.is_finite() && finite(&self.critics.q1) && finite(&self.critics.q2))
+        {
+            // A non-finite step (a potential overflowing far from its data, say) is undone.
+            self.critics = before;
+            self.skipped += 1;
+        }
         self.updates += 1;
 
         // Delayed actor and targets.
@@ -345,8 +370,13 @@ impl Td3 {
             }
             stats.actor_loss = Some(actor_loss.clone().detach().into_scalar::<f32>());
             let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+            let before = self.actor.clone();
             let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
             self.actor = self.actor_opt.step(c.actor_lr, actor, grads);
+            if !(stats.actor_loss.is_some_and(f32::is_finite) && finite(&self.actor)) {
+                self.actor = before;
+                self.skipped += 1;
+            }
             let tau = c.tau as f32;
             self.actor_target = std::mem::replace(&mut self.actor_target, self.actor.clone())
                 .polyak(&self.actor, tau);
@@ -359,11 +389,140 @@ impl Td3 {
         stats
     }
 
+    /// Runs `config.pretrain_steps` actor steps on batches of demonstration states: ascent on
+    /// `Phi(s, pi(s))` if a potential is given (and the objective is `td3`), else descent on
+    /// the BC loss. Returns the last loss. The critics and the targets' polyak averaging are
+    /// untouched; the actor target is set to the pretrained actor.
+    pub fn pretrain(&mut self, potential: Option<&dyn Potential>, demos: &Demos) -> Option<f32> {
+        let c = self.config.clone();
+        let (n, m) = (self.obs_dim, self.act_dim);
+        let rows_total = demos.obs.len() / n;
+        if rows_total == 0 || c.pretrain_steps == 0 {
+            return None;
+        }
+        let rows = c.batch_size.max(1);
+        let mut last = None;
+        for _ in 0..c.pretrain_steps {
+            let (mut o, mut a) = (Vec::with_capacity(rows * n), Vec::with_capacity(rows * m));
+            for _ in 0..rows {
+                let i = (self.rng.uniform() * rows_total as f64) as usize % rows_total;
+                o.extend_from_slice(&demos.obs[i * n..(i + 1) * n]);
+                a.extend_from_slice(&demos.actions[i * m..(i + 1) * m]);
+            }
+            let s = tensor2(self.norm.normalize(&o), rows, n, &self.device);
+            let pi = Self::pi(&self.actor, s);
+            let loss = match potential {
+                Some(p) if c.objective == Objective::Td3 => {
+                    p.phi(tensor2(o, rows, n, &self.device), pi).mean().neg()
+                }
+                _ => (pi - tensor2(a, rows, m, &self.device))
+                    .powi_scalar(2)
+                    .sum_dim(1)
+                    .mean(),
+            };
+            let value = loss.clone().detach().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+            let before = self.actor.clone();
+            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
+            self.actor = self.actor_opt.step(c.actor_lr, actor, grads);
+            if !(value.is_finite() && finite(&self.actor)) {
+                self.actor = before;
+                self.skipped += 1;
+            }
+            last = Some(value);
+        }
+        self.actor_target = self.actor.clone().no_grad();
+        last
+    }
+
     /// The deterministic policy's action for one raw observation.
     pub fn act(&self, obs: &[f64]) -> Vec<f32> {
         let x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
         let t = tensor2(self.norm.normalize(&x), 1, self.obs_dim, &self.device);
         values(&Self::pi(&self.actor, t).detach())
+    }
+
+    /// Writes the actor, both critics, their targets and the observation statistics to `path`
+    /// (safetensors: `actor.layers.{i}.weight` `[in, out]`, ..., `critic1`, `critic2`,
+    /// `actor_target`, `critic1_target`, `critic2_target`, `norm.mean`, `norm.m2`; metadata
+    /// `kind = td3`, `obs_dim`, `act_dim`, `hidden`, `updates`, `norm_count` and `extra`).
+    /// Written through a temporary file: a failed write leaves the previous checkpoint.
+    /// The Adam moments are not saved; a restored learner restarts them.
+    pub fn save(
+        &self,
+        path: &std::path::Path,
+        extra: &[(&str, String)],
+    ) -> Result<(), crate::checkpoint::CheckpointError> {
+        let mut meta: std::collections::HashMap<String, String> = extra
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect();
+        meta.insert("kind".into(), "td3".into());
+        meta.insert("obs_dim".into(), self.obs_dim.to_string());
+        meta.insert("act_dim".into(), self.act_dim.to_string());
+        meta.insert("hidden".into(), format!("{:?}", self.config.hidden));
+        meta.insert("updates".into(), self.updates.to_string());
+        meta.insert("norm_count".into(), self.norm.count().to_string());
+        let (mean, m2) = self.norm.moments();
+        crate::checkpoint::save(
+            path,
+            &[
+                ("actor", &self.actor),
+                ("critic1", &self.critics.q1),
+                ("critic2", &self.critics.q2),
+                ("actor_target", &self.actor_target),
+                ("critic1_target", &self.critics_target.q1),
+                ("critic2_target", &self.critics_target.q2),
+            ],
+            &[("norm.mean", &mean), ("norm.m2", &m2)],
+            meta,
+        )
+    }
+
+    /// Replaces the networks and statistics with those saved in `path` by [`Td3::save`].
+    /// A checkpoint of another architecture or task is refused, and `self` is left as it was.
+    pub fn restore(
+        &mut self,
+        path: &std::path::Path,
+    ) -> Result<(), crate::checkpoint::CheckpointError> {
+        use crate::checkpoint::{Checkpoint, CheckpointError};
+        let ckpt = Checkpoint::open(path)?;
+        let kind = ckpt.meta("kind")?;
+        if kind != "td3" {
+            return Err(CheckpointError::Format {
+                path: path.to_path_buf(),
+                message: format!("a `{kind}` checkpoint, not a TD3 one"),
+            });
+        }
+        let sizes = |i: usize, o: usize| {
+            let mut s = vec![i];
+            s.extend(&self.config.hidden);
+            s.push(o);
+            s
+        };
+        let (n, m) = (self.obs_dim, self.act_dim);
+        let d = &self.device;
+        let actor = ckpt.mlp("actor", &sizes(n, m), d)?;
+        let q1 = ckpt.mlp("critic1", &sizes(n + m, 1), d)?;
+        let q2 = ckpt.mlp("critic2", &sizes(n + m, 1), d)?;
+        let actor_target = ckpt.mlp("actor_target", &sizes(n, m), d)?;
+        let q1_target = ckpt.mlp("critic1_target", &sizes(n + m, 1), d)?;
+        let q2_target = ckpt.mlp("critic2_target", &sizes(n + m, 1), d)?;
+        let mean = ckpt.vector("norm.mean", &[n])?;
+        let m2 = ckpt.vector("norm.m2", &[n])?;
+        let count = ckpt.meta_number("norm_count")?;
+        let updates = ckpt.meta_number("updates")?;
+        self.actor = actor;
+        self.critics = Critics { q1, q2 };
+        self.actor_target = actor_target.no_grad();
+        self.critics_target = Critics {
+            q1: q1_target,
+            q2: q2_target,
+        }
+        .no_grad();
+        self.norm = RunningNorm::from_moments(count, &mean, &m2);
+        self.updates = updates as u64;
+        Ok(())
     }
 
     /// The actor as a real-time weight blob of `version`.

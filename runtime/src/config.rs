@@ -115,6 +115,8 @@ pub struct Config {
     pub learn: crate::learn::LearnConfig,
     /// Training of shaping potentials (`advice potential`).
     pub potential: PotentialConfig,
+    /// One training run (`advice train`).
+    pub train: crate::train::TrainConfig,
 }
 
 /// The `[potential]` section.
@@ -179,6 +181,15 @@ pub struct ControlConfig {
     pub log_dir: String,
     /// Seed of initial states and exploration.
     pub seed: u64,
+    /// Evaluate the actor after every this many training episodes, and after the last one
+    /// (0: never). Evaluation episodes train nothing: their transitions are not published.
+    pub eval_every: u64,
+    /// Episodes per evaluation, from initial states of their own seed (held out).
+    pub eval_episodes: u64,
+    /// Std of the Gaussian noise on the actor's actions during evaluation (no random actions).
+    pub eval_noise: f64,
+    /// Evaluation results, one JSON line per evaluation, appended. Empty: stdout only.
+    pub eval_file: String,
 }
 
 /// Which task.
@@ -609,6 +620,12 @@ impl Config {
             1000,
         )?;
         range("control.duration", c.duration, 0.0, 1e7)?;
+        range("control.eval_noise", c.eval_noise, 0.0, 2.0)?;
+        if c.eval_every > 0 && c.eval_episodes == 0 {
+            return Err(ConfigError::Invalid(
+                "`control.eval_every` > 0 needs `control.eval_episodes` >= 1".into(),
+            ));
+        }
         if c.run.is_empty()
             || !c
                 .run

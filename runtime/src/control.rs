@@ -84,6 +84,36 @@ pub struct ControlSummary {
     pub log_files: Vec<PathBuf>,
     /// Driver time at the end (s).
     pub driver_time: f64,
+    /// Evaluations run.
+    pub evaluations: Vec<EvalResult>,
+}
+
+/// One evaluation: the actor with small noise (`control.eval_noise`, no random actions) on
+/// `control.eval_episodes` held-out initial states, after `train_episodes` training episodes.
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize, PartialEq)]
+pub struct EvalResult {
+    /// Training episodes before this evaluation.
+    pub train_episodes: u64,
+    /// Training environment steps (policy steps) before this evaluation.
+    pub env_steps: u64,
+    /// Policy version evaluated (0: the initial policy).
+    pub policy_version: u64,
+    /// Evaluation episodes.
+    pub episodes: u64,
+    /// Fraction of evaluation episodes successful at their end.
+    pub success_rate: f64,
+    /// Mean return.
+    pub return_mean: f64,
+    /// Standard deviation of the return.
+    pub return_std: f64,
+    /// Every episode's return, in order.
+    pub returns: Vec<f64>,
+}
+
+/// An evaluation in progress.
+struct EvalBlock {
+    result: EvalResult,
+    successes: u64,
 }
 
 /// The policy acting now: an enum at the edge, no `dyn` on the control path.
@@ -269,6 +299,12 @@ struct Loop<'a, D, C> {
     desired: [f64; 6],
     /// Where the loop publishes its driver time for the intake thread.
     shared_time: Option<Arc<AtomicU64>>,
+    /// The evaluation running now, if any.
+    eval: Option<EvalBlock>,
+    /// Initial states of evaluation episodes (the same held-out ones in every evaluation).
+    eval_rng: Rng,
+    /// Action noise during evaluation.
+    eval_explore: Rng,
 }
 
 impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
@@ -316,6 +352,9 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
             action: vec![0.0; m],
             desired: [0.0; 6],
             shared_time: None,
+            eval: None,
+            eval_rng: Rng::new(config.control.seed ^ 0x00e7_a100_0000_0000),
+            eval_explore: Rng::new(config.control.seed ^ 0x00e7_a200_0000_0000),
         })
     }
 
@@ -341,7 +380,12 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
     fn choose_action(&mut self, state: &advice_drivers::RobotState) {
         self.task.observe(state, &self.driver, &mut self.obs);
         self.policy.act(&self.obs, &mut self.action);
-        if matches!(self.policy, ActivePolicy::Actor(_)) {
+        if matches!(self.policy, ActivePolicy::Actor(_)) && self.eval.is_some() {
+            let noise = self.config.control.eval_noise;
+            self.action
+                .iter_mut()
+                .for_each(|a| *a = (*a + noise * self.eval_explore.normal()).clamp(-1.0, 1.0));
+        } else if matches!(self.policy, ActivePolicy::Actor(_)) {
             let c = &self.config.control;
             if self.explore.uniform() < c.random_action_probability {
                 self.action
@@ -377,6 +421,14 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         *ret += outcome.reward;
         if outcome.success && *first_success < 0 {
             *first_success = step as i32 + 1;
+        }
+        if let Some(block) = &mut self.eval {
+            // Evaluation trains nothing: no transition, no episode to the learner.
+            if done {
+                block.result.returns.push(*ret);
+                block.successes += u64::from(outcome.success);
+            }
+            return done;
         }
         let fill = |m: &mut crate::ipc::TransitionMsg| {
             m.episode = episode;
@@ -427,6 +479,51 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
             self.summary.successes += u64::from(outcome.success);
         }
         done
+    }
+
+    fn eval_finished(&self) -> bool {
+        self.eval
+            .as_ref()
+            .is_some_and(|b| b.result.returns.len() as u64 >= self.config.control.eval_episodes)
+    }
+
+    /// Ends the evaluation: to stdout (one JSON line), the log, and `control.eval_file`.
+    fn report_eval(&mut self, time: f64) {
+        let Some(block) = self.eval.take() else {
+            return;
+        };
+        let mut r = block.result;
+        let n = r.returns.len().max(1) as f64;
+        r.episodes = r.returns.len() as u64;
+        r.success_rate = block.successes as f64 / n;
+        r.return_mean = r.returns.iter().sum::<f64>() / n;
+        r.return_std = (r
+            .returns
+            .iter()
+            .map(|x| (x - r.return_mean).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        if let Ok(line) = serde_json::to_string(&serde_json::json!({ "eval": &r })) {
+            println!("{line}");
+        }
+        let file = &self.config.control.eval_file;
+        if !file.is_empty() {
+            use std::io::Write;
+            let written = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(file)
+                .and_then(|mut f| writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default()));
+            if let Err(e) = written {
+                eprintln!("advice control: warning: cannot append to {file}: {e}");
+            }
+        }
+        self.log.send(LogRecord::Eval {
+            time,
+            result: r.clone(),
+        });
+        self.summary.evaluations.push(r);
     }
 
     /// Lockstep: waits (sim clock only) until weights newer than `since` arrive.
@@ -504,21 +601,29 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
             }
             if stopping.is_none() && tick.is_multiple_of(steps_per_policy) {
                 let mut new_episode = false;
+                let mut trained = false;
                 if tick > 0 && self.finish_step(&state, episode, step, &mut ret, &mut first_success)
                 {
-                    episode += 1;
+                    trained = self.eval.is_none();
+                    if trained {
+                        episode += 1;
+                    }
                     (step, ret, first_success) = (0, 0.0, -1);
                     new_episode = true;
                 } else if tick > 0 {
                     step += 1;
                 }
-                if new_episode && c.episodes > 0 && episode >= c.episodes {
-                    stopping = Some("episode count reached".into());
-                    self.safety.stop();
-                } else if new_episode {
+                let training_done = c.episodes > 0 && episode >= c.episodes;
+                let eval_due = trained
+                    && c.eval_every > 0
+                    && (episode.is_multiple_of(c.eval_every) || training_done);
+                if new_episode && !trained && self.eval_finished() {
+                    self.report_eval(state.time);
+                }
+                if new_episode && trained {
                     if c.lockstep_episodes > 0
                         && !self.clock.is_wall()
-                        && episode.is_multiple_of(c.lockstep_episodes)
+                        && (episode.is_multiple_of(c.lockstep_episodes) || eval_due)
                     {
                         if !self.wait_for_weights(lockstep_since) {
                             stopping = Some("lockstep: no newer weights in time".into());
@@ -528,16 +633,31 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                         work = Instant::now();
                         lockstep_since = self.version;
                     }
-                    if stopping.is_none() {
-                        if let Err(e) = self
-                            .task
-                            .reset(&mut self.driver, &mut self.rng.fork(episode))
-                        {
-                            self.summary.stop_reason = format!("reset failed: {e}");
-                            break;
-                        }
-                        self.safety = SafetyFilter::new(self.config.safety.clone(), period);
+                    if eval_due && stopping.is_none() {
+                        self.eval = Some(EvalBlock {
+                            result: EvalResult {
+                                train_episodes: episode,
+                                env_steps: episode * self.task.config.episode_steps as u64,
+                                policy_version: self.version,
+                                ..EvalResult::default()
+                            },
+                            successes: 0,
+                        });
                     }
+                }
+                if new_episode && stopping.is_none() && self.eval.is_none() && training_done {
+                    stopping = Some("episode count reached".into());
+                    self.safety.stop();
+                } else if new_episode && stopping.is_none() {
+                    let mut rng = match &self.eval {
+                        Some(b) => self.eval_rng.fork(b.result.returns.len() as u64),
+                        None => self.rng.fork(episode),
+                    };
+                    if let Err(e) = self.task.reset(&mut self.driver, &mut rng) {
+                        self.summary.stop_reason = format!("reset failed: {e}");
+                        break;
+                    }
+                    self.safety = SafetyFilter::new(self.config.safety.clone(), period);
                 }
                 if stopping.is_none() {
                     let state = if new_episode {

@@ -63,7 +63,9 @@ impl Expert {
     /// right through the region the optimal path crosses; then it moves over and descends.
     fn peg_suboptimal(&self, dx: f64, dz: f64) -> [f64; 2] {
         let lift = self.config.lift_height;
-        let over_hole = dx.abs() < 0.004;
+        // Over the hole's axis, or already in the hole: go (or stay) down.
+        let in_hole = dz < 0.0 && dx.abs() < self.task.config.peg.hole_half();
+        let over_hole = dx.abs() < 0.004 || in_hole;
         if over_hole && dz < lift + 0.01 {
             [
                 self.toward(-dx),

@@ -37,8 +37,27 @@ pub struct LearnConfig {
     pub potential: String,
     /// A demonstration MCAP whose states join every actor batch. Empty: none.
     pub demos: String,
-    /// The learner's own MCAP log of its metrics (`/learn/metrics`). Empty: none.
+    /// The learner's own MCAP log of its metrics (`/learn/metrics`). Empty: none. An existing
+    /// file is kept: a restarted learner writes `<stem>.1.mcap`, `<stem>.2.mcap`, ...
     pub log_file: String,
+    /// TD3 checkpoint (safetensors) written every `checkpoint_every` episodes and at the end;
+    /// `advice learn --resume` starts from it. Empty: none.
+    pub checkpoint: String,
+    /// Episodes between checkpoints.
+    pub checkpoint_every: u64,
+}
+
+/// `path`, or the first `<stem>.<n>.<ext>` beside it that does not exist yet.
+fn fresh_path(path: &Path) -> std::path::PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("log");
+    let ext = path.extension().and_then(|s| s.to_str()).unwrap_or("mcap");
+    (1..)
+        .map(|n| path.with_file_name(format!("{stem}.{n}.{ext}")))
+        .find(|p| !p.exists())
+        .expect("some free name")
 }
 
 /// The learner's metrics log: one JSON message per episode on `/learn/metrics`, a chunk closed
@@ -93,9 +112,10 @@ fn push(buffer: &mut ReplayBuffer, td3: &mut Td3, t: &TransitionMsg) {
 /// Rebuilds the replay buffer from the transitions in the MCAP logs under `dir`; returns the
 /// transitions loaded and the newest policy version the control process accepted, so a
 /// restarted learner publishes versions the control process takes.
-fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(usize, u64)> {
+fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(usize, u64, u64)> {
     let mut n = 0;
     let mut newest = 0;
+    let mut episodes = 0;
     let mut files: Vec<_> = std::fs::read_dir(dir)
         .with_context(|| format!("reading {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -111,6 +131,11 @@ fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(us
         {
             newest = newest.max(v["version"].as_u64().unwrap_or(0));
         }
+        episodes += info
+            .messages
+            .iter()
+            .filter(|(t, _, _)| t == "/control/episode")
+            .count() as u64;
         for (_, _, v) in info
             .messages
             .iter()
@@ -142,25 +167,45 @@ fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(us
             }
         }
     }
-    Ok((n, newest))
+    Ok((n, newest, episodes))
 }
 
-/// Runs the learner for `config` until its episode count, an idle timeout or a signal.
-pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
+/// Runs the learner for `config` until its episode count, an idle timeout or a signal;
+/// `resume` starts from the networks in `learn.checkpoint`, `from_logs` refills the replay
+/// buffer from the control logs in that folder.
+pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()> {
     let l = &config.learn;
     let task = Task::new(config.task.clone());
     let (n, m) = (task.obs_dim(), task.act_dim());
     let mut td3 = Td3::new(l.td3.clone(), n, m);
     let mut buffer = ReplayBuffer::new(n, m, l.replay_capacity);
     let mut version = 0u64;
+    let mut received = 0u64;
+    if resume {
+        anyhow::ensure!(
+            !l.checkpoint.is_empty(),
+            "--resume needs `learn.checkpoint` (the file to resume from)"
+        );
+        td3.restore(Path::new(&l.checkpoint))
+            .with_context(|| format!("resuming from {}", l.checkpoint))?;
+    }
     if let Some(dir) = from_logs {
-        let (loaded, newest) = load_logs(dir, &mut buffer, &mut td3)?;
+        let saved_norm = td3.norm.clone();
+        let (loaded, newest, logged_episodes) = load_logs(dir, &mut buffer, &mut td3)?;
+        received = logged_episodes;
+        if resume {
+            // The checkpoint's statistics are what its networks were trained through.
+            td3.norm = saved_norm;
+        }
         version = newest;
         println!(
             "{}",
-            serde_json::json!({"charts/replay_loaded": loaded, "charts/policy_version": version})
+            serde_json::json!({"charts/replay_loaded": loaded, "charts/episodes_loaded": received, "charts/policy_version": version, "charts/updates": td3.updates})
         );
     }
+    let restarted = from_logs.is_some();
+    // Subscribe before the slow part (loading, pretraining), so nothing sent meanwhile is missed.
+    let mut client = LearnerClient::attach(&config.control.run)?;
     let potential = if l.potential.is_empty() {
         None
     } else {
@@ -175,16 +220,43 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
         let (obs, actions, _, _) = crate::potential::demo_arrays(Path::new(&l.demos))?;
         Some(advice_policy::td3::Demos { obs, actions })
     };
+    if let Some(d) = demos.as_ref().filter(|_| !resume) {
+        // The demonstrations are observations of the same task: they seed the statistics the
+        // networks see through (so a pretrained actor normalises as it will act).
+        if !from_logs.is_some_and(|_| td3.norm.count() > 0.0) {
+            for row in d.obs.chunks(n) {
+                td3.norm
+                    .update(&row.iter().map(|&v| v as f64).collect::<Vec<_>>());
+            }
+        }
+        if l.td3.pretrain_steps > 0 {
+            let start = Instant::now();
+            let loss = td3.pretrain(
+                potential
+                    .as_ref()
+                    .map(|p| p as &dyn advice_policy::td3::Potential),
+                d,
+            );
+            println!(
+                "{}",
+                serde_json::json!({"pretrain/steps": l.td3.pretrain_steps, "pretrain/loss": loss, "pretrain/seconds": start.elapsed().as_secs_f64()})
+            );
+        }
+    }
     let mut metrics_log = if l.log_file.is_empty() {
         None
     } else {
-        Some(MetricsLog::create(Path::new(&l.log_file))?)
+        Some(MetricsLog::create(&fresh_path(Path::new(&l.log_file)))?)
     };
     let started = Instant::now();
-    let mut client = LearnerClient::attach(&config.control.run)?;
-    let mut rng = Rng::new(l.td3.seed.wrapping_add(17));
+    if restarted {
+        // A control process may be waiting (lockstep) for the episode this learner's
+        // predecessor took but never answered: announce the actor at once.
+        version += 1;
+        client.publish_blob(&td3.actor_blob(version))?;
+    }
+    let mut rng = Rng::new(l.td3.seed.wrapping_add(17 + received));
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
-    let mut received = 0u64;
     let mut last_data = Instant::now();
     while !crate::control::terminate_requested() {
         client.wait(Duration::from_millis(50))?;
@@ -236,6 +308,7 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
                 "charts/phi_mean": last.phi_mean,
                 "charts/shaping_mean": last.shaping_mean,
                 "charts/updates": td3.updates,
+                "charts/updates_skipped": td3.skipped,
                 "charts/updates_per_s": done as f64 / secs.max(1e-9),
                 "charts/replay": buffer.len(),
                 "charts/policy_version": version,
@@ -245,13 +318,28 @@ pub fn run(config: &Config, from_logs: Option<&Path>) -> Result<()> {
             if let Some(log) = metrics_log.as_mut() {
                 log.write(started.elapsed().as_secs_f64(), &metrics)?;
             }
+            if !l.checkpoint.is_empty() && received.is_multiple_of(l.checkpoint_every.max(1)) {
+                save_checkpoint(&td3, &l.checkpoint, version)?;
+            }
         }
         if l.episodes > 0 && received >= l.episodes {
             break;
         }
     }
+    if !l.checkpoint.is_empty() && received > 0 {
+        save_checkpoint(&td3, &l.checkpoint, version)?;
+    }
     if let Some(mut log) = metrics_log {
         log.writer.finish()?;
     }
     Ok(())
+}
+
+fn save_checkpoint(td3: &Td3, path: &str, version: u64) -> Result<()> {
+    let path = Path::new(path);
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    td3.save(path, &[("policy_version", version.to_string())])
+        .with_context(|| format!("writing the checkpoint {}", path.display()))
 }

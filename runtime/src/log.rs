@@ -16,6 +16,7 @@
 //! | `/control/episode` | `advice.EpisodeRecord` | one per episode |
 //! | `/control/policy` | `advice.PolicyEvent` | weights accepted or refused |
 //! | `/control/timing` | `advice.LoopTiming` | loop jitter, compute, misses, drops; once a second |
+//! | `/control/eval` | `advice.Evaluation` | one per evaluation: success rate and returns |
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -98,6 +99,13 @@ pub enum LogRecord {
         /// Why it was refused.
         reason: String,
     },
+    /// An evaluation's result.
+    Eval {
+        /// Driver time.
+        time: f64,
+        /// The result.
+        result: crate::control::EvalResult,
+    },
     /// Loop timing summary.
     Timing {
         /// Driver time.
@@ -139,7 +147,7 @@ impl LogSender {
 }
 
 /// Schemas by topic: (topic, schema name, JSON Schema).
-const TOPICS: [(&str, &str, &str); 7] = [
+const TOPICS: [(&str, &str, &str); 8] = [
     (
         "/robot/state",
         "advice.RobotState",
@@ -174,6 +182,11 @@ const TOPICS: [(&str, &str, &str); 7] = [
         "/control/timing",
         "advice.LoopTiming",
         r#"{"type":"object","required":["ticks","missed","jitter_p50_us","jitter_p99_us","jitter_max_us","compute_p50_us","compute_p99_us","worst_consecutive_missed","log_dropped"],"properties":{"ticks":{"type":"integer"},"missed":{"type":"integer"},"jitter_p50_us":{"type":"number"},"jitter_p99_us":{"type":"number"},"jitter_max_us":{"type":"number"},"compute_p50_us":{"type":"number"},"compute_p99_us":{"type":"number"},"worst_consecutive_missed":{"type":"integer"},"log_dropped":{"type":"integer"}}}"#,
+    ),
+    (
+        "/control/eval",
+        "advice.Evaluation",
+        r#"{"type":"object","required":["train_episodes","env_steps","policy_version","episodes","success_rate","return_mean","return_std","returns"],"properties":{"train_episodes":{"type":"integer"},"env_steps":{"type":"integer"},"policy_version":{"type":"integer"},"episodes":{"type":"integer"},"success_rate":{"type":"number"},"return_mean":{"type":"number"},"return_std":{"type":"number"},"returns":{"type":"array","items":{"type":"number"}}}}"#,
     ),
 ];
 
@@ -350,6 +363,11 @@ fn encode(record: &LogRecord) -> (&'static str, f64, serde_json::Value) {
             "/control/policy",
             *time,
             json!({"version": version, "accepted": accepted, "reason": reason}),
+        ),
+        LogRecord::Eval { time, result } => (
+            "/control/eval",
+            *time,
+            serde_json::to_value(result).unwrap_or_default(),
         ),
         LogRecord::Timing { time, figures: f } => (
             "/control/timing",

@@ -47,6 +47,37 @@ impl ConfigArgs {
 
 #[derive(Subcommand)]
 enum Command {
+    /// A study: every (method, seed) of a `configs/experiments/*.toml` file as an `advice train`
+    /// run (resuming finished ones), then `results.md`, `results.json` and a figure.
+    Experiment {
+        /// The study file.
+        file: PathBuf,
+        /// Seeds to run instead of the file's, e.g. `--seeds 1,2,3`.
+        #[arg(long, value_delimiter = ',')]
+        seeds: Option<Vec<u64>>,
+        /// Add the study's `quick` overrides: a tiny budget, for tests.
+        #[arg(long)]
+        quick: bool,
+        /// Runs at a time [default: the file's `parallel`].
+        #[arg(long)]
+        parallel: Option<usize>,
+        /// Output folder [default: runs/experiments/<name>].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Only (re)write the results from the runs already finished.
+        #[arg(long)]
+        report: bool,
+    },
+    /// One training run on the simulated arm, start to finish: demonstrations, potential,
+    /// `advice control` and `advice learn` as supervised child processes, evaluations, and a
+    /// run folder with `summary.json` and `curve.png`.
+    Train {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Run folder [default: runs/<task>-<method>-seed<control.seed>]; must not hold a run.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     /// Record scripted demonstrations to MCAP and print the demonstrator's success rate.
     Demo {
         #[command(flatten)]
@@ -82,6 +113,9 @@ enum Command {
         /// Rebuild the replay buffer from the transitions in the MCAP logs of this folder first.
         #[arg(long, value_name = "DIR")]
         from_logs: Option<PathBuf>,
+        /// Start from the networks in `learn.checkpoint` (after a crash or a stop).
+        #[arg(long)]
+        resume: bool,
     },
     /// Train a shaping potential offline from a demonstration MCAP (`advice demo --out`).
     Potential {
@@ -96,6 +130,21 @@ enum Command {
         /// Output folder (created; its parent must exist).
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
+    },
+    /// Roll out the policy that follows a trained potential alone (`argmax_a Phi(s, a)` over a
+    /// grid of actions) on the simulated task: how much of the demonstrator the advice carries.
+    Rollout {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Folder of the potential (`advice potential --out`).
+        #[arg(long, value_name = "DIR")]
+        potential: PathBuf,
+        /// Number of episodes.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Seed of the initial states.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Attach to a running control process as a learner would: count transitions and gaps, and
     /// optionally publish random actor weights (a diagnostics tool, and the tests' consumer).
@@ -240,6 +289,34 @@ fn print_summary(s: &advice_runtime::control::ControlSummary) {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Experiment {
+            file,
+            seeds,
+            quick,
+            parallel,
+            out,
+            report,
+        } => {
+            use advice_runtime::experiment;
+            let study = experiment::Study::load(&file)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs/experiments").join(&study.name));
+            if report {
+                let seeds = seeds.unwrap_or_else(|| study.seeds.clone());
+                experiment::write_results(&study, &out, &seeds)?;
+            } else {
+                let exe = std::env::current_exe().context("locating the advice binary")?;
+                experiment::run(&study, &out, seeds, quick, parallel, &exe)?;
+            }
+            println!("{}", out.join("results.md").display());
+            Ok(())
+        }
+        Command::Train { config, out } => {
+            let cfg = config.load(&[])?;
+            let out = out.unwrap_or_else(|| advice_runtime::train::default_out(&cfg));
+            let exe = std::env::current_exe().context("locating the advice binary")?;
+            advice_runtime::train::run(&cfg, &out, &exe)?;
+            Ok(())
+        }
         Command::Demo {
             config,
             expert,
@@ -353,10 +430,52 @@ fn run(cli: Cli) -> Result<()> {
             let cfg = config.load(&[])?;
             advice_runtime::potential::run(&cfg, &kind, &demos, &out)
         }
-        Command::Learn { config, from_logs } => {
+        Command::Rollout {
+            config,
+            potential,
+            episodes,
+            seed,
+        } => {
+            let cfg = config.load(&[])?;
+            let task = advice_runtime::task::Task::new(cfg.task.clone());
+            let phi = advice_runtime::potential::LoadedPotential::load(
+                &potential,
+                task.obs_dim(),
+                task.act_dim(),
+            )?;
+            let r = advice_runtime::potential::greedy_rollout(&cfg, &phi, episodes, seed)?;
+            for (k, obs) in r.observations.iter().enumerate() {
+                let path: Vec<String> = obs
+                    .iter()
+                    .step_by(5)
+                    .chain(obs.last())
+                    .map(|o| {
+                        format!(
+                            "({})",
+                            o.iter()
+                                .take(3)
+                                .map(|x| format!("{x:+.3}"))
+                                .collect::<Vec<_>>()
+                                .join(" ")
+                        )
+                    })
+                    .collect();
+                eprintln!("episode {k}: {}", path.join(" "));
+            }
+            println!(
+                "{}",
+                serde_json::json!({"policy": "argmax Phi", "episodes": episodes, "success_rate": r.success_rate, "return_mean": r.return_mean})
+            );
+            Ok(())
+        }
+        Command::Learn {
+            config,
+            from_logs,
+            resume,
+        } => {
             let cfg = config.load(&[])?;
             advice_runtime::control::install_signal_handlers();
-            advice_runtime::learn::run(&cfg, from_logs.as_deref())
+            advice_runtime::learn::run(&cfg, from_logs.as_deref(), resume)
         }
         Command::Probe {
             run,

@@ -134,3 +134,107 @@ impl Potential for LoadedPotential {
         }
     }
 }
+
+/// The policy `argmax_a Phi(s, a)` over a fixed set of candidate actions: what an actor that
+/// followed the advice alone would do. Its success rate says whether the potential carries the
+/// demonstrator's behaviour precisely enough to be found by exploring around it.
+pub struct GreedyPhi<'a> {
+    potential: &'a dyn Potential,
+    candidates: Vec<f32>,
+    act_dim: usize,
+}
+
+impl<'a> GreedyPhi<'a> {
+    /// Candidates: a grid of 21 values per axis for 1-2 action dimensions, else 2000 uniform
+    /// random actions (seeded).
+    pub fn new(potential: &'a dyn Potential, act_dim: usize) -> Self {
+        let grid: Vec<f32> = (0..21).map(|k| -1.0 + k as f32 * 0.1).collect();
+        let candidates = match act_dim {
+            1 => grid.clone(),
+            2 => grid
+                .iter()
+                .flat_map(|&x| grid.iter().flat_map(move |&y| [x, y]))
+                .collect(),
+            _ => {
+                let mut rng = advice_policy::Rng::new(7);
+                (0..2000 * act_dim)
+                    .map(|_| rng.range(-1.0, 1.0) as f32)
+                    .collect()
+            }
+        };
+        Self {
+            potential,
+            candidates,
+            act_dim,
+        }
+    }
+}
+
+impl advice_policy::Policy for GreedyPhi<'_> {
+    fn act(&mut self, obs: &[f64], action: &mut [f64]) {
+        let rows = self.candidates.len() / self.act_dim;
+        let o: Vec<f32> = (0..rows)
+            .flat_map(|_| obs.iter().map(|&v| v as f32))
+            .collect();
+        let phi = self
+            .potential
+            .values(&o, &self.candidates, obs.len(), self.act_dim);
+        let best = phi
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite())
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i);
+        for (a, c) in action
+            .iter_mut()
+            .zip(&self.candidates[best * self.act_dim..(best + 1) * self.act_dim])
+        {
+            *a = *c as f64;
+        }
+    }
+}
+
+/// What [`greedy_rollout`] saw.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Rollout {
+    /// Fraction of episodes successful at their end.
+    pub success_rate: f64,
+    /// Mean return.
+    pub return_mean: f64,
+    /// Every episode's observations, step by step (the last one after the last action).
+    pub observations: Vec<Vec<Vec<f64>>>,
+}
+
+/// Runs `episodes` episodes of [`GreedyPhi`] on the simulated task.
+pub fn greedy_rollout(
+    config: &Config,
+    potential: &dyn Potential,
+    episodes: usize,
+    seed: u64,
+) -> Result<Rollout> {
+    let task = crate::task::Task::new(config.task.clone());
+    let arm = advice_drivers::sim::SimArm::from_config(config.sim.clone(), task.scene())?;
+    let mut runner = crate::episode::EpisodeRunner::new(arm, task.clone())?;
+    let mut policy = GreedyPhi::new(potential, task.act_dim());
+    let root = advice_policy::Rng::new(seed);
+    let (mut successes, mut total) = (0usize, 0.0);
+    let mut observations = Vec::new();
+    for episode in 0..episodes as u64 {
+        let mut seen = Vec::new();
+        let s = runner.run(episode, &mut policy, &mut root.fork(episode), |step| {
+            if seen.is_empty() {
+                seen.push(step.obs.to_vec());
+            }
+            seen.push(step.next_obs.to_vec());
+        })?;
+        successes += usize::from(s.success);
+        total += s.ret;
+        observations.push(seen);
+    }
+    let n = episodes.max(1) as f64;
+    Ok(Rollout {
+        success_rate: successes as f64 / n,
+        return_mean: total / n,
+        observations,
+    })
+}

@@ -32,8 +32,16 @@ fn optimal_pick_and_place_expert_succeeds_in_95_percent() {
 
 #[test]
 fn peg2d_experts_always_succeed_and_the_suboptimal_one_takes_clearly_longer() {
-    let optimal = rate("peg2d", &[], 100);
-    let suboptimal = rate("peg2d", &["expert.kind=\"suboptimal\""], 100);
+    let optimal = rate(
+        "peg2d",
+        &["expert.kind=\"optimal\"", "expert.noise=0.0"],
+        100,
+    );
+    let suboptimal = rate(
+        "peg2d",
+        &["expert.kind=\"suboptimal\"", "expert.noise=0.0"],
+        100,
+    );
     assert_eq!(optimal.success_rate(), 1.0);
     assert_eq!(suboptimal.success_rate(), 1.0);
     let (o, s) = (

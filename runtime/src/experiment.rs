@@ -1,0 +1,436 @@
+//! `advice experiment FILE`: every (method, seed) of a study as an `advice train` run, two at
+//! a time by default, resuming what already finished; then `results.md` (final success rate
+//! and return, mean and std over seeds, episodes to 90% success), `results.json` and one
+//! figure per study like the paper's: mean and one standard deviation over seeds of the
+//! evaluation success rate against training episodes, one curve per method.
+//!
+//! The study file (`configs/experiments/*.toml`):
+//!
+//! ```toml
+//! name = "peg2d_suboptimal"
+//! title = "2-D peg insertion, suboptimal demonstrations"
+//! task = "peg2d"                  # the embedded config every run starts from
+//! seeds = [1, 2, 3, 4, 5]
+//! parallel = 2                    # runs at a time
+//! set = ["train.episodes=300"]    # overrides for every run
+//! quick = ["train.episodes=4"]    # added with --quick: a tiny budget for tests
+//!
+//! [[methods]]
+//! key = "gan"                     # folder name
+//! label = "GAN shaping"           # legend
+//! set = ["train.method=\"gan\""]
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::train::Summary;
+
+/// One method of a study.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodSpec {
+    /// Folder name of its runs.
+    pub key: String,
+    /// Legend and table label.
+    pub label: String,
+    /// Config overrides of this method.
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+/// A study file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Study {
+    /// Short name (default output folder `runs/experiments/<name>`).
+    pub name: String,
+    /// Figure title.
+    pub title: String,
+    /// Embedded task config every run starts from.
+    pub task: String,
+    /// Seeds (each run sets `control.seed`, `learn.td3.seed` and the potentials' seeds).
+    pub seeds: Vec<u64>,
+    /// Runs at a time.
+    #[serde(default = "two")]
+    pub parallel: usize,
+    /// Overrides for every run.
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// Overrides added by `--quick`.
+    #[serde(default)]
+    pub quick: Vec<String>,
+    /// The methods.
+    pub methods: Vec<MethodSpec>,
+}
+
+fn two() -> usize {
+    2
+}
+
+impl Study {
+    /// Reads and checks a study file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the study {}", path.display()))?;
+        let study: Study = toml::from_str(&text)
+            .with_context(|| format!("{}: not a valid study", path.display()))?;
+        if study.methods.is_empty() || study.seeds.is_empty() {
+            bail!(
+                "{}: a study needs at least one method and one seed",
+                path.display()
+            );
+        }
+        for m in &study.methods {
+            if m.key.is_empty()
+                || !m
+                    .key
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+            {
+                bail!(
+                    "{}: method key `{}` must be letters, digits, '-', '_' or '.'",
+                    path.display(),
+                    m.key
+                );
+            }
+        }
+        Ok(study)
+    }
+}
+
+/// One run of a study.
+#[derive(Debug, Clone)]
+struct RunSpec {
+    method: usize,
+    seed: u64,
+    dir: PathBuf,
+    args: Vec<String>,
+}
+
+fn run_args(study: &Study, method: &MethodSpec, seed: u64, quick: bool, dir: &Path) -> Vec<String> {
+    let mut args = vec!["train".to_string(), "--task".into(), study.task.clone()];
+    let seeds = [
+        format!("control.seed={seed}"),
+        format!("learn.td3.seed={seed}"),
+        format!("potential.gan.seed={seed}"),
+        format!("potential.flow.seed={seed}"),
+    ];
+    let quick_sets: &[String] = if quick { &study.quick } else { &[] };
+    for s in study
+        .set
+        .iter()
+        .chain(quick_sets)
+        .chain(&method.set)
+        .chain(&seeds)
+    {
+        args.push("--set".into());
+        args.push(s.clone());
+    }
+    args.push("--out".into());
+    args.push(dir.display().to_string());
+    args
+}
+
+/// Moves an unfinished run folder aside (`<dir>.incomplete-<n>`), so nothing is lost.
+fn set_aside(dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    let aside = (1..)
+        .map(|n| PathBuf::from(format!("{}.incomplete-{n}", dir.display())))
+        .find(|p| !p.exists())
+        .expect("a free name");
+    std::fs::rename(dir, &aside)
+        .with_context(|| format!("moving {} to {}", dir.display(), aside.display()))?;
+    eprintln!(
+        "advice experiment: {} was unfinished; kept as {}",
+        dir.display(),
+        aside.display()
+    );
+    Ok(())
+}
+
+fn read_summary(dir: &Path) -> Option<Summary> {
+    let text = std::fs::read_to_string(dir.join("summary.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Runs (or resumes) `study` into `out`, then writes the results there.
+pub fn run(
+    study: &Study,
+    out: &Path,
+    seeds: Option<Vec<u64>>,
+    quick: bool,
+    parallel: Option<usize>,
+    exe: &Path,
+) -> Result<()> {
+    let seeds = seeds.unwrap_or_else(|| study.seeds.clone());
+    let parallel = parallel.unwrap_or(study.parallel).max(1);
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut pending = Vec::new();
+    for seed in &seeds {
+        for (k, m) in study.methods.iter().enumerate() {
+            let dir = out.join(&m.key).join(format!("seed{seed}"));
+            if read_summary(&dir).is_some() {
+                continue;
+            }
+            pending.push(RunSpec {
+                method: k,
+                seed: *seed,
+                args: run_args(study, m, *seed, quick, &dir),
+                dir,
+            });
+        }
+    }
+    let total = seeds.len() * study.methods.len();
+    eprintln!(
+        "advice experiment {}: {} runs, {} done, {} to run, {parallel} at a time -> {}",
+        study.name,
+        total,
+        total - pending.len(),
+        pending.len(),
+        out.display()
+    );
+    crate::control::install_signal_handlers();
+    let started = Instant::now();
+    let mut running: Vec<(RunSpec, Child, Instant)> = Vec::new();
+    let mut failed = Vec::new();
+    pending.reverse();
+    loop {
+        while running.len() < parallel
+            && !crate::control::terminate_requested()
+            && let Some(spec) = pending.pop()
+        {
+            set_aside(&spec.dir)?;
+            std::fs::create_dir_all(spec.dir.parent().expect("run dirs have a parent"))?;
+            let log_path = PathBuf::from(format!("{}.log", spec.dir.display()));
+            let log = std::fs::File::create(&log_path)
+                .with_context(|| format!("creating {}", log_path.display()))?;
+            let child = Command::new(exe)
+                .args(&spec.args)
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .stdin(Stdio::null())
+                .spawn()
+                .with_context(|| format!("starting {}", exe.display()))?;
+            eprintln!(
+                "  start  {} seed {} ({})",
+                study.methods[spec.method].key,
+                spec.seed,
+                log_path.display()
+            );
+            running.push((spec, child, Instant::now()));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(250));
+        let mut k = 0;
+        while k < running.len() {
+            if let Some(status) = running[k].1.try_wait()? {
+                let (spec, _, t0) = running.remove(k);
+                let key = &study.methods[spec.method].key;
+                match read_summary(&spec.dir) {
+                    Some(s) if status.success() => eprintln!(
+                        "  done   {key} seed {}: success {:.0}%, return {:.1}, {:.0} s  [{:.0} s total]",
+                        spec.seed,
+                        100.0 * s.success_rate,
+                        s.return_mean,
+                        t0.elapsed().as_secs_f64(),
+                        started.elapsed().as_secs_f64()
+                    ),
+                    _ => {
+                        eprintln!(
+                            "  FAILED {key} seed {} ({status}); see {}.log",
+                            spec.seed,
+                            spec.dir.display()
+                        );
+                        failed.push(format!("{key} seed {}", spec.seed));
+                    }
+                }
+            } else {
+                k += 1;
+            }
+        }
+        if crate::control::terminate_requested() {
+            // The children got the same Ctrl-C; wait for them to stop.
+            for (_, child, _) in &mut running {
+                let _ = child.wait();
+            }
+            running.clear();
+            break;
+        }
+    }
+    write_results(study, out, &seeds)?;
+    if !failed.is_empty() {
+        bail!("{} runs failed: {}", failed.len(), failed.join(", "));
+    }
+    Ok(())
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+/// Means and standard deviations, point by point.
+pub type MeanStd = (Vec<f64>, Vec<f64>);
+
+/// One method's aggregate.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodResult {
+    /// Method key.
+    pub key: String,
+    /// Label.
+    pub label: String,
+    /// Seeds finished.
+    pub seeds: Vec<u64>,
+    /// Final evaluation success rate per seed.
+    pub success_rate: Vec<f64>,
+    /// Final evaluation mean return per seed.
+    pub return_mean: Vec<f64>,
+    /// Episodes to 90% evaluation success per seed (None: never).
+    pub episodes_to_90: Vec<Option<u64>>,
+    /// Wall seconds per run.
+    pub wall_seconds: Vec<f64>,
+    /// Evaluation points (training episodes), from the first seed.
+    pub curve_episodes: Vec<u64>,
+    /// Mean and std over seeds of the success rate at each evaluation point.
+    pub curve_success: MeanStd,
+    /// Mean and std over seeds of the mean return at each evaluation point.
+    pub curve_return: MeanStd,
+}
+
+/// Aggregates the finished runs of `study` in `out` into `results.md`, `results.json` and
+/// `<name>.png`.
+pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<MethodResult>> {
+    use crate::plot::{Panel, Series};
+    let mut results = Vec::new();
+    for m in &study.methods {
+        let runs: Vec<(u64, Summary)> = seeds
+            .iter()
+            .filter_map(|s| {
+                read_summary(&out.join(&m.key).join(format!("seed{s}"))).map(|x| (*s, x))
+            })
+            .collect();
+        if runs.is_empty() {
+            continue;
+        }
+        let points = runs
+            .iter()
+            .map(|(_, s)| s.eval.episodes.len())
+            .min()
+            .unwrap_or(0);
+        let at = |f: &dyn Fn(&Summary) -> &Vec<f64>| -> MeanStd {
+            (0..points)
+                .map(|i| mean_std(&runs.iter().map(|(_, s)| f(s)[i]).collect::<Vec<_>>()))
+                .unzip()
+        };
+        results.push(MethodResult {
+            key: m.key.clone(),
+            label: m.label.clone(),
+            seeds: runs.iter().map(|(s, _)| *s).collect(),
+            success_rate: runs.iter().map(|(_, s)| s.success_rate).collect(),
+            return_mean: runs.iter().map(|(_, s)| s.return_mean).collect(),
+            episodes_to_90: runs.iter().map(|(_, s)| s.episodes_to_90).collect(),
+            wall_seconds: runs.iter().map(|(_, s)| s.wall_seconds).collect(),
+            curve_episodes: runs[0].1.eval.episodes[..points].to_vec(),
+            curve_success: at(&|s| &s.eval.success_rate),
+            curve_return: at(&|s| &s.eval.return_mean),
+        });
+    }
+    let mut md = format!(
+        "# {}\n\nStudy `{}` (task `{}`), seeds {:?}. Each cell: mean ± std over the seeds that \
+         finished. Success rate and return are the last evaluation's (its episodes with \
+         `control.eval_noise`), episodes to 90% is the first evaluation at >= 90% success (mean \
+         over the seeds that got there).\n\n\
+         | method | seeds | final success rate | final return | episodes to 90% | wall s per run |\n|---|---|---|---|---|---|\n",
+        study.title, study.name, study.task, seeds,
+    );
+    for r in &results {
+        let (sm, ss) = mean_std(&r.success_rate);
+        let (rm, rs) = mean_std(&r.return_mean);
+        let reached: Vec<f64> = r
+            .episodes_to_90
+            .iter()
+            .flatten()
+            .map(|&e| e as f64)
+            .collect();
+        let to90 = if reached.is_empty() {
+            format!("never (0/{})", r.seeds.len())
+        } else {
+            let (m, s) = mean_std(&reached);
+            format!("{m:.0} ± {s:.0} ({}/{})", reached.len(), r.seeds.len())
+        };
+        let (wm, _) = mean_std(&r.wall_seconds);
+        md.push_str(&format!(
+            "| {} | {} | {:.2} ± {:.2} | {:.1} ± {:.1} | {} | {:.0} |\n",
+            r.label,
+            r.seeds.len(),
+            sm,
+            ss,
+            rm,
+            rs,
+            to90,
+            wm
+        ));
+    }
+    md.push_str(&format!(
+        "\n![success rate]({}.png)\n\nPer seed (final success rate): \n\n",
+        study.name
+    ));
+    for r in &results {
+        let per: Vec<String> = r
+            .seeds
+            .iter()
+            .zip(&r.success_rate)
+            .map(|(s, v)| format!("seed {s}: {v:.2}"))
+            .collect();
+        md.push_str(&format!("- {}: {}\n", r.label, per.join(", ")));
+    }
+    std::fs::write(out.join("results.md"), md)?;
+    std::fs::write(
+        out.join("results.json"),
+        serde_json::to_string_pretty(&results)? + "\n",
+    )?;
+    let series = |f: &dyn Fn(&MethodResult) -> &MeanStd| -> Vec<Series> {
+        results
+            .iter()
+            .map(|r| Series {
+                label: r.label.clone(),
+                x: r.curve_episodes.iter().map(|&e| e as f64).collect(),
+                y: f(r).0.clone(),
+                spread: Some(f(r).1.clone()),
+            })
+            .collect()
+    };
+    crate::plot::save_png(
+        &out.join(format!("{}.png", study.name)),
+        &[
+            Panel {
+                title: study.title.chars().take(34).collect(),
+                x_label: "training episodes".into(),
+                y_label: "eval success rate (mean, +-1 std over seeds)".into(),
+                series: series(&|r| &r.curve_success),
+                y_range: Some((-0.02, 1.02)),
+            },
+            Panel {
+                title: "eval return".into(),
+                x_label: "training episodes".into(),
+                y_label: "eval return (mean, +-1 std over seeds)".into(),
+                series: series(&|r| &r.curve_return),
+                y_range: None,
+            },
+        ],
+    )?;
+    Ok(results)
+}

@@ -1,0 +1,292 @@
+//! `advice train` and `advice experiment` end to end, on tiny budgets: the run folder, the
+//! same summary from the same seed (lockstep), a learner killed mid-run, a run folder that is
+//! not overwritten, and a study that resumes.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{binary, temp, text};
+
+/// A tiny peg2d run: small networks, few steps; `extra` are more `--set`s.
+fn tiny(method: &str, episodes: u64, extra: &[&str]) -> Vec<String> {
+    let mut sets = vec![
+        format!("train.method=\"{method}\""),
+        format!("train.episodes={episodes}"),
+        "train.demo_episodes=3".into(),
+        "control.eval_every=2".into(),
+        "control.eval_episodes=2".into(),
+        "learn.warmup=40".into(),
+        "learn.updates_per_episode=5".into(),
+        "learn.td3.hidden=[16, 16]".into(),
+        "learn.td3.pretrain_steps=10".into(),
+        "potential.gan.hidden=[16, 16]".into(),
+        "potential.gan.steps=10".into(),
+        "potential.flow.hidden=16".into(),
+        "potential.flow.layers=2".into(),
+        "potential.flow.steps=10".into(),
+        "log.state_every=20".into(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    let mut args = vec!["train".to_string(), "--task".into(), "peg2d".into()];
+    for s in sets {
+        args.push("--set".into());
+        args.push(s);
+    }
+    args
+}
+
+fn train(args: &[String], out: &Path) -> std::process::Output {
+    Command::new(binary())
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run advice train")
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+/// The learner's loss values, in order.
+fn losses(dir: &Path) -> Vec<f64> {
+    std::fs::read_to_string(dir.join("learn.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["losses/critic"].as_f64())
+        .collect()
+}
+
+#[test]
+fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary() {
+    let (a, b, c) = (temp("train-a"), temp("train-b"), temp("train-c"));
+    let args = tiny("gan", 4, &[]);
+    for dir in [&a, &b] {
+        let o = train(&args, dir);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    for f in [
+        "config.toml",
+        "demos.mcap",
+        "potential/potential.safetensors",
+        "log/control.mcap",
+        "learn.mcap",
+        "learn.jsonl",
+        "learn.safetensors",
+        "actor.advw",
+        "eval.jsonl",
+        "summary.json",
+        "curve.png",
+    ] {
+        assert!(a.join(f).exists(), "{f} missing in the run folder");
+    }
+    let png = std::fs::read(a.join("curve.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let (sa, sb) = (summary(&a), summary(&b));
+    assert_eq!(sa["task"], "peg2d");
+    assert_eq!(sa["method"], "gan");
+    assert_eq!(sa["episodes"], 4);
+    assert_eq!(sa["env_steps"], 160);
+    assert_eq!(sa["eval"]["episodes"], serde_json::json!([2, 4]));
+    assert!(sa["updates"].as_u64().unwrap() > 0, "{sa}");
+    assert_eq!(sa["stop_reason"], "episode count reached");
+    let strip = |mut v: serde_json::Value| {
+        v.as_object_mut().unwrap().remove("wall_seconds");
+        v
+    };
+    assert_eq!(strip(sa), strip(sb), "same seed, different summary");
+    // Not only the summary: every loss the learner logged is the same.
+    let la = losses(&a);
+    assert!(!la.is_empty());
+    assert_eq!(la, losses(&b));
+    // And the comparison can tell runs apart: another seed trains differently.
+    let o = train(&tiny("gan", 4, &["control.seed=2", "learn.td3.seed=2"]), &c);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_ne!(la, losses(&c));
+    // The snapshot reruns as a config: `advice config show` accepts it.
+    let o = common::advice(&[
+        "config",
+        "show",
+        "--config",
+        a.join("config.toml").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn train_refuses_a_folder_that_holds_a_run() {
+    let dir = temp("train-occupied");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("summary.json"), "precious").unwrap();
+    let o = train(&tiny("td3", 2, &[]), &dir);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("already holds a run"), "{}", text(&o));
+    assert_eq!(
+        std::fs::read_to_string(dir.join("summary.json")).unwrap(),
+        "precious"
+    );
+}
+
+/// Pids of processes whose command line contains all of `parts`.
+fn pids_with(parts: &[&str]) -> Vec<i32> {
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if parts.iter().all(|p| cmd.contains(p)) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+#[test]
+fn train_finishes_when_the_learner_is_killed_mid_run() {
+    let dir = temp("train-kill");
+    let child = Command::new(binary())
+        .args(tiny("td3", 16, &["control.eval_every=4"]))
+        .arg("--out")
+        .arg(&dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let config = dir.join("config.toml").display().to_string();
+    // Wait for a few episodes of training, then kill the learner with SIGKILL.
+    let start = Instant::now();
+    let killed = loop {
+        let episodes = std::fs::read_to_string(dir.join("learn.jsonl"))
+            .map(|t| t.lines().filter(|l| l.contains("\"episode\"")).count())
+            .unwrap_or(0);
+        if episodes >= 5 {
+            let pids = pids_with(&["learn", "--config", &config]);
+            assert_eq!(pids.len(), 1, "one learner expected: {pids:?}");
+            // SAFETY: kill(2) on a pid read from /proc.
+            assert_eq!(unsafe { libc_kill(pids[0], 9) }, 0);
+            break pids[0];
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "the run did not start training"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let s = summary(&dir);
+    assert_eq!(s["learner_restarts"], 1, "{s}");
+    assert_eq!(s["episodes"], 16, "{s}");
+    assert_eq!(s["eval"]["episodes"], serde_json::json!([4, 8, 12, 16]));
+    assert!(text(&o).contains("restarting it"), "{}", text(&o));
+    // The second learner resumed: it loaded the logged transitions and the checkpoint.
+    let log = std::fs::read_to_string(dir.join("learn.jsonl")).unwrap();
+    assert!(log.contains("charts/replay_loaded"), "{log}");
+    assert!(pids_with(&["learn", "--config", &config]).is_empty());
+    let _ = killed;
+}
+
+unsafe extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
+
+fn study_file(dir: &Path) -> PathBuf {
+    let path = dir.join("study.toml");
+    std::fs::create_dir_all(dir).unwrap();
+    std::fs::write(
+        &path,
+        r#"
+name = "tiny"
+title = "tiny study"
+task = "peg2d"
+seeds = [1, 2]
+parallel = 2
+set = ["train.episodes=2", "train.demo_episodes=3", "control.eval_every=1",
+       "control.eval_episodes=2", "learn.warmup=40", "learn.updates_per_episode=3",
+       "learn.td3.hidden=[16, 16]", "learn.td3.pretrain_steps=5", "log.state_every=50"]
+quick = ["potential.flow.hidden=16", "potential.flow.layers=2", "potential.flow.steps=10"]
+
+[[methods]]
+key = "td3"
+label = "TD3"
+set = ['train.method="td3"']
+
+[[methods]]
+key = "flow"
+label = "flow shaping"
+set = ['train.method="flow"']
+"#,
+    )
+    .unwrap();
+    path
+}
+
+#[test]
+fn experiment_runs_every_method_and_seed_then_resumes() {
+    let dir = temp("experiment");
+    let study = study_file(&dir);
+    let out = dir.join("out");
+    // An unfinished run folder is set aside, not overwritten.
+    std::fs::create_dir_all(out.join("td3/seed2")).unwrap();
+    std::fs::write(out.join("td3/seed2/partial.txt"), "keep me").unwrap();
+    let run = || {
+        Command::new(binary())
+            .args(["experiment", study.to_str().unwrap(), "--quick", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = run();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("4 to run"), "{}", text(&o));
+    for m in ["td3", "flow"] {
+        for s in [1, 2] {
+            let sm = summary(&out.join(m).join(format!("seed{s}")));
+            assert_eq!(sm["seed"], s);
+            assert_eq!(sm["eval"]["episodes"], serde_json::json!([1, 2]));
+        }
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("td3/seed2.incomplete-1/partial.txt")).unwrap(),
+        "keep me"
+    );
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| TD3 | 2 |"), "{md}");
+    assert!(md.contains("| flow shaping | 2 |"), "{md}");
+    assert!(out.join("tiny.png").exists());
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(results[0]["seeds"], serde_json::json!([1, 2]));
+    // Everything finished: a second call runs nothing and rewrites the same table.
+    let o = run();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("0 to run"), "{}", text(&o));
+    assert_eq!(std::fs::read_to_string(out.join("results.md")).unwrap(), md);
+}
+
+#[test]
+fn experiment_refuses_a_malformed_study_naming_the_file() {
+    let dir = temp("experiment-bad");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    std::fs::write(
+        &path,
+        "name = \"x\"\ntitle = \"x\"\ntask = \"peg2d\"\nseeds = []\nmethods = []\n",
+    )
+    .unwrap();
+    let o = common::advice(&["experiment", path.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("bad.toml"), "{}", text(&o));
+    assert!(text(&o).contains("at least one method"), "{}", text(&o));
+}
