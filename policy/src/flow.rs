@@ -376,6 +376,20 @@ impl Potential for FlowPotential {
             .log_prob_traced(Tensor::cat(vec![normalized, action], 1), &masks);
         self.phi_of_log_prob(lp)
     }
+
+    /// `scale * log p / k`: the bounded potential's maximisers, with the unbounded log
+    /// density's gradient far from the data.
+    fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let device = obs.device();
+        let normalized = self.norm.normalize_tensor(obs);
+        let masks = Maf::masks(&self.masks_data, self.dim, self.hidden, &device);
+        let (lp, _) = self
+            .maf
+            .log_prob_traced(Tensor::cat(vec![normalized, action], 1), &masks);
+        let nan = lp.clone().is_nan();
+        lp.mask_fill(nan, -1e6)
+            .mul_scalar(self.scale / self.bounded_k.max(1.0))
+    }
 }
 
 impl FlowPotential {

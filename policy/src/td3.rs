@@ -24,6 +24,13 @@ pub trait Potential {
     /// `Phi` of each row, `[batch, 1]`; differentiable with respect to `action`.
     fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2>;
 
+    /// A function with the same maximisers over actions as `phi` whose gradient still points
+    /// somewhere far from the demonstrations (where a bounded `phi` is flat); the actor's
+    /// pretraining climbs it. Default: `phi` itself.
+    fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        self.phi(obs, action)
+    }
+
     /// `Phi` for raw observation and action rows (f32, row-major).
     fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
         let rows = obs.len() / obs_dim;
@@ -413,7 +420,7 @@ impl Td3 {
             let pi = Self::pi(&self.actor, s);
             let loss = match potential {
                 Some(p) if c.objective == Objective::Td3 => {
-                    p.phi(tensor2(o, rows, n, &self.device), pi).mean().neg()
+                    p.ascent(tensor2(o, rows, n, &self.device), pi).mean().neg()
                 }
                 _ => (pi - tensor2(a, rows, m, &self.device))
                     .powi_scalar(2)

@@ -133,6 +133,17 @@ impl Potential for LoadedPotential {
             Self::Flow(p) => p.phi(obs, action),
         }
     }
+
+    fn ascent(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        match self {
+            Self::Gan(p) => p.ascent(obs, action),
+            Self::Flow(p) => p.ascent(obs, action),
+        }
+    }
 }
 
 /// The policy `argmax_a Phi(s, a)` over a fixed set of candidate actions: what an actor that
