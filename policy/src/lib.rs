@@ -6,6 +6,7 @@
 pub mod actor;
 pub mod checkpoint;
 pub mod flow;
+pub mod gail;
 pub mod gan;
 pub mod nets;
 pub mod replay;

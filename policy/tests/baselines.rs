@@ -73,3 +73,132 @@ fn behaviour_cloning_reproduces_the_demonstrator() {
         );
     }
 }
+
+/// A potential peaked at the demonstrator's action: `-(a - expert(s))^2` per row.
+struct Peaked;
+
+impl advice_policy::td3::Potential for Peaked {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        let target = (obs.mul_scalar(-3.0)).clamp(-1.0, 1.0);
+        (action - target).powi_scalar(2).sum_dim(1).neg()
+    }
+}
+
+#[test]
+fn pretraining_follows_the_potential_or_the_demonstrations() {
+    // Ascent on a potential whose maximiser is the demonstrator, and BC: both reach it
+    // before any transition is seen.
+    for potential in [Some(Peaked), None] {
+        let (td3, _, demos, _) = setup(Objective::Td3, false);
+        let mut td3 = Td3::new(
+            Td3Config {
+                pretrain_steps: 400,
+                ..td3.config.clone()
+            },
+            2,
+            2,
+        );
+        for row in demos.obs.chunks(2) {
+            td3.norm.update(&[row[0] as f64, row[1] as f64]);
+        }
+        let before = imitation_error(&td3);
+        let loss = td3.pretrain(
+            potential
+                .as_ref()
+                .map(|p| p as &dyn advice_policy::td3::Potential),
+            &demos,
+        );
+        let after = imitation_error(&td3);
+        eprintln!(
+            "pretraining with potential={}: {before:.3} -> {after:.4} (last loss {loss:?})",
+            potential.is_some()
+        );
+        assert!(after < 0.05 && after < before / 5.0, "{before} -> {after}");
+    }
+}
+
+/// A potential that is NaN everywhere: a broken model file, say.
+struct Broken;
+
+impl advice_policy::td3::Potential for Broken {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        (obs.sum_dim(1) + action.sum_dim(1)).mul_scalar(f32::NAN)
+    }
+}
+
+#[test]
+fn a_non_finite_step_is_undone_and_counted() {
+    let (mut td3, buffer, demos, mut rng) = setup(Objective::Td3, false);
+    let probe = [0.3, -0.2];
+    let before = td3.act(&probe);
+    for _ in 0..4 {
+        let batch = buffer.sample(64, &mut rng);
+        td3.update(&batch, Some(&Broken), Some(&demos));
+    }
+    assert_eq!(td3.updates, 4);
+    // Every critic and actor step was non-finite: all undone, the networks as they were.
+    assert_eq!(td3.skipped, 8, "critic and actor steps undone");
+    assert_eq!(td3.act(&probe), before);
+    assert!(before.iter().all(|a| a.is_finite()));
+}
+
+#[test]
+fn a_td3_checkpoint_round_trips_and_another_architecture_is_refused() {
+    let (mut td3, buffer, demos, mut rng) = setup(Objective::Td3Bc, false);
+    for _ in 0..20 {
+        let batch = buffer.sample(64, &mut rng);
+        td3.update(&batch, None, Some(&demos));
+    }
+    let dir = std::env::temp_dir().join(format!("advice-td3-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("learn.safetensors");
+    td3.save(&path, &[("policy_version", "7".into())]).unwrap();
+    let config = td3.config.clone();
+    let mut restored = Td3::new(
+        Td3Config {
+            seed: 99,
+            ..config.clone()
+        },
+        2,
+        2,
+    );
+    let probe = [0.4, 0.1];
+    assert_ne!(restored.act(&probe), td3.act(&probe));
+    restored.restore(&path).unwrap();
+    assert_eq!(restored.act(&probe), td3.act(&probe));
+    assert_eq!(restored.updates, 20);
+    assert_eq!(restored.norm.mean(), td3.norm.mean());
+    // Training goes on from the restored state.
+    let batch = buffer.sample(64, &mut rng);
+    let stats = restored.update(&batch, None, Some(&demos));
+    assert!(stats.critic_loss.is_finite());
+    // Another width: refused, and the learner keeps what it had.
+    let mut other = Td3::new(
+        Td3Config {
+            hidden: vec![32, 32],
+            ..config.clone()
+        },
+        2,
+        2,
+    );
+    let kept = other.act(&probe);
+    let err = other.restore(&path).unwrap_err().to_string();
+    assert!(err.contains("learn.safetensors"), "{err}");
+    assert_eq!(other.act(&probe), kept);
+    // Another task (observation width): refused.
+    let mut wider = Td3::new(config, 3, 2);
+    assert!(wider.restore(&path).is_err());
+    // A truncated file: refused, naming it.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let err = td3.restore(&path).unwrap_err().to_string();
+    assert!(err.contains("learn.safetensors"), "{err}");
+}

@@ -649,6 +649,15 @@ impl Config {
         range("log.rotate_bytes", l.rotate_bytes, 1 << 16, 1 << 40)?;
         range("log.state_every", l.state_every, 1, 1_000_000)?;
         range("log.tf_every", l.tf_every, 1, 1_000_000)?;
+        let g = &self.learn.gail;
+        if g.hidden.is_empty() || g.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            return Err(ConfigError::Invalid(format!(
+                "`learn.gail.hidden` = {:?}: one or more widths in [1, 4096]",
+                g.hidden
+            )));
+        }
+        range("learn.gail.lr", g.lr, 1e-7, 1.0)?;
+        range("learn.gail.batch_size", g.batch_size, 1, 100_000)?;
         let td3 = &self.learn.td3;
         if td3.hidden.is_empty() || td3.hidden.iter().any(|&h| h == 0 || h > 4096) {
             return Err(ConfigError::Invalid(format!(

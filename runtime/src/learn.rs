@@ -22,6 +22,8 @@ use crate::task::Task;
 pub struct LearnConfig {
     /// TD3 hyperparameters.
     pub td3: Td3Config,
+    /// The GAIL baseline's discriminator.
+    pub gail: advice_policy::gail::GailConfig,
     /// Transitions in the buffer before updates start.
     pub warmup: usize,
     /// Updates after every episode (ref: 40 updates per 4 episodes).
@@ -243,6 +245,14 @@ pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()
             );
         }
     }
+    let mut gail = if l.gail.enabled {
+        let d = demos
+            .as_ref()
+            .context("`learn.gail.enabled` needs demonstrations (`learn.demos`)")?;
+        Some(advice_policy::gail::Gail::new(l.gail.clone(), d, n, m))
+    } else {
+        None
+    };
     let mut metrics_log = if l.log_file.is_empty() {
         None
     } else {
@@ -282,9 +292,25 @@ pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()
             let start = Instant::now();
             let mut last = UpdateStats::default();
             let mut done = 0;
+            let mut disc_loss = None;
+            if let (Some(g), Some(d)) = (gail.as_mut(), demos.as_ref())
+                && buffer.len() >= l.warmup.max(1)
+            {
+                let policy = buffer.sample(
+                    l.gail.batch_size * l.gail.steps_per_episode.max(1),
+                    &mut rng,
+                );
+                disc_loss = g.train(d, &policy.obs, &policy.action);
+            }
+            let mut gail_reward = 0.0;
             if buffer.len() >= l.warmup.max(1) {
                 for _ in 0..l.updates_per_episode {
-                    let batch = buffer.sample(l.td3.batch_size, &mut rng);
+                    let mut batch = buffer.sample(l.td3.batch_size, &mut rng);
+                    if let Some(g) = gail.as_ref() {
+                        // GAIL: the discriminator's reward instead of the task's.
+                        batch.reward = g.rewards(&batch.obs, &batch.action);
+                        gail_reward = batch.reward.iter().sum::<f32>() / batch.size.max(1) as f32;
+                    }
                     last = td3.update(
                         &batch,
                         potential
@@ -309,6 +335,8 @@ pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()
                 "charts/shaping_mean": last.shaping_mean,
                 "charts/updates": td3.updates,
                 "charts/updates_skipped": td3.skipped,
+                "losses/discriminator": disc_loss,
+                "charts/gail_reward_mean": gail.as_ref().map(|_| gail_reward),
                 "charts/updates_per_s": done as f64 / secs.max(1e-9),
                 "charts/replay": buffer.len(),
                 "charts/policy_version": version,

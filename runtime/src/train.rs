@@ -45,6 +45,8 @@ pub enum Method {
     Bc,
     /// lambda-TD3+BC (`learn.td3.bc_lambda`, `learn.td3.q_filter`).
     Td3Bc,
+    /// GAIL: TD3 on a discriminator's reward (`[learn.gail]`).
+    Gail,
 }
 
 impl Method {
@@ -55,6 +57,7 @@ impl Method {
             Self::Td3 => "td3",
             Self::Bc => "bc",
             Self::Td3Bc => "td3_bc",
+            Self::Gail => "gail",
         }
     }
 
@@ -75,7 +78,7 @@ impl Method {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    /// gan | flow | td3 | bc | td3_bc.
+    /// gan | flow | td3 | bc | td3_bc | gail.
     pub method: Method,
     /// Training episodes.
     pub episodes: u64,
@@ -212,6 +215,7 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
     c.learn.checkpoint = quoted(&out.join("learn.safetensors"));
     c.learn.potential = potential.map(quoted).unwrap_or_default();
     c.learn.demos = demos.map(quoted).unwrap_or_default();
+    c.learn.gail.enabled = t.method == Method::Gail;
     c.learn.td3.objective = match t.method {
         Method::Bc => advice_policy::td3::Objective::Bc,
         Method::Td3Bc => advice_policy::td3::Objective::Td3Bc,

@@ -290,3 +290,30 @@ fn experiment_refuses_a_malformed_study_naming_the_file() {
     assert!(text(&o).contains("bad.toml"), "{}", text(&o));
     assert!(text(&o).contains("at least one method"), "{}", text(&o));
 }
+
+#[test]
+fn gail_trains_a_discriminator_and_the_policy_on_its_reward() {
+    let dir = temp("train-gail");
+    let o = train(&tiny("gail", 3, &["control.eval_every=3"]), &dir);
+    assert!(o.status.success(), "{}", text(&o));
+    let metrics: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("learn.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .filter(|v: &serde_json::Value| v.get("episode").is_some())
+        .collect();
+    let trained: Vec<f64> = metrics
+        .iter()
+        .filter_map(|v| v["losses/discriminator"].as_f64())
+        .collect();
+    assert!(!trained.is_empty(), "no discriminator steps: {metrics:?}");
+    assert!(trained.iter().all(|l| l.is_finite() && *l > 0.0));
+    // The reward the critic saw is the discriminator's (positive), not the task's (-1 or 0).
+    let reward = metrics
+        .iter()
+        .filter_map(|v| v["charts/gail_reward_mean"].as_f64())
+        .last()
+        .unwrap();
+    assert!(reward > 0.0, "{reward}");
+    assert_eq!(summary(&dir)["method"], "gail");
+}
