@@ -588,7 +588,10 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                     break;
                 }
             };
-            self.take_weights();
+            if stopping.is_none() {
+                // Stopping: the arm ramps to rest on no policy, so no new one is taken.
+                self.take_weights();
+            }
             if stopping.is_none() {
                 if TERMINATE.load(Ordering::Relaxed) {
                     stopping = Some("signal".into());
@@ -621,9 +624,11 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                     self.report_eval(state.time);
                 }
                 if new_episode && trained {
+                    // After the last episode only an evaluation waits for the last policy.
                     if c.lockstep_episodes > 0
                         && !self.clock.is_wall()
-                        && (episode.is_multiple_of(c.lockstep_episodes) || eval_due)
+                        && ((episode.is_multiple_of(c.lockstep_episodes) && !training_done)
+                            || eval_due)
                     {
                         if !self.wait_for_weights(lockstep_since) {
                             stopping = Some("lockstep: no newer weights in time".into());

@@ -155,9 +155,14 @@ fn set_aside(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The summary of a complete run in `dir` (an interrupted run's summary does not count).
 fn read_summary(dir: &Path) -> Option<Summary> {
     let text = std::fs::read_to_string(dir.join("summary.json")).ok()?;
-    serde_json::from_str(&text).ok()
+    serde_json::from_str::<Summary>(&text).ok().filter(|s| {
+        s.complete
+            || (s.stop_reason == "episode count reached"
+                && s.eval.episodes.last() == Some(&s.episodes))
+    })
 }
 
 /// Runs (or resumes) `study` into `out`, then writes the results there.

@@ -302,7 +302,14 @@ mod tests {
 
     #[test]
     fn ticks_are_round_and_cover_the_range() {
-        assert_eq!(ticks(0.0, 1.0, 5), vec![0.0, 0.2, 0.4, 0.6, 0.8, 1.0]);
+        let t = ticks(0.0, 1.0, 5);
+        let want = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0];
+        assert_eq!(t.len(), want.len(), "{t:?}");
+        assert!(
+            t.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-9),
+            "{t:?}"
+        );
+        assert_eq!(label(t[3]), "0.6");
         let t = ticks(-37.0, -3.0, 6);
         assert!(t.iter().all(|v| (v / 5.0).fract().abs() < 1e-9), "{t:?}");
         assert!(t.first().unwrap() >= &-37.0 && t.last().unwrap() <= &-3.0);

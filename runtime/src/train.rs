@@ -121,6 +121,10 @@ pub struct Summary {
     pub learner_restarts: u32,
     /// Why the control process stopped.
     pub stop_reason: String,
+    /// Whether the run went through all its episodes and the last evaluation (false after a
+    /// Ctrl-C or a lost learner: the summary of what ran; `advice experiment` reruns it).
+    #[serde(default)]
+    pub complete: bool,
     /// Wall time of the whole run, s (the only field that differs between identical runs).
     pub wall_seconds: f64,
 }
@@ -577,6 +581,9 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
             .as_str()
             .unwrap_or("unknown")
             .to_string(),
+        complete: !interrupted
+            && episodes >= t.episodes
+            && evals.last().is_some_and(|e| e.train_episodes >= t.episodes),
         wall_seconds: (started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
     };
     if let Ok(ckpt) = advice_policy::checkpoint::Checkpoint::open(&out.join("learn.safetensors"))

@@ -70,6 +70,8 @@ fn control_and_learner_train_in_lockstep() {
         "control.episodes=4",
         "--set",
         "control.lockstep_episodes=1",
+        "--set",
+        "control.eval_every=0",
     ]);
     let c = control.wait_with_output().unwrap();
     assert!(c.status.success(), "{}", text(&c));

@@ -96,6 +96,7 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
     assert_eq!(sa["eval"]["episodes"], serde_json::json!([2, 4]));
     assert!(sa["updates"].as_u64().unwrap() > 0, "{sa}");
     assert_eq!(sa["stop_reason"], "episode count reached");
+    assert_eq!(sa["complete"], true);
     let strip = |mut v: serde_json::Value| {
         v.as_object_mut().unwrap().remove("wall_seconds");
         v
