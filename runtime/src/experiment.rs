@@ -303,6 +303,8 @@ pub struct MethodResult {
     pub success_rate: Vec<f64>,
     /// Final evaluation mean return per seed.
     pub return_mean: Vec<f64>,
+    /// Mean success rate of the last three evaluations per seed (a steadier figure).
+    pub success_last3: Vec<f64>,
     /// Episodes to 90% evaluation success per seed (None: never).
     pub episodes_to_90: Vec<Option<u64>>,
     /// Wall seconds per run.
@@ -346,6 +348,14 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
             seeds: runs.iter().map(|(s, _)| *s).collect(),
             success_rate: runs.iter().map(|(_, s)| s.success_rate).collect(),
             return_mean: runs.iter().map(|(_, s)| s.return_mean).collect(),
+            success_last3: runs
+                .iter()
+                .map(|(_, s)| {
+                    let v = &s.eval.success_rate;
+                    let tail = &v[v.len().saturating_sub(3)..];
+                    tail.iter().sum::<f64>() / tail.len().max(1) as f64
+                })
+                .collect(),
             episodes_to_90: runs.iter().map(|(_, s)| s.episodes_to_90).collect(),
             wall_seconds: runs.iter().map(|(_, s)| s.wall_seconds).collect(),
             curve_episodes: runs[0].1.eval.episodes[..points].to_vec(),
@@ -358,7 +368,7 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
          finished. Success rate and return are the last evaluation's (its episodes with \
          `control.eval_noise`), episodes to 90% is the first evaluation at >= 90% success (mean \
          over the seeds that got there).\n\n\
-         | method | seeds | final success rate | final return | episodes to 90% | wall s per run |\n|---|---|---|---|---|---|\n",
+         | method | seeds | final success rate | success, last 3 evaluations | final return | episodes to 90% | wall s per run |\n|---|---|---|---|---|---|---|\n",
         study.title, study.name, study.task, seeds,
     );
     for r in &results {
@@ -377,12 +387,15 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
             format!("{m:.0} ± {s:.0} ({}/{})", reached.len(), r.seeds.len())
         };
         let (wm, _) = mean_std(&r.wall_seconds);
+        let (lm, ls) = mean_std(&r.success_last3);
         md.push_str(&format!(
-            "| {} | {} | {:.2} ± {:.2} | {:.1} ± {:.1} | {} | {:.0} |\n",
+            "| {} | {} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.1} ± {:.1} | {} | {:.0} |\n",
             r.label,
             r.seeds.len(),
             sm,
             ss,
+            lm,
+            ls,
             rm,
             rs,
             to90,
