@@ -110,6 +110,32 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
     let o = train(&tiny("gan", 4, &["control.seed=2", "learn.td3.seed=2"]), &c);
     assert!(o.status.success(), "{}", text(&o));
     assert_ne!(la, losses(&c));
+    // The potential of the run drives the greedy-Phi rollout, on its own task only.
+    let phi = a.join("potential");
+    let o = common::advice(&[
+        "rollout",
+        "--task",
+        "peg2d",
+        "--potential",
+        phi.to_str().unwrap(),
+        "--episodes",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let line = String::from_utf8_lossy(&o.stdout);
+    let r: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    let rate = r["success_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&rate), "{r}");
+    assert!(text(&o).contains("episode 0: (-0.150"), "{}", text(&o));
+    let o = common::advice(&[
+        "rollout",
+        "--task",
+        "peg_insertion",
+        "--potential",
+        phi.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success(), "a peg2d potential on peg_insertion");
+    assert!(text(&o).contains("potential.safetensors"), "{}", text(&o));
     // The snapshot reruns as a config: `advice config show` accepts it.
     let o = common::advice(&[
         "config",
