@@ -338,8 +338,8 @@ fn gail_trains_a_discriminator_and_the_policy_on_its_reward() {
     // The reward the critic saw is the discriminator's (positive), not the task's (-1 or 0).
     let reward = metrics
         .iter()
-        .filter_map(|v| v["charts/gail_reward_mean"].as_f64())
-        .last()
+        .rev()
+        .find_map(|v| v["charts/gail_reward_mean"].as_f64())
         .unwrap();
     assert!(reward > 0.0, "{reward}");
     assert_eq!(summary(&dir)["method"], "gail");
