@@ -344,3 +344,26 @@ fn gail_trains_a_discriminator_and_the_policy_on_its_reward() {
     assert!(reward > 0.0, "{reward}");
     assert_eq!(summary(&dir)["method"], "gail");
 }
+
+#[test]
+fn every_study_of_the_repository_resolves_to_valid_configs() {
+    let dir = common::workspace().join("configs/experiments");
+    let mut studies = 0;
+    for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+        let study = advice_runtime::experiment::Study::load(&entry.path()).unwrap();
+        for quick in [false, true] {
+            for m in &study.methods {
+                let mut sets = study.set.clone();
+                if quick {
+                    sets.extend(study.quick.iter().cloned());
+                }
+                sets.extend(m.set.iter().cloned());
+                advice_runtime::config::load(Some(&study.task), None, &sets).unwrap_or_else(|e| {
+                    panic!("{}: method {}: {e}", entry.path().display(), m.key)
+                });
+            }
+        }
+        studies += 1;
+    }
+    assert!(studies >= 4, "{studies} studies in {}", dir.display());
+}
