@@ -366,26 +366,28 @@ impl FlowPotential {
     }
 }
 
-impl Potential for FlowPotential {
-    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+impl FlowPotential {
+    /// `log p(normalise(s), a)` of raw observation and action rows, differentiable.
+    fn log_prob_of(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         let device = obs.device();
         let normalized = self.norm.normalize_tensor(obs);
         let masks = Maf::masks(&self.masks_data, self.dim, self.hidden, &device);
         let (lp, _) = self
             .maf
             .log_prob_traced(Tensor::cat(vec![normalized, action], 1), &masks);
-        self.phi_of_log_prob(lp)
+        lp
+    }
+}
+
+impl Potential for FlowPotential {
+    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        self.phi_of_log_prob(self.log_prob_of(obs, action))
     }
 
     /// `scale * log p / k`: the bounded potential's maximisers, with the unbounded log
     /// density's gradient far from the data.
     fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        let device = obs.device();
-        let normalized = self.norm.normalize_tensor(obs);
-        let masks = Maf::masks(&self.masks_data, self.dim, self.hidden, &device);
-        let (lp, _) = self
-            .maf
-            .log_prob_traced(Tensor::cat(vec![normalized, action], 1), &masks);
+        let lp = self.log_prob_of(obs, action);
         let nan = lp.clone().is_nan();
         lp.mask_fill(nan, -1e6)
             .mul_scalar(self.scale / self.bounded_k.max(1.0))

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Rng;
 use crate::nets::{Mlp, RunningNorm, tensor2, values};
-use crate::td3::Demos;
+use crate::td3::{Demos, sample_rows};
 
 /// The `[learn.gail]` settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -104,17 +104,8 @@ impl Gail {
         }
         let mut last = None;
         for _ in 0..self.config.steps_per_episode {
-            let mut pick = |o: &[f32], a: &[f32], rows: usize| {
-                let (mut po, mut pa) = (Vec::with_capacity(b * n), Vec::with_capacity(b * m));
-                for _ in 0..b {
-                    let i = (self.rng.uniform() * rows as f64) as usize % rows;
-                    po.extend_from_slice(&o[i * n..(i + 1) * n]);
-                    pa.extend_from_slice(&a[i * m..(i + 1) * m]);
-                }
-                (po, pa)
-            };
-            let (eo, ea) = pick(&demos.obs, &demos.actions, demo_rows);
-            let (po, pa) = pick(obs, actions, policy_rows);
+            let (eo, ea) = sample_rows(&demos.obs, &demos.actions, n, m, b, &mut self.rng);
+            let (po, pa) = sample_rows(obs, actions, n, m, b, &mut self.rng);
             // -log sigmoid(D(expert)) - log(1 - sigmoid(D(policy))).
             let loss = softplus(self.logits(&eo, &ea).neg(), 1.0).mean()
                 + softplus(self.logits(&po, &pa), 1.0).mean();

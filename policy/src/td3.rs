@@ -121,6 +121,29 @@ pub enum Objective {
     Td3Bc,
 }
 
+/// `count` rows drawn uniformly with replacement from row-major `obs` (`obs_dim` wide) and
+/// the matching `actions` (`act_dim` wide); `obs` must hold at least one row.
+pub fn sample_rows(
+    obs: &[f32],
+    actions: &[f32],
+    obs_dim: usize,
+    act_dim: usize,
+    count: usize,
+    rng: &mut Rng,
+) -> (Vec<f32>, Vec<f32>) {
+    let total = obs.len() / obs_dim;
+    let (mut o, mut a) = (
+        Vec::with_capacity(count * obs_dim),
+        Vec::with_capacity(count * act_dim),
+    );
+    for _ in 0..count {
+        let i = (rng.uniform() * total as f64) as usize % total;
+        o.extend_from_slice(&obs[i * obs_dim..(i + 1) * obs_dim]);
+        a.extend_from_slice(&actions[i * act_dim..(i + 1) * act_dim]);
+    }
+    (o, a)
+}
+
 /// Demonstrations for the actor: raw observations and actions, row-major.
 #[derive(Debug, Clone, Default)]
 pub struct Demos {
@@ -312,19 +335,7 @@ impl Td3 {
             // A demonstration batch, if there are demonstrations.
             let demo = demos
                 .filter(|d| c.demo_batch_size > 0 && !d.obs.is_empty())
-                .map(|d| {
-                    let rows_total = d.obs.len() / n;
-                    let (mut o, mut a) = (
-                        Vec::with_capacity(c.demo_batch_size * n),
-                        Vec::with_capacity(c.demo_batch_size * m),
-                    );
-                    for _ in 0..c.demo_batch_size {
-                        let i = (self.rng.uniform() * rows_total as f64) as usize % rows_total;
-                        o.extend_from_slice(&d.obs[i * n..(i + 1) * n]);
-                        a.extend_from_slice(&d.actions[i * m..(i + 1) * m]);
-                    }
-                    (o, a)
-                });
+                .map(|d| sample_rows(&d.obs, &d.actions, n, m, c.demo_batch_size, &mut self.rng));
             let bc = |this: &Self, (o, a): &(Vec<f32>, Vec<f32>)| -> Tensor<1> {
                 let rows = o.len() / n;
                 let s = tensor2(this.norm.normalize(o), rows, n, &dev);
@@ -410,12 +421,7 @@ impl Td3 {
         let rows = c.batch_size.max(1);
         let mut last = None;
         for _ in 0..c.pretrain_steps {
-            let (mut o, mut a) = (Vec::with_capacity(rows * n), Vec::with_capacity(rows * m));
-            for _ in 0..rows {
-                let i = (self.rng.uniform() * rows_total as f64) as usize % rows_total;
-                o.extend_from_slice(&demos.obs[i * n..(i + 1) * n]);
-                a.extend_from_slice(&demos.actions[i * m..(i + 1) * m]);
-            }
+            let (o, a) = sample_rows(&demos.obs, &demos.actions, n, m, rows, &mut self.rng);
             let s = tensor2(self.norm.normalize(&o), rows, n, &self.device);
             let pi = Self::pi(&self.actor, s);
             let loss = match potential {

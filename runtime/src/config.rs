@@ -472,6 +472,16 @@ fn apply_set(table: &mut Table, set: &str) -> Result<(), ConfigError> {
 }
 
 /// Checks `lo <= value <= hi`.
+/// Hidden layer widths: one or more, each in [1, 4096].
+fn widths(key: &str, hidden: &[usize]) -> Result<(), ConfigError> {
+    if hidden.is_empty() || hidden.iter().any(|&h| h == 0 || h > 4096) {
+        return Err(ConfigError::Invalid(format!(
+            "`{key}` = {hidden:?}: one or more widths in [1, 4096]"
+        )));
+    }
+    Ok(())
+}
+
 fn range<T: PartialOrd + std::fmt::Display>(
     key: &'static str,
     value: T,
@@ -650,21 +660,11 @@ impl Config {
         range("log.state_every", l.state_every, 1, 1_000_000)?;
         range("log.tf_every", l.tf_every, 1, 1_000_000)?;
         let g = &self.learn.gail;
-        if g.hidden.is_empty() || g.hidden.iter().any(|&h| h == 0 || h > 4096) {
-            return Err(ConfigError::Invalid(format!(
-                "`learn.gail.hidden` = {:?}: one or more widths in [1, 4096]",
-                g.hidden
-            )));
-        }
+        widths("learn.gail.hidden", &g.hidden)?;
         range("learn.gail.lr", g.lr, 1e-7, 1.0)?;
         range("learn.gail.batch_size", g.batch_size, 1, 100_000)?;
         let td3 = &self.learn.td3;
-        if td3.hidden.is_empty() || td3.hidden.iter().any(|&h| h == 0 || h > 4096) {
-            return Err(ConfigError::Invalid(format!(
-                "`learn.td3.hidden` = {:?}: one or more widths in [1, 4096]",
-                td3.hidden
-            )));
-        }
+        widths("learn.td3.hidden", &td3.hidden)?;
         range("learn.td3.actor_lr", td3.actor_lr, 1e-7, 1.0)?;
         range("learn.td3.critic_lr", td3.critic_lr, 1e-7, 1.0)?;
         range("learn.td3.batch_size", td3.batch_size, 1, 65_536)?;

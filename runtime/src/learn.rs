@@ -225,7 +225,8 @@ pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()
     if let Some(d) = demos.as_ref().filter(|_| !resume) {
         // The demonstrations are observations of the same task: they seed the statistics the
         // networks see through (so a pretrained actor normalises as it will act).
-        if !from_logs.is_some_and(|_| td3.norm.count() > 0.0) {
+        // (Unless a log already gave them: a restarted learner.)
+        if td3.norm.count() == 0.0 {
             for row in d.obs.chunks(n) {
                 td3.norm
                     .update(&row.iter().map(|&v| v as f64).collect::<Vec<_>>());

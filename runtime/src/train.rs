@@ -253,20 +253,25 @@ fn spawn(exe: &Path, args: &[&str], stdout: Stdio) -> Result<Child> {
         .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
 }
 
-/// Copies the learner's stdout to `learn.jsonl` and reads its metrics into `progress`.
-fn follow_learner(child: &mut Child, file: &Path, progress: Arc<Progress>) -> Result<()> {
+/// Copies the learner's stdout to `learn.jsonl` and reads its metrics into `progress`; the
+/// thread ends when the learner's stdout closes.
+fn follow_learner(
+    child: &mut Child,
+    file: &Path,
+    progress: Arc<Progress>,
+) -> Result<std::thread::JoinHandle<()>> {
     let stdout = child.stdout.take().context("learner stdout")?;
     let mut out = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(file)
         .with_context(|| format!("opening {}", file.display()))?;
-    std::thread::spawn(move || {
+    Ok(std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             let _ = writeln!(out, "{line}");
             if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) {
                 if let Some(u) = v["charts/updates"].as_u64() {
-                    progress.updates.store(u, Ordering::Relaxed);
+                    progress.updates.fetch_max(u, Ordering::Relaxed);
                 }
                 if let Some(r) = v["charts/updates_per_s"].as_f64() {
                     progress
@@ -281,8 +286,7 @@ fn follow_learner(child: &mut Child, file: &Path, progress: Arc<Progress>) -> Re
                 }
             }
         }
-    });
-    Ok(())
+    }))
 }
 
 /// Copies the control process's stdout to `control.txt`; returns its `summary:` line later.
@@ -483,7 +487,11 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     crate::control::install_signal_handlers();
     let progress = Arc::new(Progress::default());
     let mut learner = spawn(exe, &["learn", "--config", &cfg_arg], Stdio::piped())?;
-    follow_learner(&mut learner, &out.join("learn.jsonl"), progress.clone())?;
+    let mut followers = vec![follow_learner(
+        &mut learner,
+        &out.join("learn.jsonl"),
+        progress.clone(),
+    )?];
     std::thread::sleep(Duration::from_millis(300));
     let mut control = spawn(exe, &["control", "--config", &cfg_arg], Stdio::piped())?;
     let control_out = follow_control(&mut control, &out.join("control.txt"), progress.clone())?;
@@ -531,7 +539,11 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
                 args.push("--resume");
             }
             learner = spawn(exe, &args, Stdio::piped())?;
-            follow_learner(&mut learner, &out.join("learn.jsonl"), progress.clone())?;
+            followers.push(follow_learner(
+                &mut learner,
+                &out.join("learn.jsonl"),
+                progress.clone(),
+            )?);
         }
     };
     show_progress(&progress, t.episodes, started);
@@ -543,6 +555,10 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         }
     }
     let _ = learner.wait();
+    // Every line the learners printed is in learn.jsonl and in `progress` from here on.
+    for f in followers {
+        let _ = f.join();
+    }
     let control_summary = control_out.join().ok().flatten().unwrap_or_default();
     if !control_status.success() && control_summary.is_null() {
         bail!(
@@ -554,13 +570,7 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     let evals = read_evals(&out.join("eval.jsonl"))?;
     let last = evals.last().cloned().unwrap_or_default();
     let episodes = control_summary["episodes"].as_u64().unwrap_or(0);
-    let updates = std::fs::read_to_string(out.join("learn.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["charts/updates"].as_u64())
-        .max()
-        .unwrap_or(0);
+    let updates = progress.updates.load(Ordering::Relaxed);
     let summary = Summary {
         task: task.name().to_string(),
         method: t.method.name().to_string(),
