@@ -81,6 +81,11 @@ pub struct Td3Config {
     /// potential, maximising `Phi(s, pi(s))` (the method's actor objective while the critic
     /// is still zero); for `bc` and `td3_bc`, the BC loss. 0: none.
     pub pretrain_steps: usize,
+    /// Act with the target actor, the Polyak average of the online one (time constant
+    /// `policy_delay / tau` updates), instead of the online actor: the published and
+    /// checkpointed policy then moves smoothly between updates.
+    #[serde(default)]
+    pub act_with_target: bool,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -104,6 +109,7 @@ impl Default for Td3Config {
             bc_lambda: 1e-2,
             q_filter: false,
             pretrain_steps: 0,
+            act_with_target: false,
             seed: 1,
         }
     }
@@ -538,9 +544,15 @@ impl Td3 {
         Ok(())
     }
 
-    /// The actor as a real-time weight blob of `version`.
+    /// The actor (the target actor with `act_with_target`) as a real-time weight blob of
+    /// `version`.
     pub fn actor_blob(&self, version: u64) -> Vec<u8> {
-        self.actor
+        let actor = if self.config.act_with_target {
+            &self.actor_target
+        } else {
+            &self.actor
+        };
+        actor
             .to_actor_weights(version, &self.norm.mean(), &self.norm.std())
             .to_blob()
     }

@@ -202,3 +202,52 @@ fn a_td3_checkpoint_round_trips_and_another_architecture_is_refused() {
     let err = td3.restore(&path).unwrap_err().to_string();
     assert!(err.contains("learn.safetensors"), "{err}");
 }
+
+/// The actions of the published actor blob at 20 fixed states.
+fn published(td3: &Td3) -> Vec<f64> {
+    use advice_policy::Policy;
+    let mut actor = advice_policy::actor::Actor::from_blob(&td3.actor_blob(1)).unwrap();
+    let mut rng = Rng::new(11);
+    (0..20)
+        .flat_map(|_| {
+            let obs = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+            let mut action = [0.0; 2];
+            actor.act(&obs, &mut action);
+            action
+        })
+        .collect()
+}
+
+fn distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[test]
+fn acting_with_the_target_actor_publishes_its_polyak_average() {
+    let (mut online, buffer, demos, mut rng) = setup(Objective::Bc, false);
+    let (mut target, _, _, _) = setup(Objective::Bc, false);
+    target.config.act_with_target = true;
+    // Before any update the two actors are one.
+    assert_eq!(published(&online), published(&target));
+    let (start_online, start_target) = (published(&online), published(&target));
+    for _ in 0..50 {
+        let b = buffer.sample(64, &mut rng);
+        online.update(&b, None, Some(&demos));
+        target.update(&b, None, Some(&demos));
+    }
+    // The same updates on both; what is published differs.
+    let (moved_online, moved_target) = (
+        distance(&start_online, &published(&online)),
+        distance(&start_target, &published(&target)),
+    );
+    assert_ne!(published(&online), published(&target));
+    // The average of 50 steps at tau 0.005 moves its actions far less than the actor's.
+    assert!(
+        moved_target > 0.0 && moved_target < 0.5 * moved_online,
+        "target moved {moved_target}, online {moved_online}"
+    );
+}

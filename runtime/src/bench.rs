@@ -169,7 +169,14 @@ fn mlp_flops(sizes: &[usize], rows: usize) -> f64 {
 
 /// `advice bench learn`: TD3 updates per second at the given sizes, with and without the
 /// shaping potential, and the matmul FLOP rate they reach.
-pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize, updates: usize) {
+/// TD3 updates per second (burn) without and with shaping, printed and returned in that order.
+pub fn run_learn(
+    hidden: &[usize],
+    batch: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    updates: usize,
+) -> [f64; 2] {
     use advice_policy::gan::GanPotential;
     use advice_policy::replay::ReplayBuffer;
     use advice_policy::td3::{Potential, Td3, Td3Config};
@@ -199,6 +206,7 @@ pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize,
         "TD3 update, hidden {hidden:?}, batch {batch}, obs {obs_dim}, act {act_dim}, policy delay 2, {} thread(s) available",
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
+    let mut rates = [0.0; 2];
     for shaped in [false, true] {
         let config = Td3Config {
             hidden: hidden.to_vec(),
@@ -231,6 +239,7 @@ pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize,
             flops += 2.0 * mlp_flops(&critic, batch) + 0.5 * 3.0 * mlp_flops(&critic, actor_rows);
         }
         let rate = updates as f64 / secs;
+        rates[usize::from(shaped)] = rate;
         println!(
             "  {}: {rate:.1} updates/s ({:.2} ms each), about {:.1} GFLOP/s in matmuls",
             if shaped {
@@ -241,5 +250,60 @@ pub fn run_learn(hidden: &[usize], batch: usize, obs_dim: usize, act_dim: usize,
             1e3 / rate,
             rate * flops / 1e9
         );
+    }
+    rates
+}
+
+/// The same update in PyTorch (`policy/bench/td3_torch.py`, carried in the binary and fed to
+/// `python -` on stdin), with the same sizes and all cores. Its lines are printed as they
+/// come; its two rates (without, with shaping) are returned.
+pub fn run_learn_torch(
+    python: &std::path::Path,
+    hidden: &[usize],
+    batch: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    updates: usize,
+) -> anyhow::Result<[f64; 2]> {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    const SCRIPT: &str = include_str!("../../policy/bench/td3_torch.py");
+    let widths: Vec<String> = hidden.iter().map(usize::to_string).collect();
+    let mut child = Command::new(python)
+        .arg("-")
+        .args(["--hidden", &widths.join(",")])
+        .args(["--batch", &batch.to_string(), "--obs", &obs_dim.to_string()])
+        .args([
+            "--act",
+            &act_dim.to_string(),
+            "--updates",
+            &updates.to_string(),
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .map_err(|e| anyhow::anyhow!("cannot run {}: {e}", python.display()))?;
+    child
+        .stdin
+        .take()
+        .expect("piped stdin")
+        .write_all(SCRIPT.as_bytes())?;
+    let out = child.wait_with_output()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    print!("{text}");
+    if !out.status.success() {
+        anyhow::bail!(
+            "the PyTorch benchmark failed ({}): does {} have torch?",
+            out.status,
+            python.display()
+        );
+    }
+    let rates: Vec<f64> = text
+        .lines()
+        .filter_map(|l| l.split(": ").nth(1)?.split(' ').next()?.parse().ok())
+        .collect();
+    match rates[..] {
+        [without, with] => Ok([without, with]),
+        _ => anyhow::bail!("the PyTorch benchmark printed no two rates:\n{text}"),
     }
 }

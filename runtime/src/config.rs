@@ -123,10 +123,18 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PotentialConfig {
+    /// Members of the ensemble: K potentials of the same kind trained with seeds `seed`,
+    /// `seed + 1`, ...; `Phi` is their mean. 1: a single potential.
+    #[serde(default = "one")]
+    pub ensemble: usize,
     /// WGAN-GP settings.
     pub gan: advice_policy::gan::GanConfig,
     /// Masked autoregressive flow settings.
     pub flow: advice_policy::flow::FlowConfig,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Which clock drives the control loop.
@@ -605,6 +613,7 @@ impl Config {
         range("sim.ik_damping", s.ik_damping, 1e-6, 1.0)?;
         range("sim.posture_gain", s.posture_gain, 0.0, 100.0)?;
         range("sim.max_finger_force", s.max_finger_force, 0.0, 140.0)?;
+        range("potential.ensemble", self.potential.ensemble, 1, 32)?;
         let e = &self.expert;
         range("expert.noise", e.noise, 0.0, 2.0)?;
         range("expert.gain", e.gain, 0.1, 100.0)?;

@@ -203,6 +203,10 @@ enum BenchCommand {
         /// Updates timed per variant.
         #[arg(long, default_value_t = 200)]
         updates: usize,
+        /// Then time the same update in PyTorch with this Python (one that has `torch`), in
+        /// the same run on the same threads, and print the ratio.
+        #[arg(long, value_name = "PYTHON")]
+        torch: Option<PathBuf>,
     },
     /// The control loop at its wall-clock rate with the sim arm and an actor (default
     /// 256x256): tick jitter, compute time, missed deadlines; and actor inference time.
@@ -375,9 +379,20 @@ fn run(cli: Cli) -> Result<()> {
                     obs,
                     act,
                     updates,
+                    torch,
                 },
         } => {
-            advice_runtime::bench::run_learn(&hidden, batch, obs, act, updates);
+            let burn = advice_runtime::bench::run_learn(&hidden, batch, obs, act, updates);
+            if let Some(python) = torch {
+                let torch = advice_runtime::bench::run_learn_torch(
+                    &python, &hidden, batch, obs, act, updates,
+                )?;
+                println!(
+                    "burn / PyTorch: {:.2}x without shaping, {:.2}x with shaping",
+                    burn[0] / torch[0],
+                    burn[1] / torch[1]
+                );
+            }
             Ok(())
         }
         Command::Bench {

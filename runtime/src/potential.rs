@@ -28,7 +28,8 @@ pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
 }
 
 /// Trains the potential of `kind` on `demos` and writes `out/potential.safetensors`,
-/// `out/config.toml` and `out/losses.csv`.
+/// `out/config.toml` and `out/losses.csv` (an ensemble: `potential-<k>.safetensors` and
+/// `losses-<k>.csv` for each member). A folder that already holds a potential is refused.
 pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> {
     if kind != "gan" && kind != "flow" {
         bail!("unknown potential kind `{kind}` (gan or flow)");
@@ -50,8 +51,57 @@ pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> 
     {
         bail!("output directory {} does not exist", parent.display());
     }
+    if let Some(old) = std::fs::read_dir(out).into_iter().flatten().find_map(|e| {
+        let name = e.ok()?.file_name().into_string().ok()?;
+        (name.starts_with("potential") && name.ends_with(".safetensors")).then_some(name)
+    }) {
+        bail!(
+            "{} already holds a potential ({old}); it is kept: train into another folder",
+            out.display()
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let file = out.join("potential.safetensors");
+    let members = config.potential.ensemble;
+    for k in 0..members {
+        let (file, losses) = member_files(members, k);
+        let mut config = config.clone();
+        config.potential.gan.seed += k as u64;
+        config.potential.flow.seed += k as u64;
+        if members > 1 {
+            println!("ensemble member {}/{members}", k + 1);
+        }
+        let csv = train_one(&config, kind, &obs, &actions, n, m, &out.join(&file))?;
+        std::fs::write(out.join(losses), csv)?;
+        println!("wrote {}", out.join(file).display());
+    }
+    std::fs::write(out.join("config.toml"), config.to_toml())?;
+    Ok(())
+}
+
+/// The weight and loss file names of member `k` of an ensemble of `members`:
+/// `potential.safetensors` and `losses.csv` alone, `potential-<k>.safetensors` and
+/// `losses-<k>.csv` in an ensemble.
+fn member_files(members: usize, k: usize) -> (String, String) {
+    if members == 1 {
+        ("potential.safetensors".into(), "losses.csv".into())
+    } else {
+        (
+            format!("potential-{k}.safetensors"),
+            format!("losses-{k}.csv"),
+        )
+    }
+}
+
+/// Trains one potential of `kind`, saves it to `file` and returns its loss curve as CSV.
+fn train_one(
+    config: &Config,
+    kind: &str,
+    obs: &[f32],
+    actions: &[f32],
+    n: usize,
+    m: usize,
+    file: &Path,
+) -> Result<String> {
     let mut csv = String::new();
     if kind == "gan" {
         let gan = &config.potential.gan;
@@ -60,7 +110,7 @@ pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> 
             obs.len() / n,
             gan.steps
         );
-        let (potential, history) = GanPotential::train(gan, &obs, &actions, n, m, |step, loss| {
+        let (potential, history) = GanPotential::train(gan, obs, actions, n, m, |step, loss| {
             if step % 100 == 0 || step + 1 == gan.steps {
                 eprintln!(
                     "step {:>6}/{}  losses/critic {loss:.4}",
@@ -69,7 +119,7 @@ pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> 
                 );
             }
         });
-        potential.save(&file, gan, m)?;
+        potential.save(file, gan, m)?;
         csv.push_str("step,losses/critic,losses/generator,losses/gradient_penalty\n");
         for i in 0..history.critic_loss.len() {
             csv.push_str(&format!(
@@ -84,39 +134,87 @@ pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> 
             obs.len() / n,
             flow.steps
         );
-        let (potential, nll) = FlowPotential::train(flow, &obs, &actions, n, m, |step, loss| {
+        let (potential, nll) = FlowPotential::train(flow, obs, actions, n, m, |step, loss| {
             if step % 100 == 0 || step + 1 == flow.steps {
                 eprintln!("step {:>6}/{}  losses/nll {loss:.4}", step + 1, flow.steps);
             }
         });
-        potential.save(&file, m)?;
+        potential.save(file, m)?;
         csv.push_str("step,losses/nll\n");
         for (i, v) in nll.iter().enumerate() {
             csv.push_str(&format!("{i},{v}\n"));
         }
     }
-    std::fs::write(out.join("config.toml"), config.to_toml())?;
-    std::fs::write(out.join("losses.csv"), csv)?;
-    println!("wrote {}", out.join("potential.safetensors").display());
-    Ok(())
+    Ok(csv)
 }
 
-/// A potential loaded from `potential.safetensors`, of whichever kind the file holds.
+/// A potential loaded from a folder written by `advice potential`, of whichever kind its
+/// files hold.
 pub enum LoadedPotential {
     /// WGAN-GP critic.
     Gan(GanPotential),
     /// Masked autoregressive flow.
     Flow(FlowPotential),
+    /// The mean of several potentials (`potential.ensemble`).
+    Ensemble(Vec<LoadedPotential>),
 }
 
 impl LoadedPotential {
-    /// Loads `dir/potential.safetensors` for `obs_dim` observations and `act_dim` actions.
+    /// Loads `dir/potential.safetensors`, or the ensemble `dir/potential-0.safetensors`,
+    /// `potential-1`, ... (all of one kind, numbered without gaps), for `obs_dim` observations
+    /// and `act_dim` actions.
     pub fn load(dir: &Path, obs_dim: usize, act_dim: usize) -> Result<Self> {
-        let file = dir.join("potential.safetensors");
-        let kind = advice_policy::checkpoint::Checkpoint::open(&file)?.meta("kind")?;
+        let single = dir.join("potential.safetensors");
+        if single.exists() || !dir.join("potential-0.safetensors").exists() {
+            return Self::load_file(&single, obs_dim, act_dim);
+        }
+        let mut members: Vec<Self> = Vec::new();
+        let mut kind = None;
+        for k in 0.. {
+            let file = dir.join(format!("potential-{k}.safetensors"));
+            if !file.exists() {
+                break;
+            }
+            let member = Self::load_file(&file, obs_dim, act_dim)?;
+            let this = std::mem::discriminant(&member);
+            if kind.is_some_and(|first| first != this) {
+                bail!(
+                    "{}: an ensemble member of another kind than potential-0",
+                    file.display()
+                );
+            }
+            kind = Some(this);
+            members.push(member);
+        }
+        let stray = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter(|f| f.starts_with("potential-") && f.ends_with(".safetensors"))
+            .count();
+        if stray != members.len() {
+            bail!(
+                "{}: {stray} ensemble files, but potential-0 .. potential-{} are only {} without a gap",
+                dir.display(),
+                members.len() - 1,
+                members.len()
+            );
+        }
+        Ok(Self::Ensemble(members))
+    }
+
+    /// Members: one, or the ensemble's.
+    pub fn members(&self) -> usize {
+        match self {
+            Self::Ensemble(m) => m.len(),
+            _ => 1,
+        }
+    }
+
+    /// Loads one potential file of either kind.
+    fn load_file(file: &Path, obs_dim: usize, act_dim: usize) -> Result<Self> {
+        let kind = advice_policy::checkpoint::Checkpoint::open(file)?.meta("kind")?;
         Ok(match kind.as_str() {
-            "gan" => Self::Gan(GanPotential::load(&file, obs_dim, act_dim)?),
-            "flow" => Self::Flow(FlowPotential::load(&file, obs_dim, act_dim)?),
+            "gan" => Self::Gan(GanPotential::load(file, obs_dim, act_dim)?),
+            "flow" => Self::Flow(FlowPotential::load(file, obs_dim, act_dim)?),
             other => bail!("{}: unknown potential kind `{other}`", file.display()),
         })
     }
@@ -131,6 +229,7 @@ impl Potential for LoadedPotential {
         match self {
             Self::Gan(p) => p.phi(obs, action),
             Self::Flow(p) => p.phi(obs, action),
+            Self::Ensemble(members) => mean(members, |p| p.phi(obs.clone(), action.clone())),
         }
     }
 
@@ -142,8 +241,22 @@ impl Potential for LoadedPotential {
         match self {
             Self::Gan(p) => p.ascent(obs, action),
             Self::Flow(p) => p.ascent(obs, action),
+            Self::Ensemble(members) => mean(members, |p| p.ascent(obs.clone(), action.clone())),
         }
     }
+}
+
+/// The mean over `members` of `f`, a `[batch, 1]` tensor each.
+fn mean(
+    members: &[LoadedPotential],
+    f: impl Fn(&LoadedPotential) -> burn::tensor::Tensor<2>,
+) -> burn::tensor::Tensor<2> {
+    let sum = members
+        .iter()
+        .map(f)
+        .reduce(|a, b| a + b)
+        .expect("an ensemble has members");
+    sum.div_scalar(members.len() as f32)
 }
 
 /// The policy `argmax_a Phi(s, a)` over a fixed set of candidate actions: what an actor that

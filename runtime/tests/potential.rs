@@ -210,3 +210,65 @@ fn a_demonstration_with_a_nan_is_refused_naming_the_step() {
         "{err}"
     );
 }
+
+#[test]
+fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
+    use advice_policy::td3::Potential;
+    use advice_runtime::potential::LoadedPotential;
+    let file = temp("peg2d-ensemble.mcap");
+    let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
+    let sets = [
+        "potential.ensemble=3",
+        "potential.gan.hidden=[32, 32]",
+        "potential.gan.steps=30",
+    ]
+    .map(String::from);
+    let config: Config = advice_runtime::config::load(Some("peg2d"), None, &sets).unwrap();
+    let dir = temp("phi-ensemble");
+    let _ = std::fs::remove_dir_all(&dir);
+    advice_runtime::potential::run(&config, "gan", &file, &dir).unwrap();
+    for k in 0..3 {
+        assert!(dir.join(format!("potential-{k}.safetensors")).is_file());
+        assert!(dir.join(format!("losses-{k}.csv")).is_file());
+    }
+    assert!(!dir.join("potential.safetensors").exists());
+    let ensemble = LoadedPotential::load(&dir, n, m).unwrap();
+    assert_eq!(ensemble.members(), 3);
+    // Each member has its own seed, so they differ, and Phi is their mean.
+    let (o, a) = (&obs[..20 * n], &actions[..20 * m]);
+    let each: Vec<Vec<f32>> = (0..3)
+        .map(|k| {
+            GanPotential::load(&dir.join(format!("potential-{k}.safetensors")), n, m)
+                .unwrap()
+                .values(o, a, m)
+        })
+        .collect();
+    assert_ne!(each[0], each[1]);
+    let phi = ensemble.values(o, a, n, m);
+    for (i, v) in phi.iter().enumerate() {
+        let mean = (each[0][i] + each[1][i] + each[2][i]) / 3.0;
+        assert!(
+            (v - mean).abs() < 1e-5,
+            "row {i}: {v} against the mean {mean}"
+        );
+    }
+    // Training again into the folder is refused and leaves the members as they were.
+    let before = std::fs::read(dir.join("potential-0.safetensors")).unwrap();
+    let err = format!(
+        "{:#}",
+        advice_runtime::potential::run(&config, "gan", &file, &dir).unwrap_err()
+    );
+    assert!(err.contains("already holds a potential"), "{err}");
+    assert_eq!(
+        std::fs::read(dir.join("potential-0.safetensors")).unwrap(),
+        before
+    );
+    // A gap in the numbering is refused, naming the folder.
+    std::fs::rename(
+        dir.join("potential-1.safetensors"),
+        dir.join("potential-7.safetensors"),
+    )
+    .unwrap();
+    let err = format!("{:#}", LoadedPotential::load(&dir, n, m).err().unwrap());
+    assert!(err.contains("without a gap"), "{err}");
+}
