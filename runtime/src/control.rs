@@ -496,14 +496,7 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         let n = r.returns.len().max(1) as f64;
         r.episodes = r.returns.len() as u64;
         r.success_rate = block.successes as f64 / n;
-        r.return_mean = r.returns.iter().sum::<f64>() / n;
-        r.return_std = (r
-            .returns
-            .iter()
-            .map(|x| (x - r.return_mean).powi(2))
-            .sum::<f64>()
-            / n)
-            .sqrt();
+        (r.return_mean, r.return_std) = crate::mean_std(&r.returns);
         if let Ok(line) = serde_json::to_string(&serde_json::json!({ "eval": &r })) {
             println!("{line}");
         }

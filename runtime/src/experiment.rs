@@ -28,6 +28,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::mean_std;
 use crate::train::Summary;
 
 /// One method of a study.
@@ -276,15 +277,6 @@ pub fn run(
         bail!("{} runs failed: {}", failed.len(), failed.join(", "));
     }
     Ok(())
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (
-        m,
-        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
-    )
 }
 
 /// Means and standard deviations, point by point.

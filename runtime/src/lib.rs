@@ -29,3 +29,13 @@ pub mod probe;
 pub mod rt;
 pub mod task;
 pub mod train;
+
+/// Mean and population standard deviation of `v` (0 and 0 for no values).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
