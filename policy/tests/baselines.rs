@@ -251,3 +251,40 @@ fn acting_with_the_target_actor_publishes_its_polyak_average() {
         "target moved {moved_target}, online {moved_online}"
     );
 }
+
+#[test]
+fn updates_at_the_papers_sizes_repeat_bit_for_bit_with_threaded_matmuls() {
+    // 3 x 256 with batch 256 is past burn's threshold for multi-threaded matmuls, so this
+    // runs the threaded path: the same seed must still give the same networks.
+    let run = || {
+        let config = Td3Config {
+            hidden: vec![256, 256, 256],
+            batch_size: 256,
+            seed: 5,
+            ..Default::default()
+        };
+        let mut td3 = Td3::new(config, 2, 2);
+        let mut rng = Rng::new(6);
+        let mut buffer = ReplayBuffer::new(2, 2, 1000);
+        for _ in 0..1000 {
+            let p = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+            let a = expert(&p);
+            buffer.push(
+                &p,
+                &a,
+                -p[0].hypot(p[1]),
+                &[p[0] + 0.1 * a[0], p[1] + 0.1 * a[1]],
+                false,
+            );
+        }
+        for _ in 0..6 {
+            let b = buffer.sample(256, &mut rng);
+            td3.update(&b, None, None);
+        }
+        td3.actor_blob(1)
+    };
+    let first = run();
+    for _ in 0..3 {
+        assert_eq!(run(), first);
+    }
+}
