@@ -291,6 +291,36 @@ impl Actor {
         })
     }
 
+    /// The weights back in blob layout: `Actor::from_blob(&a.weights().to_blob())` acts as
+    /// `a` does. Allocates: not for the control path's ticks.
+    pub fn weights(&self) -> ActorWeights {
+        let n = self.sizes[0];
+        let layers = self
+            .sizes
+            .windows(2)
+            .zip(&self.offsets)
+            .map(|(w, &at)| {
+                let (inp, out) = (w[0], w[1]);
+                let mut rows = vec![0.0; inp * out];
+                for o in 0..out {
+                    for i in 0..inp {
+                        rows[o * inp + i] = self.params[at + i * out + o];
+                    }
+                }
+                let bias = self.params[at + inp * out..at + inp * out + out].to_vec();
+                (rows, bias)
+            })
+            .collect();
+        ActorWeights {
+            version: self.version,
+            activation: self.activation,
+            sizes: self.sizes.clone(),
+            obs_mean: self.params[..n].to_vec(),
+            obs_std: self.params[n..2 * n].to_vec(),
+            layers,
+        }
+    }
+
     /// Refuses an actor whose input or output width does not fit the task.
     pub fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<(), BlobError> {
         let (i, o) = (self.sizes[0], *self.sizes.last().expect("sizes"));
@@ -406,6 +436,17 @@ mod tests {
                 assert!((x - y).abs() < 1e-4, "{x} vs {y}");
             }
         }
+    }
+
+    #[test]
+    fn an_actor_gives_back_the_blob_it_was_built_from() {
+        let mut w = ActorWeights::random(&[5, 7, 3], 9, 4);
+        w.activation = Activation::Tanh;
+        w.obs_mean = vec![0.1, -0.2, 0.3, 0.0, 2.0];
+        w.obs_std = vec![1.0, 0.5, 2.0, 3.0, 0.25];
+        let blob = w.to_blob();
+        let actor = Actor::from_blob(&blob).unwrap();
+        assert_eq!(actor.weights().to_blob(), blob);
     }
 
     #[test]

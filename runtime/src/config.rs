@@ -198,6 +198,10 @@ pub struct ControlConfig {
     pub eval_noise: f64,
     /// Evaluation results, one JSON line per evaluation, appended. Empty: stdout only.
     pub eval_file: String,
+    /// The actor of the best evaluation so far (highest success rate, then highest return)
+    /// as a weight blob, replaced (atomically) after each better evaluation. Empty: none.
+    #[serde(default)]
+    pub eval_best_file: String,
 }
 
 /// Which task.

@@ -512,11 +512,33 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                 eprintln!("advice control: warning: cannot append to {file}: {e}");
             }
         }
+        self.keep_if_best(&r);
         self.log.send(LogRecord::Eval {
             time,
             result: r.clone(),
         });
         self.summary.evaluations.push(r);
+    }
+
+    /// Writes the acting actor to `control.eval_best_file` if `r` beats every evaluation
+    /// before it (success rate, then return): written beside it and renamed over it, so the
+    /// file always holds a whole blob.
+    fn keep_if_best(&self, r: &EvalResult) {
+        let file = &self.config.control.eval_best_file;
+        let ActivePolicy::Actor(actor) = &self.policy else {
+            return;
+        };
+        let better =
+            |e: &EvalResult| (r.success_rate, r.return_mean) > (e.success_rate, e.return_mean);
+        if file.is_empty() || !self.summary.evaluations.iter().all(better) {
+            return;
+        }
+        let tmp = format!("{file}.part");
+        let written = std::fs::write(&tmp, actor.weights().to_blob())
+            .and_then(|()| std::fs::rename(&tmp, file));
+        if let Err(e) = written {
+            eprintln!("advice control: warning: cannot write {file}: {e}");
+        }
     }
 
     /// Lockstep: waits (sim clock only) until weights newer than `since` arrive.
@@ -581,8 +603,9 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
                     break;
                 }
             };
-            if stopping.is_none() {
-                // Stopping: the arm ramps to rest on no policy, so no new one is taken.
+            if stopping.is_none() && self.eval.is_none() {
+                // Stopping: the arm ramps to rest on no policy, so no new one is taken; an
+                // evaluation judges one policy, so the newest waits until it ends.
                 self.take_weights();
             }
             if stopping.is_none() {

@@ -159,11 +159,9 @@ fn set_aside(dir: &Path) -> Result<()> {
 /// The summary of a complete run in `dir` (an interrupted run's summary does not count).
 fn read_summary(dir: &Path) -> Option<Summary> {
     let text = std::fs::read_to_string(dir.join("summary.json")).ok()?;
-    serde_json::from_str::<Summary>(&text).ok().filter(|s| {
-        s.complete
-            || (s.stop_reason == "episode count reached"
-                && s.eval.episodes.last() == Some(&s.episodes))
-    })
+    serde_json::from_str::<Summary>(&text)
+        .ok()
+        .filter(Summary::finished)
 }
 
 /// Runs (or resumes) `study` into `out`, then writes the results there.
@@ -297,6 +295,8 @@ pub struct MethodResult {
     pub return_mean: Vec<f64>,
     /// Mean success rate of the last three evaluations per seed (a steadier figure).
     pub success_last3: Vec<f64>,
+    /// Best evaluation success rate per seed (the run's `actor_best.advw`).
+    pub success_best: Vec<f64>,
     /// Episodes to 90% evaluation success per seed (None: never).
     pub episodes_to_90: Vec<Option<u64>>,
     /// Wall seconds per run.
@@ -348,6 +348,10 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
                     tail.iter().sum::<f64>() / tail.len().max(1) as f64
                 })
                 .collect(),
+            success_best: runs
+                .iter()
+                .map(|(_, s)| s.eval.success_rate.iter().copied().fold(0.0, f64::max))
+                .collect(),
             episodes_to_90: runs.iter().map(|(_, s)| s.episodes_to_90).collect(),
             wall_seconds: runs.iter().map(|(_, s)| s.wall_seconds).collect(),
             curve_episodes: runs[0].1.eval.episodes[..points].to_vec(),
@@ -359,8 +363,9 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
         "# {}\n\nStudy `{}` (task `{}`), seeds {:?}. Each cell: mean ± std over the seeds that \
          finished. Success rate and return are the last evaluation's (its episodes with \
          `control.eval_noise`), episodes to 90% is the first evaluation at >= 90% success (mean \
-         over the seeds that got there).\n\n\
-         | method | seeds | final success rate | success, last 3 evaluations | final return | episodes to 90% | wall s per run |\n|---|---|---|---|---|---|---|\n",
+         over the seeds that got there); best is each run's best evaluation (its \
+         `actor_best.advw`).\n\n\
+         | method | seeds | final success rate | success, last 3 evaluations | best evaluation | final return | episodes to 90% | wall s per run |\n|---|---|---|---|---|---|---|---|\n",
         study.title, study.name, study.task, seeds,
     );
     for r in &results {
@@ -380,14 +385,17 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
         };
         let (wm, _) = mean_std(&r.wall_seconds);
         let (lm, ls) = mean_std(&r.success_last3);
+        let (bm, bs) = mean_std(&r.success_best);
         md.push_str(&format!(
-            "| {} | {} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.1} ± {:.1} | {} | {:.0} |\n",
+            "| {} | {} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.1} ± {:.1} | {} | {:.0} |\n",
             r.label,
             r.seeds.len(),
             sm,
             ss,
             lm,
             ls,
+            bm,
+            bs,
             rm,
             rs,
             to90,

@@ -13,6 +13,7 @@
 //! | `learn.mcap`, `learn.jsonl` | the learner's metrics (MCAP and its stdout) |
 //! | `learn.safetensors` | the TD3 checkpoint (actor, critics, targets, statistics) |
 //! | `actor.advw` | the final actor as a real-time weight blob |
+//! | `actor_best.advw` | the actor of the best evaluation (success rate, then return) |
 //! | `eval.jsonl` | one line per evaluation |
 //! | `control.txt` | the control process's output |
 //! | `summary.json`, `curve.png` | the result |
@@ -115,6 +116,10 @@ pub struct Summary {
     pub return_mean: f64,
     /// Training episodes at the first evaluation with success rate >= 0.9 (null: never).
     pub episodes_to_90: Option<u64>,
+    /// Training episodes at the best evaluation (highest success rate, then highest return;
+    /// the first of equals): the actor in `actor_best.advw` (null: no evaluation).
+    #[serde(default)]
+    pub best_eval_episodes: Option<u64>,
     /// The evaluation curve.
     pub eval: EvalCurve,
     /// Learners restarted after dying.
@@ -127,6 +132,17 @@ pub struct Summary {
     pub complete: bool,
     /// Wall time of the whole run, s (the only field that differs between identical runs).
     pub wall_seconds: f64,
+}
+
+impl Summary {
+    /// Whether the run went through all its episodes and the last evaluation: `complete`, or,
+    /// in a summary written before that field existed, the control process's stop reason and
+    /// an evaluation at the last episode.
+    pub fn finished(&self) -> bool {
+        self.complete
+            || (self.stop_reason == "episode count reached"
+                && self.eval.episodes.last() == Some(&self.episodes))
+    }
 }
 
 /// Evaluations as arrays.
@@ -208,6 +224,7 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
     c.control.episodes = t.episodes;
     c.control.log_dir = quoted(&out.join("log"));
     c.control.eval_file = quoted(&out.join("eval.jsonl"));
+    c.control.eval_best_file = quoted(&out.join("actor_best.advw"));
     if c.control.eval_every == 0 {
         c.control.eval_every = (t.episodes / 10).max(1);
     }
@@ -584,6 +601,15 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         episodes_to_90: evals
             .iter()
             .find(|e| e.success_rate >= 0.9)
+            .map(|e| e.train_episodes),
+        best_eval_episodes: evals
+            .iter()
+            .fold(None::<&EvalResult>, |best, e| match best {
+                Some(b) if (e.success_rate, e.return_mean) <= (b.success_rate, b.return_mean) => {
+                    Some(b)
+                }
+                _ => Some(e),
+            })
             .map(|e| e.train_episodes),
         eval: EvalCurve::from_results(&evals),
         learner_restarts: restarts,

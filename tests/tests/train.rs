@@ -80,6 +80,7 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
         "learn.jsonl",
         "learn.safetensors",
         "actor.advw",
+        "actor_best.advw",
         "eval.jsonl",
         "summary.json",
         "curve.png",
@@ -97,6 +98,31 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
     assert!(sa["updates"].as_u64().unwrap() > 0, "{sa}");
     assert_eq!(sa["stop_reason"], "episode count reached");
     assert_eq!(sa["complete"], true);
+    // actor_best.advw is the actor of the best evaluation (success, then return; the first
+    // of equals), the one summary.json names.
+    let evals: Vec<serde_json::Value> = std::fs::read_to_string(a.join("eval.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let key = |e: &serde_json::Value| {
+        (
+            e["success_rate"].as_f64().unwrap(),
+            e["return_mean"].as_f64().unwrap(),
+        )
+    };
+    let best = evals
+        .iter()
+        .reduce(|b, e| if key(e) > key(b) { e } else { b })
+        .unwrap();
+    assert_eq!(sa["best_eval_episodes"], best["train_episodes"], "{sa}");
+    let blob = std::fs::read(a.join("actor_best.advw")).unwrap();
+    let actor = advice_policy::actor::Actor::from_blob(&blob).unwrap();
+    assert_eq!(
+        actor.version(),
+        best["policy_version"].as_u64().unwrap(),
+        "actor_best.advw is not the evaluated policy"
+    );
     let strip = |mut v: serde_json::Value| {
         v.as_object_mut().unwrap().remove("wall_seconds");
         v
