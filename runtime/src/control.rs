@@ -305,6 +305,49 @@ struct Loop<'a, D, C> {
     eval_rng: Rng,
     /// Action noise during evaluation.
     eval_explore: Rng,
+    /// The thread that writes the evaluation files, and its channel (closed by `finish`).
+    files: Option<(Sender<FileJob>, std::thread::JoinHandle<()>)>,
+}
+
+/// A write to an evaluation file, done off the control thread.
+enum FileJob {
+    /// Append one line.
+    Append { path: String, line: String },
+    /// Replace the file's content: written beside it, then renamed over it.
+    Replace { path: String, bytes: Vec<u8> },
+}
+
+/// Starts the thread that performs [`FileJob`]s in order, warning on stderr when one fails.
+fn spawn_file_writer() -> (Sender<FileJob>, std::thread::JoinHandle<()>) {
+    let (tx, rx) = crossbeam_channel::unbounded::<FileJob>();
+    let thread = std::thread::Builder::new()
+        .name("advice-eval-files".into())
+        .spawn(move || {
+            use std::io::Write;
+            for job in rx {
+                let (path, result) = match job {
+                    FileJob::Append { path, line } => {
+                        let r = std::fs::OpenOptions::new()
+                            .create(true)
+                            .append(true)
+                            .open(&path)
+                            .and_then(|mut f| writeln!(f, "{line}"));
+                        (path, r)
+                    }
+                    FileJob::Replace { path, bytes } => {
+                        let tmp = format!("{path}.part");
+                        let r =
+                            std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, &path));
+                        (path, r)
+                    }
+                };
+                if let Err(e) = result {
+                    eprintln!("advice control: warning: cannot write {path}: {e}");
+                }
+            }
+        })
+        .expect("spawn the evaluation file writer");
+    (tx, thread)
 }
 
 impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
@@ -355,6 +398,7 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
             eval: None,
             eval_rng: Rng::new(config.control.seed ^ 0x00e7_a100_0000_0000),
             eval_explore: Rng::new(config.control.seed ^ 0x00e7_a200_0000_0000),
+            files: None,
         })
     }
 
@@ -502,15 +546,10 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         }
         let file = &self.config.control.eval_file;
         if !file.is_empty() {
-            use std::io::Write;
-            let written = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(file)
-                .and_then(|mut f| writeln!(f, "{}", serde_json::to_string(&r).unwrap_or_default()));
-            if let Err(e) = written {
-                eprintln!("advice control: warning: cannot append to {file}: {e}");
-            }
+            self.write_file(FileJob::Append {
+                path: file.clone(),
+                line: serde_json::to_string(&r).unwrap_or_default(),
+            });
         }
         self.keep_if_best(&r);
         self.log.send(LogRecord::Eval {
@@ -520,10 +559,16 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         self.summary.evaluations.push(r);
     }
 
+    /// Hands `job` to the file writer thread (started on first use).
+    fn write_file(&mut self, job: FileJob) {
+        let (tx, _) = self.files.get_or_insert_with(spawn_file_writer);
+        let _ = tx.send(job);
+    }
+
     /// Writes the acting actor to `control.eval_best_file` if `r` beats every evaluation
     /// before it (success rate, then return): written beside it and renamed over it, so the
     /// file always holds a whole blob.
-    fn keep_if_best(&self, r: &EvalResult) {
+    fn keep_if_best(&mut self, r: &EvalResult) {
         let file = &self.config.control.eval_best_file;
         let ActivePolicy::Actor(actor) = &self.policy else {
             return;
@@ -533,12 +578,11 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         if file.is_empty() || !self.summary.evaluations.iter().all(better) {
             return;
         }
-        let tmp = format!("{file}.part");
-        let written = std::fs::write(&tmp, actor.weights().to_blob())
-            .and_then(|()| std::fs::rename(&tmp, file));
-        if let Err(e) = written {
-            eprintln!("advice control: warning: cannot write {file}: {e}");
-        }
+        let job = FileJob::Replace {
+            path: file.clone(),
+            bytes: actor.weights().to_blob(),
+        };
+        self.write_file(job);
     }
 
     /// Lockstep: waits (sim clock only) until weights newer than `since` arrive.
@@ -743,6 +787,10 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
     }
 
     fn finish(&mut self) -> ControlSummary {
+        if let Some((tx, thread)) = self.files.take() {
+            drop(tx);
+            let _ = thread.join();
+        }
         let s = &self.stats;
         let us = |x: f64| (x * 1e7).round() / 10.0;
         self.summary.ticks = s.ticks;
