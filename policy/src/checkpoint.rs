@@ -180,6 +180,25 @@ impl Checkpoint {
             })
     }
 
+    /// Refuses a file whose metadata `kind` is not `kind`, naming `what` it should hold.
+    pub fn expect_kind(&self, kind: &str, what: &str) -> Result<(), CheckpointError> {
+        let found = self.meta("kind")?;
+        if found == kind {
+            return Ok(());
+        }
+        Err(CheckpointError::Missing {
+            path: self.path.clone(),
+            name: format!("{what} (kind = {kind}; the file holds `{found}`)"),
+        })
+    }
+
+    /// The observation normaliser saved as `obs_mean` and `obs_std` of `obs_dim` values.
+    pub fn obs_norm(&self, obs_dim: usize) -> Result<crate::nets::RunningNorm, CheckpointError> {
+        let mean = self.vector("obs_mean", &[obs_dim])?;
+        let std = self.vector("obs_std", &[obs_dim])?;
+        Ok(crate::nets::RunningNorm::from_stats(&mean, &std))
+    }
+
     /// A numeric metadata entry.
     pub fn meta_number(&self, key: &str) -> Result<f64, CheckpointError> {
         self.meta(key)?

@@ -445,15 +445,8 @@ impl FlowPotential {
         obs_dim: usize,
         act_dim: usize,
     ) -> Result<Self, crate::checkpoint::CheckpointError> {
-        use crate::checkpoint::{Checkpoint, CheckpointError};
-        let ck = Checkpoint::open(path)?;
-        let bad = |name: &str| CheckpointError::Missing {
-            path: path.to_path_buf(),
-            name: name.to_string(),
-        };
-        if ck.meta("kind")? != "flow" {
-            return Err(bad("a flow potential (kind = flow)"));
-        }
+        let ck = crate::checkpoint::Checkpoint::open(path)?;
+        ck.expect_kind("flow", "a flow potential")?;
         let (blocks, hidden) = (
             ck.meta_number("blocks")? as usize,
             ck.meta_number("hidden")? as usize,
@@ -470,14 +463,12 @@ impl FlowPotential {
                 .collect::<Result<Vec<_>, _>>()?;
             made.push(Made { layers });
         }
-        let mean = ck.vector("obs_mean", &[obs_dim])?;
-        let std = ck.vector("obs_std", &[obs_dim])?;
         Ok(Self {
             maf: Maf { blocks: made }.no_grad(),
             masks_data: made_masks(d, hidden),
             dim: d,
             hidden,
-            norm: RunningNorm::from_stats(&mean, &std),
+            norm: ck.obs_norm(obs_dim)?,
             scale: ck.meta_number("scale")?,
             bounded_k: ck.meta_number("bounded_k")?,
             obs_dim,

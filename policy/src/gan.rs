@@ -321,15 +321,8 @@ impl GanPotential {
         obs_dim: usize,
         act_dim: usize,
     ) -> Result<Self, crate::checkpoint::CheckpointError> {
-        use crate::checkpoint::{Checkpoint, CheckpointError};
-        let ck = Checkpoint::open(path)?;
-        let kind = ck.meta("kind")?;
-        if kind != "gan" {
-            return Err(CheckpointError::Missing {
-                path: path.to_path_buf(),
-                name: format!("a GAN potential (the file holds `{kind}`)"),
-            });
-        }
+        let ck = crate::checkpoint::Checkpoint::open(path)?;
+        ck.expect_kind("gan", "a GAN potential")?;
         let hidden: Vec<usize> = ck
             .meta("hidden")?
             .split(',')
@@ -342,11 +335,9 @@ impl GanPotential {
         sizes.push(1);
         let device = Device::flex().autodiff();
         let critic = ck.mlp("critic", &sizes, &device)?.no_grad();
-        let mean = ck.vector("obs_mean", &[obs_dim])?;
-        let std = ck.vector("obs_std", &[obs_dim])?;
         Ok(Self {
             critic,
-            norm: RunningNorm::from_stats(&mean, &std),
+            norm: ck.obs_norm(obs_dim)?,
             eta,
             d_mean,
             d_std,

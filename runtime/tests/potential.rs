@@ -142,6 +142,15 @@ fn flow_potential_round_trips_and_loads_by_kind() {
         flow.values(&obs[..40], &actions[..20], m)
     );
     assert!(LoadedPotential::load(&dir, n, m + 1).is_err());
+    // A flow file read as a GAN potential is refused, naming what it holds.
+    let err = GanPotential::load(&dir.join("potential.safetensors"), n, m)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("kind = gan") && err.contains("`flow`"),
+        "{err}"
+    );
     // Bounded form: Phi never goes below 0, however unlikely the pair (p -> 0 gives 0).
     let mut rng = Rng::new(1);
     let far: Vec<f32> = obs
