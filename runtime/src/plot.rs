@@ -229,18 +229,21 @@ fn draw_panel(canvas: &mut Canvas, panel: &Panel, ox: i64) {
         black,
         1,
     );
+    // Every band first, then every line over them, so no band tints another series' line.
     for (k, s) in panel.series.iter().enumerate() {
         let c = PALETTE[k % PALETTE.len()];
         if let Some(spread) = &s.spread {
             // The band, column by column between consecutive points.
             for w in 0..s.x.len().saturating_sub(1) {
                 let (xa, xb) = (px(s.x[w]), px(s.x[w + 1]));
-                let cols = (xb - xa).max(1.0) as i64;
-                for j in 0..=cols {
-                    let t = j as f64 / cols as f64;
+                // Every pixel column from this point up to the next one, none skipped
+                // (the next segment draws the next point's column).
+                let (first, last) = (xa.round() as i64, xb.round() as i64);
+                let last = if w + 2 == s.x.len() { last } else { last - 1 };
+                for x in first..=last.max(first) {
+                    let t = ((x as f64 - xa) / (xb - xa).max(1e-9)).clamp(0.0, 1.0);
                     let y = s.y[w] + (s.y[w + 1] - s.y[w]) * t;
                     let sp = spread[w] + (spread[w + 1] - spread[w]) * t;
-                    let x = (xa + (xb - xa) * t).round() as i64;
                     let (ya, yb) = (
                         py((y + sp).min(y1)).round() as i64,
                         py((y - sp).max(y0)).round() as i64,
@@ -251,6 +254,9 @@ fn draw_panel(canvas: &mut Canvas, panel: &Panel, ox: i64) {
                 }
             }
         }
+    }
+    for (k, s) in panel.series.iter().enumerate() {
+        let c = PALETTE[k % PALETTE.len()];
         for w in 0..s.x.len().saturating_sub(1) {
             canvas.line(
                 (px(s.x[w]), py(s.y[w])),
