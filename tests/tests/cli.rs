@@ -181,3 +181,45 @@ fn help_documents_every_option() {
         assert!(t.contains(option), "demo --help lacks {option}");
     }
 }
+
+#[test]
+fn bench_learn_runs_the_pytorch_update_beside_its_own_or_says_why_not() {
+    let bench = |python: &str| {
+        advice(&[
+            "bench",
+            "learn",
+            "--hidden",
+            "8,8",
+            "--batch",
+            "16",
+            "--updates",
+            "3",
+            "--torch",
+            python,
+        ])
+    };
+    // A Python that is not there: the burn numbers, then an error naming it.
+    let o = bench("/nonexistent/python3");
+    assert!(!o.status.success());
+    assert!(text(&o).contains("without shaping:"), "{}", text(&o));
+    assert!(
+        text(&o).contains("cannot run /nonexistent/python3"),
+        "{}",
+        text(&o)
+    );
+    // The tests' Python: it has torch, and the ratio is printed, or it has not, and the error
+    // says so.
+    let py = python();
+    let has_torch = Command::new(&py)
+        .args(["-c", "import torch"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let o = bench(py.to_str().unwrap());
+    if has_torch {
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains("burn / PyTorch:"), "{}", text(&o));
+    } else {
+        assert!(!o.status.success());
+        assert!(text(&o).contains("have torch?"), "{}", text(&o));
+    }
+}
