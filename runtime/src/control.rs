@@ -110,6 +110,14 @@ pub struct EvalResult {
     pub returns: Vec<f64>,
 }
 
+impl EvalResult {
+    /// Whether this evaluation is better than `other`: a higher success rate, or the same and
+    /// a higher mean return. The best of a run is the first that no later one beats.
+    pub fn beats(&self, other: &EvalResult) -> bool {
+        (self.success_rate, self.return_mean) > (other.success_rate, other.return_mean)
+    }
+}
+
 /// An evaluation in progress.
 struct EvalBlock {
     result: EvalResult,
@@ -573,9 +581,7 @@ impl<'a, D: ArmDriver + Scenario, C: Clock> Loop<'a, D, C> {
         let ActivePolicy::Actor(actor) = &self.policy else {
             return;
         };
-        let better =
-            |e: &EvalResult| (r.success_rate, r.return_mean) > (e.success_rate, e.return_mean);
-        if file.is_empty() || !self.summary.evaluations.iter().all(better) {
+        if file.is_empty() || !self.summary.evaluations.iter().all(|e| r.beats(e)) {
             return;
         }
         let job = FileJob::Replace {

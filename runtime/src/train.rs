@@ -605,9 +605,7 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         best_eval_episodes: evals
             .iter()
             .fold(None::<&EvalResult>, |best, e| match best {
-                Some(b) if (e.success_rate, e.return_mean) <= (b.success_rate, b.return_mean) => {
-                    Some(b)
-                }
+                Some(b) if !e.beats(b) => Some(b),
                 _ => Some(e),
             })
             .map(|e| e.train_episodes),
