@@ -47,6 +47,12 @@ pub struct GanConfig {
     /// action negatives make `D(s, .)` peak at the demonstrated action, so that the advice
     /// `argmax_a Phi(s, a)` imitates the demonstrator instead of pointing vaguely towards it.
     pub action_negatives: f64,
+    /// Soft floor of the potential, in standard deviations of `D` below its mean on the
+    /// demonstrations: `Phi = eta * (logaddexp(z, -floor) + floor)` with `z` the standardised
+    /// critic, so `Phi` keeps the slope `eta` near the demonstrations and flattens to 0 far from
+    /// them instead of falling without bound (0: unbounded, `Phi = eta * z`). The flow's
+    /// bounded form does the same to `log p`. Pretraining still climbs the unbounded `eta * z`.
+    pub floor: f64,
     /// Seed.
     pub seed: u64,
 }
@@ -64,6 +70,7 @@ impl Default for GanConfig {
             eta: 3.0,
             standardize: true,
             action_negatives: 0.0,
+            floor: 0.0,
             seed: 1,
         }
     }
@@ -114,6 +121,8 @@ pub struct GanPotential {
     pub d_mean: f64,
     /// Spread of the critic's output (its std on the demonstrations, or 1).
     pub d_std: f64,
+    /// Soft floor in units of `d_std` below `d_mean` (0: none); see [`GanConfig::floor`].
+    pub floor: f64,
     obs_dim: usize,
 }
 
@@ -248,6 +257,7 @@ impl GanPotential {
             eta: config.eta,
             d_mean: 0.0,
             d_std: 1.0,
+            floor: config.floor,
             obs_dim,
         };
         if config.standardize {
@@ -270,13 +280,34 @@ impl GanPotential {
     }
 }
 
-impl Potential for GanPotential {
-    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+impl GanPotential {
+    /// The standardised critic `z = (D - d_mean) / d_std`, differentiable.
+    fn standardized(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         let normalized = self.norm.normalize_tensor(obs);
         self.critic
             .forward(Tensor::cat(vec![normalized, action], 1))
             .sub_scalar(self.d_mean)
-            .mul_scalar(self.eta / self.d_std)
+            .div_scalar(self.d_std)
+    }
+}
+
+impl Potential for GanPotential {
+    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let z = self.standardized(obs, action);
+        if self.floor > 0.0 {
+            // logaddexp(z, -f) = max(z, -f) + log(1 + e^-|z + f|), computed stably.
+            let f = self.floor;
+            let m = z.clone().clamp_min(-f);
+            let lse = m.clone() + ((z - m.clone()).exp() + (m.neg() - f).exp()).log();
+            (lse + f).mul_scalar(self.eta)
+        } else {
+            z.mul_scalar(self.eta)
+        }
+    }
+
+    /// `eta * z`: the floored potential's maximisers, with a gradient far from the data too.
+    fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        self.standardized(obs, action).mul_scalar(self.eta)
     }
 }
 
@@ -293,6 +324,7 @@ impl GanPotential {
             ("eta".to_string(), self.eta.to_string()),
             ("d_mean".to_string(), self.d_mean.to_string()),
             ("d_std".to_string(), self.d_std.to_string()),
+            ("floor".to_string(), self.floor.to_string()),
             ("obs_dim".to_string(), self.obs_dim.to_string()),
             ("act_dim".to_string(), act_dim.to_string()),
             (
@@ -330,6 +362,11 @@ impl GanPotential {
             .collect();
         let eta = ck.meta_number("eta")?;
         let (d_mean, d_std) = (ck.meta_number("d_mean")?, ck.meta_number("d_std")?);
+        // Files written before the floor existed are unbounded.
+        let floor = match ck.meta("floor") {
+            Ok(_) => ck.meta_number("floor")?,
+            Err(_) => 0.0,
+        };
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend(&hidden);
         sizes.push(1);
@@ -341,6 +378,7 @@ impl GanPotential {
             eta,
             d_mean,
             d_std,
+            floor,
             obs_dim,
         })
     }
@@ -366,6 +404,7 @@ impl GanPotential {
             eta,
             d_mean: 0.0,
             d_std: 1.0,
+            floor: 0.0,
             obs_dim,
         }
     }

@@ -1,5 +1,6 @@
 //! `advice experiment FILE`: every (method, seed) of a study as an `advice train` run, two at
-//! a time by default, resuming what already finished; then `results.md` (final success rate
+//! a time by default, resuming what already finished (a finished run whose settings differ
+//! from the study's now, recorded in its `settings.toml`, is set aside and run again); then `results.md` (final success rate
 //! and return, mean and std over seeds, episodes to 90% success), `results.json` and one
 //! figure per study like the paper's: mean and one standard deviation over seeds of the
 //! evaluation success rate against training episodes, one curve per method.
@@ -111,10 +112,17 @@ struct RunSpec {
     seed: u64,
     dir: PathBuf,
     args: Vec<String>,
+    /// The run's config before `advice train` resolves it, written to `SETTINGS` when the
+    /// run finished.
+    settings: String,
 }
 
-fn run_args(study: &Study, method: &MethodSpec, seed: u64, quick: bool, dir: &Path) -> Vec<String> {
-    let mut args = vec!["train".to_string(), "--task".into(), study.task.clone()];
+/// The file in a finished run's folder that records the config it ran with (the task's
+/// config with the study's, the method's and the seed's overrides, as TOML).
+pub const SETTINGS: &str = "settings.toml";
+
+/// The overrides of one run: the study's, `--quick`'s, the method's, the seed's.
+fn run_sets(study: &Study, method: &MethodSpec, seed: u64, quick: bool) -> Vec<String> {
     let seeds = [
         format!("control.seed={seed}"),
         format!("learn.td3.seed={seed}"),
@@ -122,13 +130,19 @@ fn run_args(study: &Study, method: &MethodSpec, seed: u64, quick: bool, dir: &Pa
         format!("potential.flow.seed={seed}"),
     ];
     let quick_sets: &[String] = if quick { &study.quick } else { &[] };
-    for s in study
+    study
         .set
         .iter()
         .chain(quick_sets)
         .chain(&method.set)
         .chain(&seeds)
-    {
+        .cloned()
+        .collect()
+}
+
+fn run_args(study: &Study, sets: &[String], dir: &Path) -> Vec<String> {
+    let mut args = vec!["train".to_string(), "--task".into(), study.task.clone()];
+    for s in sets {
         args.push("--set".into());
         args.push(s.clone());
     }
@@ -137,23 +151,42 @@ fn run_args(study: &Study, method: &MethodSpec, seed: u64, quick: bool, dir: &Pa
     args
 }
 
-/// Moves an unfinished run folder aside (`<dir>.incomplete-<n>`), so nothing is lost.
-fn set_aside(dir: &Path) -> Result<()> {
+/// Moves a run folder aside (`<dir>.<why>-<n>`, `why` being `incomplete` or `stale`), so
+/// nothing is lost.
+fn set_aside(dir: &Path, why: &str) -> Result<()> {
     if !dir.exists() {
         return Ok(());
     }
     let aside = (1..)
-        .map(|n| PathBuf::from(format!("{}.incomplete-{n}", dir.display())))
+        .map(|n| PathBuf::from(format!("{}.{why}-{n}", dir.display())))
         .find(|p| !p.exists())
         .expect("a free name");
     std::fs::rename(dir, &aside)
         .with_context(|| format!("moving {} to {}", dir.display(), aside.display()))?;
+    let was = match why {
+        "stale" => "ran with other settings than the study's now",
+        _ => "was unfinished",
+    };
     eprintln!(
-        "advice experiment: {} was unfinished; kept as {}",
+        "advice experiment: {} {was}; kept as {}",
         dir.display(),
         aside.display()
     );
     Ok(())
+}
+
+/// The first line where two settings files differ, for the log.
+fn first_difference(old: &str, new: &str) -> String {
+    let mut section = "";
+    for (a, b) in old.lines().zip(new.lines()) {
+        if a.starts_with('[') {
+            section = a;
+        }
+        if a != b {
+            return format!("{section} `{a}` is now `{b}`");
+        }
+    }
+    "a different number of lines".to_string()
 }
 
 /// The summary of a complete run in `dir` (an interrupted run's summary does not count).
@@ -180,14 +213,30 @@ pub fn run(
     for seed in &seeds {
         for (k, m) in study.methods.iter().enumerate() {
             let dir = out.join(&m.key).join(format!("seed{seed}"));
+            let sets = run_sets(study, m, *seed, quick);
+            let settings = crate::config::load(Some(&study.task), None, &sets)
+                .with_context(|| format!("method {} seed {seed}", m.key))?
+                .to_toml();
             if read_summary(&dir).is_some() {
-                continue;
+                // Runs finished before settings were recorded count as they are.
+                match std::fs::read_to_string(dir.join(SETTINGS)) {
+                    Ok(old) if old != settings => {
+                        eprintln!(
+                            "advice experiment: {} seed {seed}: {}",
+                            m.key,
+                            first_difference(&old, &settings)
+                        );
+                        set_aside(&dir, "stale")?;
+                    }
+                    _ => continue,
+                }
             }
             pending.push(RunSpec {
                 method: k,
                 seed: *seed,
-                args: run_args(study, m, *seed, quick, &dir),
+                args: run_args(study, &sets, &dir),
                 dir,
+                settings,
             });
         }
     }
@@ -210,7 +259,7 @@ pub fn run(
             && !crate::control::terminate_requested()
             && let Some(spec) = pending.pop()
         {
-            set_aside(&spec.dir)?;
+            set_aside(&spec.dir, "incomplete")?;
             std::fs::create_dir_all(spec.dir.parent().expect("run dirs have a parent"))?;
             let log_path = PathBuf::from(format!("{}.log", spec.dir.display()));
             let log = std::fs::File::create(&log_path)
@@ -239,8 +288,14 @@ pub fn run(
             if let Some(status) = running[k].1.try_wait()? {
                 let (spec, _, t0) = running.remove(k);
                 let key = &study.methods[spec.method].key;
-                match read_summary(&spec.dir) {
-                    Some(s) if status.success() => eprintln!(
+                let finished = read_summary(&spec.dir).filter(|_| status.success());
+                if finished.is_some() {
+                    std::fs::write(spec.dir.join(SETTINGS), &spec.settings).with_context(|| {
+                        format!("writing {}", spec.dir.join(SETTINGS).display())
+                    })?;
+                }
+                match finished {
+                    Some(s) => eprintln!(
                         "  done   {key} seed {}: success {:.0}%, return {:.1}, {:.0} s  [{:.0} s total]",
                         spec.seed,
                         100.0 * s.success_rate,

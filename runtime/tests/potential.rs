@@ -65,9 +65,71 @@ fn gan_potential_ranks_demonstrated_actions_above_other_actions() {
     eprintln!("AUC demo vs random actions: {score:.3}");
     assert!(score >= 0.9, "AUC {score}");
 
-    // Round trip through safetensors: the same values.
+    // The soft floor: Phi = eta * (logaddexp(z, -floor) + floor) of the unbounded eta * z, so
+    // never below 0, about the unbounded potential plus eta * floor well above the floor and
+    // about 0 well below it.
     let path = temp("phi.safetensors");
     potential.save(&path, &config, m).unwrap();
+    let mut floored = GanPotential::load(&path, n, m).unwrap();
+    floored.floor = 1.0;
+    let mut rng = Rng::new(9);
+    let random: Vec<f32> = (0..obs.len() / n * m)
+        .map(|_| rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let eta = potential.eta;
+    let (mut above, mut below) = (0, 0);
+    for acts in [&actions, &random] {
+        let u = potential.values(&obs, acts, m);
+        let v = floored.values(&obs, acts, m);
+        for (&u, &v) in u.iter().zip(&v) {
+            let z = u as f64 / eta;
+            let expected = eta * ((z.exp() + (-1.0f64).exp()).ln() + 1.0);
+            assert!(v >= 0.0, "floored Phi {v} < 0 (unbounded {u})");
+            assert!(
+                (v as f64 - expected).abs() < 1e-3 * eta,
+                "{u} -> {v}, not {expected}"
+            );
+            if z > 1.0 {
+                above += 1;
+                assert!(
+                    (v as f64 - (u as f64 + eta)).abs() < 0.13 * eta,
+                    "{u} -> {v}"
+                );
+            } else if z < -3.0 {
+                below += 1;
+                assert!((v as f64) < 0.13 * eta, "{u} -> {v}");
+            }
+        }
+        // Monotone: in order of the unbounded potential, the floored one never falls.
+        let mut pairs: Vec<(f32, f32)> = potential
+            .values(&obs, acts, m)
+            .into_iter()
+            .zip(floored.values(&obs, acts, m))
+            .collect();
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for w in pairs.windows(2) {
+            assert!(
+                w[1].1 >= w[0].1 - 1e-4,
+                "not monotone: {:?} then {:?}",
+                w[0],
+                w[1]
+            );
+        }
+    }
+    assert!(
+        above > 0 && below > 0,
+        "{above} above, {below} far below the floor"
+    );
+
+    // Round trip through safetensors: the same values, the floor kept.
+    let floored_path = temp("phi-floored.safetensors");
+    floored.save(&floored_path, &config, m).unwrap();
+    let loaded = GanPotential::load(&floored_path, n, m).unwrap();
+    assert_eq!(loaded.floor, 1.0);
+    assert_eq!(
+        loaded.values(&obs[..40], &random[..20], m),
+        floored.values(&obs[..40], &random[..20], m)
+    );
     let loaded = GanPotential::load(&path, n, m).unwrap();
     assert_eq!(
         loaded.values(&obs[..40], &actions[..20], m),

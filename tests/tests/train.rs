@@ -326,6 +326,31 @@ fn experiment_runs_every_method_and_seed_then_resumes() {
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("0 to run"), "{}", text(&o));
     assert_eq!(std::fs::read_to_string(out.join("results.md")).unwrap(), md);
+    // A method whose settings changed since it ran is run again; the old runs are kept.
+    let old = std::fs::read_to_string(&study).unwrap();
+    std::fs::write(
+        &study,
+        old.replace(
+            "set = ['train.method=\"flow\"']",
+            "set = ['train.method=\"flow\"', \"potential.flow.scale=2\"]",
+        ),
+    )
+    .unwrap();
+    let o = run();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("2 to run"), "{}", text(&o));
+    assert!(
+        text(&o).contains("flow seed 1: [potential.flow] `scale = 3.0` is now `scale = 2.0`"),
+        "{}",
+        text(&o)
+    );
+    for s in [1, 2] {
+        let stale = out.join(format!("flow/seed{s}.stale-1"));
+        assert_eq!(summary(&stale)["seed"], s);
+        let settings = std::fs::read_to_string(out.join(format!("flow/seed{s}/settings.toml")));
+        assert!(settings.unwrap().contains("scale = 2.0"));
+    }
+    assert!(!out.join("td3/seed1.stale-1").exists());
 }
 
 #[test]
