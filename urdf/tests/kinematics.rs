@@ -1,7 +1,7 @@
 //! Kinematics of the bundled Panda: FK against pinocchio, the Jacobian against finite
 //! differences, and the differential IK tracking a twist.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
 use advice_urdf::{DiffIk, PANDA_BASE, PANDA_READY, PANDA_TCP, RobotModel};
@@ -20,7 +20,11 @@ impl Lcg {
 }
 
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    // Cargo sets CARGO_MANIFEST_DIR for the test process too; prefer it to the compile-time
+    // value, which is stale when a target directory is shared between two checkouts.
+    std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
         .parent()
         .unwrap()
         .to_path_buf()
