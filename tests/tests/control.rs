@@ -25,6 +25,10 @@ fn spawn_control(run: &str, log_dir: &str, sets: &[&str]) -> Child {
         &format!("control.run=\"{run}\""),
         "--set",
         &format!("control.log_dir=\"{log_dir}\""),
+        // A stall of the shared test machine must not stop the arm in tests about something
+        // else; the deadline test sets the real bound again.
+        "--set",
+        "control.max_consecutive_misses=1000",
     ]);
     for s in sets {
         cmd.args(["--set", s]);
@@ -487,6 +491,7 @@ fn twenty_missed_deadlines_in_a_row_stop_the_arm() {
             "sim.dt=0.0005",
             "sim.solver_iterations=50",
             "log.enabled=false",
+            "control.max_consecutive_misses=20",
         ],
     );
     let (s, log) = finish(control);
