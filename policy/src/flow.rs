@@ -17,7 +17,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::Rng;
-use crate::nets::{RunningNorm, tensor2};
+use crate::nets::{RunningNorm, soft_floor, tensor2};
 use crate::td3::Potential;
 
 /// Flow settings (reference values in the docs).
@@ -355,11 +355,8 @@ impl FlowPotential {
         let nan = lp.clone().is_nan();
         let lp = lp.mask_fill(nan, -1e30);
         if self.bounded_k > 0.0 {
-            let k = self.bounded_k;
-            // log(p + e^-k) = logaddexp(log p, -k), computed stably.
-            let m = lp.clone().clamp_min(-k);
-            let lse = m.clone() + ((lp - m.clone()).exp() + (m.neg() - k).exp()).log();
-            (lse + k).mul_scalar(self.scale / k)
+            // log(p + e^-k) + k = logaddexp(log p, -k) + k.
+            soft_floor(lp, self.bounded_k).mul_scalar(self.scale / self.bounded_k)
         } else {
             (lp.exp() + 1e-6).log().mul_scalar(self.scale)
         }

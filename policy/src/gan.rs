@@ -15,7 +15,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::Rng;
-use crate::nets::{Mlp, RunningNorm, tensor2, values};
+use crate::nets::{Mlp, RunningNorm, soft_floor, tensor2, values};
 use crate::td3::Potential;
 
 /// WGAN-GP settings (reference values in the docs).
@@ -295,11 +295,7 @@ impl Potential for GanPotential {
     fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         let z = self.standardized(obs, action);
         if self.floor > 0.0 {
-            // logaddexp(z, -f) = max(z, -f) + log(1 + e^-|z + f|), computed stably.
-            let f = self.floor;
-            let m = z.clone().clamp_min(-f);
-            let lse = m.clone() + ((z - m.clone()).exp() + (m.neg() - f).exp()).log();
-            (lse + f).mul_scalar(self.eta)
+            soft_floor(z, self.floor).mul_scalar(self.eta)
         } else {
             z.mul_scalar(self.eta)
         }
@@ -364,8 +360,8 @@ impl GanPotential {
         let (d_mean, d_std) = (ck.meta_number("d_mean")?, ck.meta_number("d_std")?);
         // Files written before the floor existed are unbounded.
         let floor = match ck.meta("floor") {
-            Ok(_) => ck.meta_number("floor")?,
-            Err(_) => 0.0,
+            Err(crate::checkpoint::CheckpointError::Missing { .. }) => 0.0,
+            _ => ck.meta_number("floor")?,
         };
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend(&hidden);

@@ -26,6 +26,16 @@ pub fn values<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
     t.to_data().as_slice::<f32>().expect("f32 tensor").to_vec()
 }
 
+/// `logaddexp(x, -k) + k`, elementwise and differentiable: about `x + k` well above `-k`,
+/// about 0 well below it, never below 0. Computed as `max(x, -k) + log(1 + e^-|x + k|)`, which
+/// does not overflow. The bounded form of both potentials (the flow's `log p`, the GAN's
+/// standardised critic).
+pub fn soft_floor(x: Tensor<2>, k: f64) -> Tensor<2> {
+    let m = x.clone().clamp_min(-k);
+    let lse = m.clone() + ((x - m.clone()).exp() + (m.neg() - k).exp()).log();
+    lse + k
+}
+
 impl Mlp {
     /// Layers of `sizes` (input first), initialised like PyTorch's `nn.Linear`
     /// (uniform in +-1/sqrt(fan_in)) from `rng`.

@@ -79,9 +79,9 @@ fn gan_potential_ranks_demonstrated_actions_above_other_actions() {
     let eta = potential.eta;
     let (mut above, mut below) = (0, 0);
     for acts in [&actions, &random] {
-        let u = potential.values(&obs, acts, m);
-        let v = floored.values(&obs, acts, m);
-        for (&u, &v) in u.iter().zip(&v) {
+        let unbounded = potential.values(&obs, acts, m);
+        let bounded = floored.values(&obs, acts, m);
+        for (&u, &v) in unbounded.iter().zip(&bounded) {
             let z = u as f64 / eta;
             let expected = eta * ((z.exp() + (-1.0f64).exp()).ln() + 1.0);
             assert!(v >= 0.0, "floored Phi {v} < 0 (unbounded {u})");
@@ -101,11 +101,7 @@ fn gan_potential_ranks_demonstrated_actions_above_other_actions() {
             }
         }
         // Monotone: in order of the unbounded potential, the floored one never falls.
-        let mut pairs: Vec<(f32, f32)> = potential
-            .values(&obs, acts, m)
-            .into_iter()
-            .zip(floored.values(&obs, acts, m))
-            .collect();
+        let mut pairs: Vec<(f32, f32)> = unbounded.into_iter().zip(bounded).collect();
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
         for w in pairs.windows(2) {
             assert!(
