@@ -1,9 +1,23 @@
-//! `advice-runtime`: tasks, scripted experts, the episode loop, MCAP logs and the `advice` CLI.
+//! `advice-runtime`: the two processes of a run and the tools around them.
+//!
+//! | folder | what it is |
+//! |---|---|
+//! | [`control`] | `advice control`, the real-time process: the loop core (one tick), its episode and evaluation schedule, policy intake |
+//! | [`learn`] | `advice learn`, the learner process (TD3 on the shaped reward), and the shaping potentials it loads |
+//! | [`ipc`] | the iceoryx2 services between the two processes, both ends |
+//! | [`tasks`] | the paper's tasks, scripted demonstrators, the episode runner, demonstration files |
+//! | [`log`] | the run log: MCAP writer thread and reader |
+//! | [`rt`] | real-time plumbing: clocks, loop timing, the safety filter, the stop signal |
+//! | [`cli`] | the resolved config and the tools built on the processes: train, experiment, bench, probe, plots |
+//!
+//! Dependencies point down this list's layers: `cli` -> {`control`, `learn`} -> {`ipc`,
+//! `tasks`, `log`, `rt`}; nothing below `cli` sees the whole config.
 //!
 //! ```no_run
 //! use advice_drivers::SimArm;
 //! use advice_policy::Rng;
-//! use advice_runtime::{config::Config, episode::EpisodeRunner, expert::Expert, task::Task};
+//! use advice_runtime::cli::config::Config;
+//! use advice_runtime::tasks::{EpisodeRunner, Expert, Task};
 //! let config = Config::embedded("peg2d").unwrap();
 //! let task = Task::new(config.task.clone());
 //! let arm = SimArm::panda(config.sim.clone(), task.scene()).unwrap();
@@ -13,22 +27,13 @@
 //! assert!(summary.success);
 //! ```
 
-pub mod bench;
-pub mod config;
+pub mod cli;
 pub mod control;
-pub mod demo;
-pub mod episode;
-pub mod experiment;
-pub mod expert;
 pub mod ipc;
 pub mod learn;
 pub mod log;
-pub mod plot;
-pub mod potential;
-pub mod probe;
 pub mod rt;
-pub mod task;
-pub mod train;
+pub mod tasks;
 
 /// Mean and population standard deviation of `v` (0 and 0 for no values).
 pub fn mean_std(v: &[f64]) -> (f64, f64) {

@@ -6,8 +6,11 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 
-use advice_runtime::config::{self, ExpertKind};
-use advice_runtime::{bench, demo};
+use advice_runtime::cli::config::{self, Config};
+use advice_runtime::cli::{bench, experiment, probe, train};
+use advice_runtime::control::{self, ControlSummary};
+use advice_runtime::learn::{self, potential};
+use advice_runtime::tasks::{ExpertKind, Task, demo};
 
 /// Real-time robot learning with demonstrations as advice: TD3 on rewards shaped by a
 /// generative model of imperfect demonstrations, on a simulated or real Franka arm.
@@ -18,7 +21,8 @@ struct Cli {
     command: Command,
 }
 
-/// Options every command takes.
+// The options every command that loads a config takes (a plain comment: a doc comment here
+// would become the help text of a subcommand that has none of its own).
 #[derive(Args, Clone)]
 struct ConfigArgs {
     /// Task whose embedded config to start from: peg_insertion, pick_and_place, peg2d,
@@ -34,7 +38,7 @@ struct ConfigArgs {
 }
 
 impl ConfigArgs {
-    fn load(&self, extra: &[String]) -> Result<config::Config> {
+    fn load(&self, extra: &[String]) -> Result<Config> {
         let mut sets = extra.to_vec();
         sets.extend(self.sets.iter().cloned());
         Ok(config::load(
@@ -185,8 +189,8 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
-    /// Physics steps per second (free motion, peg contact) and whole-episode time.
-    /// TD3 updates per second (burn, CPU) with and without the shaping potential.
+    /// TD3 updates per second (burn, CPU) with and without the shaping potential, and
+    /// optionally the same update in PyTorch side by side.
     Learn {
         /// Hidden layer widths of actor, critics and potential.
         #[arg(long, value_delimiter = ',', default_value = "256,256,256")]
@@ -220,6 +224,8 @@ enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "256,256")]
         hidden: Vec<usize>,
     },
+    /// Physics steps per second (free motion, peg contact) and whole-episode time of the
+    /// task's scripted expert.
     Sim {
         #[command(flatten)]
         config: ConfigArgs,
@@ -252,6 +258,17 @@ enum ConfigCommand {
 }
 
 fn main() -> ExitCode {
+    // Diagnostics from the library go to stderr through one subscriber; `RUST_LOG` selects
+    // (default: warnings and errors).
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .init();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -261,7 +278,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn print_summary(s: &advice_runtime::control::ControlSummary) {
+fn print_summary(s: &ControlSummary) {
     println!("stopped: {}", s.stop_reason);
     println!(
         "episodes {} (success rate {:.1}%), ticks {}, driver time {:.3} s",
@@ -301,7 +318,6 @@ fn run(cli: Cli) -> Result<()> {
             out,
             report,
         } => {
-            use advice_runtime::experiment;
             let study = experiment::Study::load(&file)?;
             let out = out.unwrap_or_else(|| PathBuf::from("runs/experiments").join(&study.name));
             if report {
@@ -316,9 +332,9 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Train { config, out } => {
             let cfg = config.load(&[])?;
-            let out = out.unwrap_or_else(|| advice_runtime::train::default_out(&cfg));
+            let out = out.unwrap_or_else(|| train::default_out(&cfg));
             let exe = std::env::current_exe().context("locating the advice binary")?;
-            advice_runtime::train::run(&cfg, &out, &exe)?;
+            train::run(&cfg, &out, &exe)?;
             Ok(())
         }
         Command::Demo {
@@ -340,13 +356,13 @@ fn run(cli: Cli) -> Result<()> {
                 extra.push(format!("expert.noise={n}"));
             }
             let cfg = config.load(&extra)?;
-            let task = advice_runtime::task::Task::new(cfg.task.clone());
+            let task = Task::new(cfg.task.clone());
             println!(
                 "recording {episodes} {:?} demonstrations of {} (seed {seed})",
                 cfg.expert.kind,
                 task.name()
             );
-            let report = demo::record(&cfg, episodes, seed, out.as_deref(), |e| {
+            let report = demo::record(&cfg.demo_setup(), episodes, seed, out.as_deref(), |e| {
                 eprint!(
                     "\repisode {:>4}  return {:>7.1}  {}",
                     e.episode + 1,
@@ -382,11 +398,9 @@ fn run(cli: Cli) -> Result<()> {
                     torch,
                 },
         } => {
-            let burn = advice_runtime::bench::run_learn(&hidden, batch, obs, act, updates);
+            let burn = bench::run_learn(&hidden, batch, obs, act, updates);
             if let Some(python) = torch {
-                let torch = advice_runtime::bench::run_learn_torch(
-                    &python, &hidden, batch, obs, act, updates,
-                )?;
+                let torch = bench::run_learn_torch(&python, &hidden, batch, obs, act, updates)?;
                 println!(
                     "burn / PyTorch: {:.2}x without shaping, {:.2}x with shaping",
                     burn[0] / torch[0],
@@ -423,7 +437,7 @@ fn run(cli: Cli) -> Result<()> {
             let sim_seconds = cfg.task.episode_steps as f64 * cfg.policy_dt();
             println!(
                 "episode ({}, {:.1} s simulated): {e50:.3} s median, {e99:.3} s p99 -> {:.0}x real time",
-                advice_runtime::task::Task::new(cfg.task.clone()).name(),
+                Task::new(cfg.task.clone()).name(),
                 sim_seconds,
                 sim_seconds / e50
             );
@@ -431,8 +445,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Control { config } => {
             let cfg = config.load(&[])?;
-            advice_runtime::control::install_signal_handlers();
-            let summary = advice_runtime::control::run(&cfg).context("advice control")?;
+            advice_runtime::rt::install_signal_handlers();
+            let summary = control::run(&cfg.control_setup()).context("advice control")?;
             print_summary(&summary);
             Ok(())
         }
@@ -443,7 +457,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
         } => {
             let cfg = config.load(&[])?;
-            advice_runtime::potential::run(&cfg, &kind, &demos, &out)
+            potential::run(&cfg.potential_setup(), &kind, &demos, &out)
         }
         Command::Rollout {
             config,
@@ -452,13 +466,9 @@ fn run(cli: Cli) -> Result<()> {
             seed,
         } => {
             let cfg = config.load(&[])?;
-            let task = advice_runtime::task::Task::new(cfg.task.clone());
-            let phi = advice_runtime::potential::LoadedPotential::load(
-                &potential,
-                task.obs_dim(),
-                task.act_dim(),
-            )?;
-            let r = advice_runtime::potential::greedy_rollout(&cfg, &phi, episodes, seed)?;
+            let task = Task::new(cfg.task.clone());
+            let phi = potential::LoadedPotential::load(&potential, task.obs_dim(), task.act_dim())?;
+            let r = potential::greedy_rollout(&cfg.potential_setup(), &phi, episodes, seed)?;
             for (k, obs) in r.observations.iter().enumerate() {
                 let path: Vec<String> = obs
                     .iter()
@@ -489,8 +499,8 @@ fn run(cli: Cli) -> Result<()> {
             resume,
         } => {
             let cfg = config.load(&[])?;
-            advice_runtime::control::install_signal_handlers();
-            advice_runtime::learn::run(&cfg, from_logs.as_deref(), resume)
+            advice_runtime::rt::install_signal_handlers();
+            learn::run(&cfg.learn_setup(), from_logs.as_deref(), resume)
         }
         Command::Probe {
             run,
@@ -498,7 +508,7 @@ fn run(cli: Cli) -> Result<()> {
             publish,
             publish_every,
             stall_after,
-        } => advice_runtime::probe::run(&run, seconds, &publish, publish_every, stall_after),
+        } => probe::run(&run, seconds, &publish, publish_every, stall_after),
         Command::Log {
             what: LogCommand::Info { file },
         } => {
@@ -515,8 +525,8 @@ fn run(cli: Cli) -> Result<()> {
                 },
         } => {
             let cfg = config.load(&[])?;
-            advice_runtime::control::install_signal_handlers();
-            advice_runtime::bench::run_loop(&cfg, seconds, &hidden)
+            advice_runtime::rt::install_signal_handlers();
+            bench::run_loop(&cfg, seconds, &hidden)
         }
         Command::Config {
             what: ConfigCommand::Show { config },

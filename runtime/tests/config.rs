@@ -1,6 +1,7 @@
 //! Config resolution: embedded defaults, files, `--set`, and the errors for bad input.
 
-use advice_runtime::config::{ConfigError, TaskKind, load};
+use advice_runtime::cli::config::{ConfigError, load};
+use advice_runtime::tasks::TaskKind;
 
 fn sets(s: &[&str]) -> Vec<String> {
     s.iter().map(|x| x.to_string()).collect()
@@ -8,7 +9,7 @@ fn sets(s: &[&str]) -> Vec<String> {
 
 #[test]
 fn every_embedded_config_loads_and_round_trips() {
-    for (name, _) in advice_runtime::config::TASKS {
+    for (name, _) in advice_runtime::cli::config::TASKS {
         let c = load(Some(name), None, &[]).unwrap();
         let file =
             std::env::temp_dir().join(format!("advice-config-{name}-{}.toml", std::process::id()));

@@ -1,13 +1,13 @@
 //! The scripted demonstrators over 100 random initial states per task (the rates `advice demo`
 //! prints), and the suboptimal peg2d demonstrator's detour.
 
-use advice_runtime::config::Config;
-use advice_runtime::demo::{self, DemoReport};
+use advice_runtime::cli::config::Config;
+use advice_runtime::tasks::demo::{self, DemoReport};
 
 fn rate(task: &str, sets: &[&str], episodes: usize) -> DemoReport {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    let config = advice_runtime::config::load(Some(task), None, &sets).unwrap();
-    demo::record(&config, episodes, 11, None, |_| {}).unwrap()
+    let config = advice_runtime::cli::config::load(Some(task), None, &sets).unwrap();
+    demo::record(&config.demo_setup(), episodes, 11, None, |_| {}).unwrap()
 }
 
 #[test]
@@ -57,13 +57,13 @@ fn real_reward_variant_pays_half_above_the_hole() {
     let config = Config::embedded("peg_insertion_real").unwrap();
     assert_eq!(config.task.episode_steps, 100);
     let mut rewards = Vec::new();
-    let report = demo::record(&config, 3, 5, None, |_| {}).unwrap();
+    let report = demo::record(&config.demo_setup(), 3, 5, None, |_| {}).unwrap();
     assert_eq!(report.success_rate(), 1.0);
     // Recording again with a recorder that sees the rewards: all three levels occur.
-    let task = advice_runtime::task::Task::new(config.task.clone());
+    let task = advice_runtime::tasks::Task::new(config.task.clone());
     let arm = advice_drivers::SimArm::from_config(config.sim.clone(), task.scene()).unwrap();
-    let mut runner = advice_runtime::episode::EpisodeRunner::new(arm, task.clone()).unwrap();
-    let mut expert = advice_runtime::expert::Expert::new(task, config.expert.clone(), 1);
+    let mut runner = advice_runtime::tasks::EpisodeRunner::new(arm, task.clone()).unwrap();
+    let mut expert = advice_runtime::tasks::Expert::new(task, config.expert.clone(), 1);
     runner
         .run(0, &mut expert, &mut advice_policy::Rng::new(3), |s| {
             rewards.push(s.reward)

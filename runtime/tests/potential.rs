@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use advice_policy::Rng;
 use advice_policy::checkpoint::CheckpointError;
 use advice_policy::gan::{GanConfig, GanPotential};
-use advice_runtime::config::Config;
+use advice_runtime::cli::config::Config;
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("advice-potential-{}", std::process::id()));
@@ -19,9 +19,9 @@ fn demos(task: &str, expert: &str, file: &std::path::Path) -> (Vec<f32>, Vec<f32
         format!("expert.kind=\"{expert}\""),
         "expert.noise=0.05".to_string(),
     ];
-    let config: Config = advice_runtime::config::load(Some(task), None, &sets).unwrap();
-    advice_runtime::demo::record(&config, 10, 3, Some(file), |_| {}).unwrap();
-    advice_runtime::potential::demo_arrays(file).unwrap()
+    let config: Config = advice_runtime::cli::config::load(Some(task), None, &sets).unwrap();
+    advice_runtime::tasks::demo::record(&config.demo_setup(), 10, 3, Some(file), |_| {}).unwrap();
+    advice_runtime::learn::potential::demo_arrays(file).unwrap()
 }
 
 /// P(Phi(s, a_demo) > Phi(s, a_other)) over demonstration states, with 5 uniformly random
@@ -155,17 +155,17 @@ fn bad_demonstration_files_are_refused() {
     let bytes = std::fs::read(&file).unwrap();
     let truncated = temp("truncated.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).unwrap();
-    let err = advice_runtime::potential::demo_arrays(&truncated)
+    let err = advice_runtime::learn::potential::demo_arrays(&truncated)
         .unwrap_err()
         .to_string();
     assert!(err.contains("truncated.mcap"), "{err}");
     // A log without demonstration steps.
     let empty = temp("no-episodes.mcap");
-    let config = advice_runtime::config::load(Some("peg2d"), None, &[]).unwrap();
-    advice_runtime::demo::record(&config, 0, 1, Some(&empty), |_| {}).unwrap();
+    let config = advice_runtime::cli::config::load(Some("peg2d"), None, &[]).unwrap();
+    advice_runtime::tasks::demo::record(&config.demo_setup(), 0, 1, Some(&empty), |_| {}).unwrap();
     let err = format!(
         "{:#}",
-        advice_runtime::potential::demo_arrays(&empty).unwrap_err()
+        advice_runtime::learn::potential::demo_arrays(&empty).unwrap_err()
     );
     assert!(err.contains("no demonstration steps"), "{err}");
 }
@@ -173,7 +173,7 @@ fn bad_demonstration_files_are_refused() {
 #[test]
 fn flow_potential_round_trips_and_loads_by_kind() {
     use advice_policy::flow::{FlowConfig, FlowPotential};
-    use advice_runtime::potential::LoadedPotential;
+    use advice_runtime::learn::potential::LoadedPotential;
     let file = temp("peg2d-flow.mcap");
     let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
     let config = FlowConfig {
@@ -242,14 +242,14 @@ fn a_demonstration_with_a_nan_is_refused_naming_the_step() {
     let channel = w
         .add_channel(
             schema,
-            advice_runtime::demo::STEP_TOPIC,
+            advice_runtime::tasks::demo::STEP_TOPIC,
             "json",
             &Default::default(),
         )
         .unwrap();
     let meta = std::collections::BTreeMap::from([("task".to_string(), "peg2d".to_string())]);
     w.write_metadata(&mcap::records::Metadata {
-        name: advice_runtime::demo::META_NAME.into(),
+        name: advice_runtime::tasks::demo::META_NAME.into(),
         metadata: meta,
     })
     .unwrap();
@@ -270,7 +270,7 @@ fn a_demonstration_with_a_nan_is_refused_naming_the_step() {
     drop(w);
     let err = format!(
         "{:#}",
-        advice_runtime::potential::demo_arrays(&file).unwrap_err()
+        advice_runtime::learn::potential::demo_arrays(&file).unwrap_err()
     );
     assert!(
         err.contains("nan.mcap") && err.contains("message 2"),
@@ -281,7 +281,7 @@ fn a_demonstration_with_a_nan_is_refused_naming_the_step() {
 #[test]
 fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
     use advice_policy::td3::Potential;
-    use advice_runtime::potential::LoadedPotential;
+    use advice_runtime::learn::potential::LoadedPotential;
     let file = temp("peg2d-ensemble.mcap");
     let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
     let sets = [
@@ -290,10 +290,10 @@ fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
         "potential.gan.steps=30",
     ]
     .map(String::from);
-    let config: Config = advice_runtime::config::load(Some("peg2d"), None, &sets).unwrap();
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
     let dir = temp("phi-ensemble");
     let _ = std::fs::remove_dir_all(&dir);
-    advice_runtime::potential::run(&config, "gan", &file, &dir).unwrap();
+    advice_runtime::learn::potential::run(&config.potential_setup(), "gan", &file, &dir).unwrap();
     for k in 0..3 {
         assert!(dir.join(format!("potential-{k}.safetensors")).is_file());
         assert!(dir.join(format!("losses-{k}.csv")).is_file());
@@ -323,7 +323,8 @@ fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
     let before = std::fs::read(dir.join("potential-0.safetensors")).unwrap();
     let err = format!(
         "{:#}",
-        advice_runtime::potential::run(&config, "gan", &file, &dir).unwrap_err()
+        advice_runtime::learn::potential::run(&config.potential_setup(), "gan", &file, &dir)
+            .unwrap_err()
     );
     assert!(err.contains("already holds a potential"), "{err}");
     assert_eq!(

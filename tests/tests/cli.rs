@@ -62,7 +62,7 @@ fn demonstration_file_decodes_with_the_python_mcap_reader() {
     assert_eq!(report["topics"]["/demo/episode"], 2);
     assert_eq!(report["metadata"][0], "advice.demo");
     // And the Rust reader agrees.
-    let demos = advice_runtime::demo::read(&out).unwrap();
+    let demos = advice_runtime::tasks::demo::read(&out).unwrap();
     assert_eq!(demos.steps.len(), 80);
     assert_eq!(demos.meta["task"], "pick_and_place");
     assert_eq!(demos.steps[0].obs.len(), 16);
@@ -159,9 +159,11 @@ fn demo_reader_refuses_truncated_and_foreign_files() {
     assert!(o.status.success(), "{}", text(&o));
     let bytes = std::fs::read(&out).unwrap();
     std::fs::write(&out, &bytes[..bytes.len() / 2]).unwrap();
-    assert!(advice_runtime::demo::read(&out).is_err());
+    assert!(advice_runtime::tasks::demo::read(&out).is_err());
     std::fs::write(&out, b"not an mcap file").unwrap();
-    let err = advice_runtime::demo::read(&out).unwrap_err().to_string();
+    let err = advice_runtime::tasks::demo::read(&out)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains(out.to_str().unwrap()), "{err}");
 }
 
@@ -222,4 +224,73 @@ fn bench_learn_runs_the_pytorch_update_beside_its_own_or_says_why_not() {
         assert!(!o.status.success());
         assert!(text(&o).contains("have torch?"), "{}", text(&o));
     }
+}
+
+/// The subcommands listed under `Commands:` in a help page.
+fn subcommands(help: &str) -> Vec<(String, String)> {
+    help.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| {
+            let l = l.trim();
+            let (name, about) = l.split_once(' ')?;
+            (name != "help").then(|| (name.to_string(), about.trim().to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn every_help_page_describes_its_own_command() {
+    let mut pending = vec![Vec::<String>::new()];
+    let mut pages = 0;
+    while let Some(path) = pending.pop() {
+        let mut args: Vec<&str> = path.iter().map(String::as_str).collect();
+        args.push("--help");
+        let o = advice(&args);
+        assert!(
+            o.status.success(),
+            "advice {}: {}",
+            args.join(" "),
+            text(&o)
+        );
+        let help = String::from_utf8_lossy(&o.stdout).to_string();
+        pages += 1;
+        let subs = subcommands(&help);
+        let mut abouts: Vec<&str> = subs.iter().map(|(_, a)| a.as_str()).collect();
+        abouts.sort();
+        abouts.dedup();
+        assert_eq!(
+            abouts.len(),
+            subs.len(),
+            "two subcommands of `advice {}` share a text: {subs:?}",
+            path.join(" ")
+        );
+        for (name, about) in subs {
+            let mut sub = path.clone();
+            sub.push(name.clone());
+            let o = advice(
+                &[
+                    sub.iter().map(String::as_str).collect::<Vec<_>>(),
+                    vec!["--help"],
+                ]
+                .concat(),
+            );
+            let page = String::from_utf8_lossy(&o.stdout).to_string();
+            let first = page.lines().next().unwrap_or_default();
+            // The page opens with the text its parent lists for it, not another's.
+            let listed: String = about.chars().take(40).collect();
+            assert!(
+                first.starts_with(&listed),
+                "`advice {}` --help opens with {first:?}, its parent lists {about:?}",
+                sub.join(" ")
+            );
+            assert!(
+                !first.to_lowercase().contains("options every command"),
+                "{first}"
+            );
+            pending.push(sub);
+        }
+    }
+    assert!(pages > 15, "only {pages} help pages found");
 }

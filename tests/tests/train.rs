@@ -401,7 +401,7 @@ fn every_study_of_the_repository_resolves_to_valid_configs() {
     let dir = common::workspace().join("configs/experiments");
     let mut studies = 0;
     for entry in std::fs::read_dir(&dir).unwrap().flatten() {
-        let study = advice_runtime::experiment::Study::load(&entry.path()).unwrap();
+        let study = advice_runtime::cli::experiment::Study::load(&entry.path()).unwrap();
         for quick in [false, true] {
             for m in &study.methods {
                 let mut sets = study.set.clone();
@@ -409,9 +409,9 @@ fn every_study_of_the_repository_resolves_to_valid_configs() {
                     sets.extend(study.quick.iter().cloned());
                 }
                 sets.extend(m.set.iter().cloned());
-                advice_runtime::config::load(Some(&study.task), None, &sets).unwrap_or_else(|e| {
-                    panic!("{}: method {}: {e}", entry.path().display(), m.key)
-                });
+                advice_runtime::cli::config::load(Some(&study.task), None, &sets).unwrap_or_else(
+                    |e| panic!("{}: method {}: {e}", entry.path().display(), m.key),
+                );
             }
         }
         studies += 1;

@@ -1,150 +1,19 @@
-//! The run log: an MCAP writer thread fed by a bounded lock-free channel, and a reader that
-//! recovers what a killed writer left.
-//!
-//! The control loop hands [`LogRecord`]s to [`LogSender::send`], which never blocks: when the
-//! channel is full the record is dropped and counted. The writer thread encodes each record as
-//! JSON with a JSON Schema (Foxglove and the Python `mcap` reader decode both), closes a chunk
-//! at least every `flush_seconds` (a killed process loses at most that much), and starts a new
-//! file when one passes `rotate_bytes`. Topics:
-//!
-//! | topic | schema | content |
-//! |---|---|---|
-//! | `/robot/state` | `advice.RobotState` | joint and TCP state, every `state_every` ticks |
-//! | `/tf` | `foxglove.FrameTransforms` | link frames of the arm (Foxglove draws it in 3-D) |
-//! | `/control/command` | `advice.Command` | desired and filtered twist, every policy step |
-//! | `/control/transition` | `advice.Transition` | every transition published |
-//! | `/control/episode` | `advice.EpisodeRecord` | one per episode |
-//! | `/control/policy` | `advice.PolicyEvent` | weights accepted or refused |
-//! | `/control/timing` | `advice.LoopTiming` | loop jitter, compute, misses, drops; once a second |
-//! | `/control/eval` | `advice.Evaluation` | one per evaluation: success rate and returns |
+//! The writer thread: encodes [`LogRecord`]s as JSON with JSON Schema, chunks, flushes and
+//! rotates files.
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::AtomicU64;
 use std::time::{Duration, Instant};
 
-use advice_drivers::RobotState;
 use advice_urdf::Chain;
-use crossbeam_channel::{Receiver, Sender, TrySendError};
-use serde::{Deserialize, Serialize};
+use crossbeam_channel::Receiver;
 use serde_json::json;
 
-use crate::ipc::{EpisodeMsg, TransitionMsg};
-
-/// The `[log]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LogConfig {
-    /// Write a log at all.
-    pub enabled: bool,
-    /// Records the channel holds before it drops.
-    pub channel_capacity: usize,
-    /// Longest time (s) between chunk flushes.
-    pub flush_seconds: f64,
-    /// Start a new file after this many bytes.
-    pub rotate_bytes: u64,
-    /// Log the robot state every this many ticks.
-    pub state_every: u64,
-    /// Log the arm's frames (`/tf`) every this many ticks.
-    pub tf_every: u64,
-}
-
-/// A record for the log.
-// Records are passed by value: boxing the large transition variant would allocate on the
-// control path.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone)]
-pub enum LogRecord {
-    /// A state sample.
-    State {
-        /// Control tick.
-        tick: u64,
-        /// The state.
-        state: RobotState,
-    },
-    /// A policy-step command.
-    Command {
-        /// Driver time.
-        time: f64,
-        /// What the policy asked.
-        desired: [f64; 6],
-        /// What the safety filter passed.
-        filtered: [f64; 6],
-    },
-    /// A transition.
-    Transition {
-        /// Driver time.
-        time: f64,
-        /// The message as published.
-        msg: TransitionMsg,
-    },
-    /// An episode.
-    Episode {
-        /// Driver time.
-        time: f64,
-        /// The record as published.
-        msg: EpisodeMsg,
-    },
-    /// New weights accepted or refused.
-    Policy {
-        /// Driver time.
-        time: f64,
-        /// Version in the blob (0 if unreadable).
-        version: u64,
-        /// Whether it was swapped in.
-        accepted: bool,
-        /// Why it was refused.
-        reason: String,
-    },
-    /// An evaluation's result.
-    Eval {
-        /// Driver time.
-        time: f64,
-        /// The result.
-        result: crate::control::EvalResult,
-    },
-    /// Loop timing summary.
-    Timing {
-        /// Driver time.
-        time: f64,
-        /// Timing figures (seconds and counts).
-        figures: [f64; 9],
-    },
-}
-
-/// The loop's end of the log channel.
-#[derive(Clone)]
-pub struct LogSender {
-    tx: Option<Sender<LogRecord>>,
-    dropped: Arc<AtomicU64>,
-}
-
-impl LogSender {
-    /// A sender that logs nothing.
-    pub fn disabled() -> Self {
-        Self {
-            tx: None,
-            dropped: Arc::new(AtomicU64::new(0)),
-        }
-    }
-
-    /// Hands `record` to the writer; never blocks, counts a drop when the channel is full.
-    pub fn send(&self, record: LogRecord) {
-        if let Some(tx) = &self.tx
-            && let Err(TrySendError::Full(_)) = tx.try_send(record)
-        {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    /// Records dropped because the channel was full.
-    pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
-    }
-}
+use super::channel::{LogConfig, LogError, LogRecord, LogSender};
 
 /// Schemas by topic: (topic, schema name, JSON Schema).
 const TOPICS: [(&str, &str, &str); 8] = [
@@ -189,19 +58,6 @@ const TOPICS: [(&str, &str, &str); 8] = [
         r#"{"type":"object","required":["train_episodes","env_steps","policy_version","episodes","success_rate","return_mean","return_std","returns"],"properties":{"train_episodes":{"type":"integer"},"env_steps":{"type":"integer"},"policy_version":{"type":"integer"},"episodes":{"type":"integer"},"success_rate":{"type":"number"},"return_mean":{"type":"number"},"return_std":{"type":"number"},"returns":{"type":"array","items":{"type":"number"}}}}"#,
     ),
 ];
-
-/// Why the log could not be written or read.
-#[derive(Debug, thiserror::Error)]
-pub enum LogError {
-    /// File system.
-    #[error("{path}: {message}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What failed.
-        message: String,
-    },
-}
 
 struct FileWriter {
     writer: mcap::Writer<BufWriter<File>>,
@@ -453,129 +309,4 @@ fn writer_thread(
     }
     file.writer.finish().map_err(|e| io(&file.path, &e))?;
     Ok(written)
-}
-
-/// What a log file holds, recovered or not.
-#[derive(Debug, Clone, Default)]
-pub struct LogInfo {
-    /// Messages by topic.
-    pub counts: BTreeMap<String, u64>,
-    /// First and last log time (s).
-    pub span: Option<(f64, f64)>,
-    /// Whether the file ended cleanly (summary and end magic present).
-    pub complete: bool,
-    /// Episodes: (return, success, length).
-    pub episodes: Vec<(f64, bool, u64)>,
-    /// The `advice.run` metadata.
-    pub meta: BTreeMap<String, String>,
-    /// Why reading stopped early, for a recovered file.
-    pub stopped_at: Option<String>,
-    /// Messages decoded, per topic, in order of log time: the JSON values (only if asked).
-    pub messages: Vec<(String, f64, serde_json::Value)>,
-}
-
-/// Reads every complete chunk of `path`; a file whose writer was killed gives what was
-/// flushed before it died.
-pub fn read_log(path: &Path, keep_messages: bool) -> Result<LogInfo, LogError> {
-    let bytes = std::fs::read(path).map_err(|e| LogError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    if bytes.len() < 8 || &bytes[..8] != mcap::MAGIC {
-        return Err(LogError::Io {
-            path: path.to_path_buf(),
-            message: "not an MCAP file (no MCAP magic at its start)".into(),
-        });
-    }
-    let mut info = LogInfo {
-        complete: matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
-        ..Default::default()
-    };
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    )
-    .map_err(|e| LogError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    for message in stream {
-        let message = match message {
-            Ok(m) => m,
-            Err(e) => {
-                info.stopped_at = Some(e.to_string());
-                break;
-            }
-        };
-        let t = message.log_time as f64 * 1e-9;
-        info.span = Some(info.span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
-        let topic = message.channel.topic.clone();
-        *info.counts.entry(topic.clone()).or_default() += 1;
-        if topic == "/control/episode"
-            && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&message.data)
-        {
-            info.episodes.push((
-                v["return"].as_f64().unwrap_or(f64::NAN),
-                v["success"].as_bool().unwrap_or(false),
-                v["length"].as_u64().unwrap_or(0),
-            ));
-        }
-        if keep_messages {
-            let value = serde_json::from_slice(&message.data).unwrap_or(serde_json::Value::Null);
-            info.messages.push((topic, t, value));
-        }
-    }
-    if let Ok(end) = mcap::read::LinearReader::new_with_options(
-        &bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    ) {
-        for record in end.map_while(Result::ok) {
-            if let mcap::records::Record::Metadata(m) = record
-                && m.name == "advice.run"
-            {
-                info.meta = m.metadata;
-            }
-        }
-    }
-    Ok(info)
-}
-
-/// Prints `info` for a person.
-pub fn print_info(path: &Path, info: &LogInfo) {
-    println!(
-        "{}: {}",
-        path.display(),
-        if info.complete {
-            "complete"
-        } else {
-            "recovered (the writer did not finish; every complete chunk read)"
-        }
-    );
-    if let Some(reason) = &info.stopped_at {
-        println!("  reading stopped at: {reason}");
-    }
-    if let Some((a, b)) = info.span {
-        println!("  time span: {a:.3} s .. {b:.3} s ({:.3} s)", b - a);
-    }
-    if let Some(task) = info.meta.get("task") {
-        println!(
-            "  task: {task}, run: {}",
-            info.meta.get("run").map_or("?", |s| s.as_str())
-        );
-    }
-    println!("  channels:");
-    for (topic, n) in &info.counts {
-        println!("    {topic:<22} {n:>9} messages");
-    }
-    let n = info.episodes.len();
-    if n > 0 {
-        let successes = info.episodes.iter().filter(|e| e.1).count();
-        let mean = info.episodes.iter().map(|e| e.0).sum::<f64>() / n as f64;
-        println!(
-            "  episodes: {n}, success rate {:.1}%, mean return {mean:.2}",
-            100.0 * successes as f64 / n as f64
-        );
-    } else {
-        println!("  episodes: 0");
-    }
 }

@@ -12,9 +12,22 @@ use advice_policy::td3::{Td3, Td3Config, UpdateStats};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::config::Config;
+pub mod potential;
+
 use crate::ipc::{EpisodeMsg, LearnerClient, TransitionMsg};
-use crate::task::Task;
+use crate::tasks::{Task, TaskConfig};
+
+/// What the learner runs on: the task (its observation and action sizes), the `[learn]`
+/// section, and the run whose streams it attaches to.
+#[derive(Debug, Clone, Copy)]
+pub struct LearnSetup<'a> {
+    /// The task.
+    pub task: &'a TaskConfig,
+    /// The learner's section.
+    pub learn: &'a LearnConfig,
+    /// The run name (`control.run`).
+    pub run: &'a str,
+}
 
 /// The `[learn]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -175,8 +188,8 @@ fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(us
 /// Runs the learner for `config` until its episode count, an idle timeout or a signal;
 /// `resume` starts from the networks in `learn.checkpoint`, `from_logs` refills the replay
 /// buffer from the control logs in that folder.
-pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()> {
-    let l = &config.learn;
+pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> Result<()> {
+    let l = config.learn;
     let task = Task::new(config.task.clone());
     let (n, m) = (task.obs_dim(), task.act_dim());
     let mut td3 = Td3::new(l.td3.clone(), n, m);
@@ -207,19 +220,19 @@ pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()
     }
     let restarted = from_logs.is_some();
     // Subscribe before the slow part (loading, pretraining), so nothing sent meanwhile is missed.
-    let mut client = LearnerClient::attach(&config.control.run)?;
+    let mut client = LearnerClient::attach(config.run)?;
     let potential = if l.potential.is_empty() {
         None
     } else {
         Some(
-            crate::potential::LoadedPotential::load(Path::new(&l.potential), n, m)
+            potential::LoadedPotential::load(Path::new(&l.potential), n, m)
                 .with_context(|| format!("loading the potential in {}", l.potential))?,
         )
     };
     let demos = if l.demos.is_empty() {
         None
     } else {
-        let (obs, actions, _, _) = crate::potential::demo_arrays(Path::new(&l.demos))?;
+        let (obs, actions, _, _) = potential::demo_arrays(Path::new(&l.demos))?;
         Some(advice_policy::td3::Demos { obs, actions })
     };
     if let Some(d) = demos.as_ref().filter(|_| !resume) {
@@ -269,7 +282,7 @@ pub fn run(config: &Config, from_logs: Option<&Path>, resume: bool) -> Result<()
     let mut rng = Rng::new(l.td3.seed.wrapping_add(17 + received));
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
     let mut last_data = Instant::now();
-    while !crate::control::terminate_requested() {
+    while !crate::rt::terminate_requested() {
         client.wait(Duration::from_millis(50))?;
         transitions.clear();
         episodes.clear();

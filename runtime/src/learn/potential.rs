@@ -7,8 +7,42 @@ use advice_policy::gan::GanPotential;
 use advice_policy::td3::Potential;
 use anyhow::{Context, Result, bail};
 
-use crate::config::Config;
-use crate::demo;
+use advice_drivers::SimConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::tasks::{TaskConfig, demo};
+
+/// The `[potential]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PotentialConfig {
+    /// Members of the ensemble: K potentials of the same kind trained with seeds `seed`,
+    /// `seed + 1`, ...; `Phi` is their mean. 1: a single potential.
+    #[serde(default = "one")]
+    pub ensemble: usize,
+    /// WGAN-GP settings.
+    pub gan: advice_policy::gan::GanConfig,
+    /// Masked autoregressive flow settings.
+    pub flow: advice_policy::flow::FlowConfig,
+}
+
+fn one() -> usize {
+    1
+}
+
+/// What a potential is trained and rolled out with: the task, the simulated arm (rollouts),
+/// the `[potential]` section, and the whole config as text (written beside the weights).
+#[derive(Debug, Clone)]
+pub struct PotentialSetup<'a> {
+    /// The task.
+    pub task: &'a TaskConfig,
+    /// The simulated arm.
+    pub sim: &'a SimConfig,
+    /// The potential's section.
+    pub potential: &'a PotentialConfig,
+    /// The resolved config as TOML.
+    pub snapshot: String,
+}
 
 /// Observations and actions of a demonstration file, row-major, with their widths.
 pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
@@ -30,13 +64,13 @@ pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
 /// Trains the potential of `kind` on `demos` and writes `out/potential.safetensors`,
 /// `out/config.toml` and `out/losses.csv` (an ensemble: `potential-<k>.safetensors` and
 /// `losses-<k>.csv` for each member). A folder that already holds a potential is refused.
-pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> {
+pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) -> Result<()> {
     if kind != "gan" && kind != "flow" {
         bail!("unknown potential kind `{kind}` (gan or flow)");
     }
     let (obs, actions, n, m) = demo_arrays(demos)
         .with_context(|| format!("reading demonstrations {}", demos.display()))?;
-    let task = crate::task::Task::new(config.task.clone());
+    let task = crate::tasks::Task::new(config.task.clone());
     if (n, m) != (task.obs_dim(), task.act_dim()) {
         bail!(
             "{}: demonstrations are {n} -> {m}, task {} needs {} -> {}",
@@ -64,17 +98,17 @@ pub fn run(config: &Config, kind: &str, demos: &Path, out: &Path) -> Result<()> 
     let members = config.potential.ensemble;
     for k in 0..members {
         let (file, losses) = member_files(members, k);
-        let mut config = config.clone();
-        config.potential.gan.seed += k as u64;
-        config.potential.flow.seed += k as u64;
+        let mut member = config.potential.clone();
+        member.gan.seed += k as u64;
+        member.flow.seed += k as u64;
         if members > 1 {
             println!("ensemble member {}/{members}", k + 1);
         }
-        let csv = train_one(&config, kind, &obs, &actions, n, m, &out.join(&file))?;
+        let csv = train_one(&member, kind, &obs, &actions, n, m, &out.join(&file))?;
         std::fs::write(out.join(losses), csv)?;
         println!("wrote {}", out.join(file).display());
     }
-    std::fs::write(out.join("config.toml"), config.to_toml())?;
+    std::fs::write(out.join("config.toml"), &config.snapshot)?;
     Ok(())
 }
 
@@ -94,7 +128,7 @@ fn member_files(members: usize, k: usize) -> (String, String) {
 
 /// Trains one potential of `kind`, saves it to `file` and returns its loss curve as CSV.
 fn train_one(
-    config: &Config,
+    config: &PotentialConfig,
     kind: &str,
     obs: &[f32],
     actions: &[f32],
@@ -104,7 +138,7 @@ fn train_one(
 ) -> Result<String> {
     let mut csv = String::new();
     if kind == "gan" {
-        let gan = &config.potential.gan;
+        let gan = &config.gan;
         println!(
             "training a GAN potential on {} demonstration pairs ({n} obs, {m} actions), {} steps",
             obs.len() / n,
@@ -128,7 +162,7 @@ fn train_one(
             ));
         }
     } else {
-        let flow = &config.potential.flow;
+        let flow = &config.flow;
         println!(
             "training a flow potential on {} demonstration pairs ({n} obs, {m} actions), {} steps",
             obs.len() / n,
@@ -331,14 +365,14 @@ pub struct Rollout {
 
 /// Runs `episodes` episodes of [`GreedyPhi`] on the simulated task.
 pub fn greedy_rollout(
-    config: &Config,
+    config: &PotentialSetup<'_>,
     potential: &dyn Potential,
     episodes: usize,
     seed: u64,
 ) -> Result<Rollout> {
-    let task = crate::task::Task::new(config.task.clone());
+    let task = crate::tasks::Task::new(config.task.clone());
     let arm = advice_drivers::sim::SimArm::from_config(config.sim.clone(), task.scene())?;
-    let mut runner = crate::episode::EpisodeRunner::new(arm, task.clone())?;
+    let mut runner = crate::tasks::EpisodeRunner::new(arm, task.clone())?;
     let mut policy = GreedyPhi::new(potential, task.act_dim());
     let root = advice_policy::Rng::new(seed);
     let (mut successes, mut total) = (0usize, 0.0);

@@ -6,10 +6,8 @@ use std::time::Instant;
 use advice_drivers::{ArmCommand, ArmDriver, Scene, SimArm};
 use advice_policy::Rng;
 
-use crate::config::Config;
-use crate::episode::EpisodeRunner;
-use crate::expert::Expert;
-use crate::task::{Scenario, Task};
+use crate::cli::config::Config;
+use crate::tasks::{EpisodeRunner, Expert, Scenario, Task};
 
 /// Timings of one benchmark run.
 #[derive(Debug, Clone)]
@@ -102,7 +100,7 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Resu
     sizes.push(task.act_dim());
     let run = format!("bench-{}", std::process::id());
     let mut cfg = config.clone();
-    cfg.control.clock = crate::config::ClockKind::Wall;
+    cfg.control.clock = crate::control::ClockKind::Wall;
     cfg.control.run = run.clone();
     cfg.control.episodes = 0;
     cfg.control.duration = seconds;
@@ -123,7 +121,7 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Resu
             }
         })
     };
-    let summary = crate::control::run(&cfg)?;
+    let summary = crate::control::run(&cfg.control_setup())?;
     let _ = publisher.join();
     let [j50, j99, j999, jmax] = summary.jitter_us;
     let [i50, i99, imax] = summary.interval_us;
@@ -267,7 +265,7 @@ pub fn run_learn_torch(
 ) -> anyhow::Result<[f64; 2]> {
     use std::io::Write;
     use std::process::{Command, Stdio};
-    const SCRIPT: &str = include_str!("../../policy/bench/td3_torch.py");
+    const SCRIPT: &str = include_str!("../../../policy/bench/td3_torch.py");
     let widths: Vec<String> = hidden.iter().map(usize::to_string).collect();
     let mut child = Command::new(python)
         .arg("-")

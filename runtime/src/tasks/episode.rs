@@ -7,7 +7,9 @@
 use advice_drivers::{ArmCommand, ArmDriver, DriverError, GripperCommand, SimError};
 use advice_policy::{Policy, Rng};
 
-use crate::task::{Scenario, Task};
+use serde::{Deserialize, Serialize};
+
+use super::task::{Scenario, Task};
 
 /// Why an episode could not run.
 #[derive(Debug, thiserror::Error)]
@@ -140,5 +142,35 @@ impl<D: ArmDriver + Scenario> EpisodeRunner<D> {
             std::mem::swap(&mut self.obs, &mut self.next_obs);
         }
         Ok(summary)
+    }
+}
+
+/// One evaluation: the actor with small noise (`control.eval_noise`, no random actions) on
+/// `control.eval_episodes` held-out initial states, after `train_episodes` training episodes.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct EvalResult {
+    /// Training episodes before this evaluation.
+    pub train_episodes: u64,
+    /// Training environment steps (policy steps) before this evaluation.
+    pub env_steps: u64,
+    /// Policy version evaluated (0: the initial policy).
+    pub policy_version: u64,
+    /// Evaluation episodes.
+    pub episodes: u64,
+    /// Fraction of evaluation episodes successful at their end.
+    pub success_rate: f64,
+    /// Mean return.
+    pub return_mean: f64,
+    /// Standard deviation of the return.
+    pub return_std: f64,
+    /// Every episode's return, in order.
+    pub returns: Vec<f64>,
+}
+
+impl EvalResult {
+    /// Whether this evaluation is better than `other`: a higher success rate, or the same and
+    /// a higher mean return. The best of a run is the first that no later one beats.
+    pub fn beats(&self, other: &EvalResult) -> bool {
+        (self.success_rate, self.return_mean) > (other.success_rate, other.return_mean)
     }
 }

@@ -8,24 +8,33 @@
 
 use std::path::{Path, PathBuf};
 
-use advice_drivers::{PegInHole, PickPlace, SimConfig};
+use advice_drivers::SimConfig;
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
+
+use super::train::settings::TrainConfig;
+use crate::control::{ClockKind, ControlConfig, ControlSetup};
+use crate::learn::potential::{PotentialConfig, PotentialSetup};
+use crate::learn::{LearnConfig, LearnSetup};
+use crate::log::LogConfig;
+use crate::rt::{RealtimeConfig, SafetyConfig};
+use crate::tasks::demo::DemoSetup;
+use crate::tasks::{ExpertConfig, ExpertKind, RewardKind, TaskConfig, TaskKind};
 
 /// Tasks with an embedded default config: (name, TOML).
 pub const TASKS: [(&str, &str); 4] = [
     (
         "peg_insertion",
-        include_str!("../../configs/peg_insertion.toml"),
+        include_str!("../../../configs/peg_insertion.toml"),
     ),
     (
         "pick_and_place",
-        include_str!("../../configs/pick_and_place.toml"),
+        include_str!("../../../configs/pick_and_place.toml"),
     ),
-    ("peg2d", include_str!("../../configs/peg2d.toml")),
+    ("peg2d", include_str!("../../../configs/peg2d.toml")),
     (
         "peg_insertion_real",
-        include_str!("../../configs/peg_insertion_real.toml"),
+        include_str!("../../../configs/peg_insertion_real.toml"),
     ),
 ];
 
@@ -106,198 +115,17 @@ pub struct Config {
     /// The control process.
     pub control: ControlConfig,
     /// The safety filter.
-    pub safety: crate::rt::SafetyConfig,
+    pub safety: SafetyConfig,
     /// Real-time scheduling of the control thread.
-    pub realtime: crate::rt::RealtimeConfig,
+    pub realtime: RealtimeConfig,
     /// The run log.
-    pub log: crate::log::LogConfig,
+    pub log: LogConfig,
     /// The learner.
-    pub learn: crate::learn::LearnConfig,
+    pub learn: LearnConfig,
     /// Training of shaping potentials (`advice potential`).
     pub potential: PotentialConfig,
     /// One training run (`advice train`).
-    pub train: crate::train::TrainConfig,
-}
-
-/// The `[potential]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PotentialConfig {
-    /// Members of the ensemble: K potentials of the same kind trained with seeds `seed`,
-    /// `seed + 1`, ...; `Phi` is their mean. 1: a single potential.
-    #[serde(default = "one")]
-    pub ensemble: usize,
-    /// WGAN-GP settings.
-    pub gan: advice_policy::gan::GanConfig,
-    /// Masked autoregressive flow settings.
-    pub flow: advice_policy::flow::FlowConfig,
-}
-
-fn one() -> usize {
-    1
-}
-
-/// Which clock drives the control loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ClockKind {
-    /// Real time at a fixed rate (robot, hardware in the loop).
-    Wall,
-    /// Simulated time, as fast as the CPU allows.
-    Sim,
-}
-
-/// The policy that acts until a learner sends weights.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum InitialPolicy {
-    /// Uniformly random actions.
-    Random,
-    /// The configured scripted expert.
-    Expert,
-    /// Zero actions: the arm holds still.
-    Hold,
-}
-
-/// The `[control]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ControlConfig {
-    /// "wall" (fixed rate, 1 / sim.dt) or "sim" (simulated time).
-    pub clock: ClockKind,
-    /// Run name: the iceoryx2 services live under `advice/<run>/`.
-    pub run: String,
-    /// Publish on iceoryx2 and accept weights.
-    pub ipc: bool,
-    /// Stop after this many episodes (0: no limit).
-    pub episodes: u64,
-    /// Stop after this much driver time in seconds (0: no limit).
-    pub duration: f64,
-    /// Policy until weights arrive.
-    pub initial_policy: InitialPolicy,
-    /// Std of Gaussian exploration noise added to the actor's actions.
-    pub exploration_noise: f64,
-    /// Probability of a uniformly random action instead of the actor's.
-    pub random_action_probability: f64,
-    /// Sim clock only: after every this many episodes wait for newer weights (0: never).
-    pub lockstep_episodes: u64,
-    /// Longest wait (wall seconds) for weights in lockstep before stopping.
-    pub lockstep_timeout: f64,
-    /// Consecutive missed deadlines that stop the arm (Franka: 20).
-    pub max_consecutive_misses: u32,
-    /// Folder of the run log (`control.mcap`).
-    pub log_dir: String,
-    /// Seed of initial states and exploration.
-    pub seed: u64,
-    /// Evaluate the actor after every this many training episodes, and after the last one
-    /// (0: never). Evaluation episodes train nothing: their transitions are not published.
-    pub eval_every: u64,
-    /// Episodes per evaluation, from initial states of their own seed (held out).
-    pub eval_episodes: u64,
-    /// Std of the Gaussian noise on the actor's actions during evaluation (no random actions).
-    pub eval_noise: f64,
-    /// Evaluation results, one JSON line per evaluation, appended. Empty: stdout only.
-    pub eval_file: String,
-    /// The actor of the best evaluation so far (highest success rate, then highest return)
-    /// as a weight blob, replaced (atomically) after each better evaluation. Empty: none.
-    #[serde(default)]
-    pub eval_best_file: String,
-}
-
-/// Which task.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TaskKind {
-    /// 3-D peg insertion.
-    PegInsertion,
-    /// 3-D pick and place.
-    PickAndPlace,
-    /// Peg insertion in the vertical x-z plane from a fixed start.
-    Peg2d,
-}
-
-/// Reward of the peg tasks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RewardKind {
-    /// 0 on success, -1 otherwise.
-    Sparse,
-    /// The real-robot variant: 0 in the hole, -0.5 holding the peg above the hole, -1 otherwise.
-    Real,
-}
-
-/// The task section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TaskConfig {
-    /// Which task.
-    pub kind: TaskKind,
-    /// Reward variant (peg tasks).
-    pub reward: RewardKind,
-    /// Policy steps per episode.
-    pub episode_steps: usize,
-    /// Control ticks (driver periods) per policy step.
-    pub policy_period: usize,
-    /// End-effector speed (m/s) at action magnitude 1.
-    pub max_speed: f64,
-    /// Lower corner of the box the TCP starts in (equal corners: a fixed start).
-    pub start_low: [f64; 3],
-    /// Upper corner of the start box.
-    pub start_high: [f64; 3],
-    /// Least distance (m) of the start from the target (hole or object).
-    pub min_start_distance: f64,
-    /// Lower corner of the box the TCP may move in; motion out of it is cut.
-    pub workspace_low: [f64; 3],
-    /// Upper corner of the workspace box.
-    pub workspace_high: [f64; 3],
-    /// Height band (m) above the hole that counts as "above the hole" for the real reward.
-    pub above_hole_height: f64,
-    /// The peg-in-hole scene.
-    pub peg: PegInHole,
-    /// The pick-and-place scene and goal.
-    pub pick: PickTask,
-}
-
-/// The pick-and-place part of the task section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PickTask {
-    /// The fixed goal of the object's centre (m).
-    pub goal: [f64; 3],
-    /// Success when the object's centre is within this distance of the goal (m).
-    pub success_distance: f64,
-    /// Lower corner of the box on the table the object starts in.
-    pub object_low: [f64; 2],
-    /// Upper corner of that box.
-    pub object_high: [f64; 2],
-    /// Least distance (m) of the object's start from the goal.
-    pub min_goal_distance: f64,
-    /// The object.
-    pub scene: PickPlace,
-}
-
-/// Which scripted demonstrator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum ExpertKind {
-    /// Near-optimal: the shortest safe path.
-    Optimal,
-    /// Peg2d only: lifts far too high, and pushes away from the optimal path where it passes.
-    Suboptimal,
-}
-
-/// The expert section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ExpertConfig {
-    /// Which demonstrator.
-    pub kind: ExpertKind,
-    /// Standard deviation of Gaussian noise added to each action component.
-    pub noise: f64,
-    /// Proportional gain (1/s) of the expert's position controller.
-    pub gain: f64,
-    /// Height (m) above the hole the suboptimal expert lifts the peg to.
-    pub lift_height: f64,
+    pub train: TrainConfig,
 }
 
 impl Config {
@@ -309,6 +137,49 @@ impl Config {
     /// The config as TOML text (a snapshot that `--config` reads back).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("config serializes")
+    }
+
+    /// The sections the control process runs on, with this config as the log's snapshot.
+    pub fn control_setup(&self) -> ControlSetup<'_> {
+        ControlSetup {
+            task: &self.task,
+            sim: &self.sim,
+            expert: &self.expert,
+            control: &self.control,
+            safety: &self.safety,
+            realtime: &self.realtime,
+            log: &self.log,
+            snapshot: self.to_toml(),
+        }
+    }
+
+    /// The sections the learner runs on.
+    pub fn learn_setup(&self) -> LearnSetup<'_> {
+        LearnSetup {
+            task: &self.task,
+            learn: &self.learn,
+            run: &self.control.run,
+        }
+    }
+
+    /// The sections demonstrations are recorded with.
+    pub fn demo_setup(&self) -> DemoSetup<'_> {
+        DemoSetup {
+            task: &self.task,
+            sim: &self.sim,
+            expert: &self.expert,
+            snapshot: self.to_toml(),
+        }
+    }
+
+    /// The sections a potential is trained (and rolled out) with.
+    pub fn potential_setup(&self) -> PotentialSetup<'_> {
+        PotentialSetup {
+            task: &self.task,
+            sim: &self.sim,
+            potential: &self.potential,
+            snapshot: self.to_toml(),
+        }
     }
 }
 

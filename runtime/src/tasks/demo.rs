@@ -18,10 +18,24 @@ use serde::{Deserialize, Serialize};
 
 use advice_drivers::ArmDriver;
 
-use crate::config::Config;
-use crate::episode::{EpisodeError, EpisodeRunner, EpisodeSummary, Step};
-use crate::expert::Expert;
-use crate::task::Task;
+use super::episode::{EpisodeError, EpisodeRunner, EpisodeSummary, Step};
+use super::expert::{Expert, ExpertConfig};
+use super::task::{Task, TaskConfig};
+use advice_drivers::SimConfig;
+
+/// What demonstrations are recorded with: the task, the simulated arm, the demonstrator, and
+/// the whole config as text (kept in the file's metadata).
+#[derive(Debug, Clone)]
+pub struct DemoSetup<'a> {
+    /// The task.
+    pub task: &'a TaskConfig,
+    /// The simulated arm.
+    pub sim: &'a SimConfig,
+    /// The demonstrator.
+    pub expert: &'a ExpertConfig,
+    /// The resolved config as TOML, for the file's metadata.
+    pub snapshot: String,
+}
 
 /// Topic of the per-step messages.
 pub const STEP_TOPIC: &str = "/demo/step";
@@ -234,7 +248,7 @@ impl DemoWriter {
 /// Runs `episodes` episodes of the configured expert from initial states drawn from `seed`,
 /// writing them to `out` if given, and calls `progress` after each episode.
 pub fn record(
-    config: &Config,
+    config: &DemoSetup<'_>,
     episodes: usize,
     seed: u64,
     out: Option<&Path>,
@@ -268,7 +282,7 @@ pub fn record(
         ("obs_dim".to_string(), task.obs_dim().to_string()),
         ("act_dim".to_string(), task.act_dim().to_string()),
         ("obs_names".to_string(), task.obs_names().join(",")),
-        ("config".to_string(), config.to_toml()),
+        ("config".to_string(), config.snapshot.clone()),
     ]);
     let mut writer = partial
         .as_deref()

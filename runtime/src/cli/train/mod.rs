@@ -21,167 +21,24 @@
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use serde::{Deserialize, Serialize};
 
-use crate::config::{ClockKind, Config};
-use crate::control::EvalResult;
-use crate::task::Task;
+mod progress;
+pub mod settings;
+mod summary;
 
-/// Which learning method a run trains with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Method {
-    /// TD3 shaped by the WGAN-GP potential (the paper's method).
-    Gan,
-    /// TD3 shaped by the normalizing-flow potential (the paper's method).
-    Flow,
-    /// TD3 alone on the sparse reward.
-    Td3,
-    /// Behaviour cloning of the demonstrations.
-    Bc,
-    /// lambda-TD3+BC (`learn.td3.bc_lambda`, `learn.td3.q_filter`).
-    Td3Bc,
-    /// GAIL: TD3 on a discriminator's reward (`[learn.gail]`).
-    Gail,
-}
+pub use settings::{Method, TrainConfig};
+pub use summary::{EvalCurve, Summary, draw_curve, read_evals};
 
-impl Method {
-    fn name(self) -> &'static str {
-        match self {
-            Self::Gan => "gan",
-            Self::Flow => "flow",
-            Self::Td3 => "td3",
-            Self::Bc => "bc",
-            Self::Td3Bc => "td3_bc",
-            Self::Gail => "gail",
-        }
-    }
+use progress::{Progress, show_progress};
 
-    fn needs_demos(self) -> bool {
-        self != Self::Td3
-    }
-
-    fn potential(self) -> Option<&'static str> {
-        match self {
-            Self::Gan => Some("gan"),
-            Self::Flow => Some("flow"),
-            _ => None,
-        }
-    }
-}
-
-/// The `[train]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainConfig {
-    /// gan | flow | td3 | bc | td3_bc | gail.
-    pub method: Method,
-    /// Training episodes.
-    pub episodes: u64,
-    /// A demonstration MCAP to use; empty: record `demo_episodes` with `[expert]`.
-    pub demos: String,
-    /// Demonstrations to record.
-    pub demo_episodes: usize,
-    /// A trained potential folder to use; empty: train one (`[potential]`) if the method needs it.
-    pub potential: String,
-    /// How many times a learner that died is restarted before the run gives up.
-    pub learner_restarts: u32,
-}
-
-/// What a run came to: `summary.json`.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Summary {
-    /// Task name.
-    pub task: String,
-    /// Method.
-    pub method: String,
-    /// `control.seed` (initial states and exploration; the learner's seed is `learn.td3.seed`).
-    pub seed: u64,
-    /// Training episodes run.
-    pub episodes: u64,
-    /// Training environment (policy) steps.
-    pub env_steps: u64,
-    /// TD3 updates.
-    pub updates: u64,
-    /// Successful training episodes (with exploration noise).
-    pub train_successes: u64,
-    /// The last evaluation's success rate.
-    pub success_rate: f64,
-    /// The last evaluation's mean return.
-    pub return_mean: f64,
-    /// Training episodes at the first evaluation with success rate >= 0.9 (null: never).
-    pub episodes_to_90: Option<u64>,
-    /// Training episodes at the best evaluation (highest success rate, then highest return;
-    /// the first of equals): the actor in `actor_best.advw` (null: no evaluation).
-    #[serde(default)]
-    pub best_eval_episodes: Option<u64>,
-    /// The evaluation curve.
-    pub eval: EvalCurve,
-    /// Learners restarted after dying.
-    pub learner_restarts: u32,
-    /// Why the control process stopped.
-    pub stop_reason: String,
-    /// Whether the run went through all its episodes and the last evaluation (false after a
-    /// Ctrl-C or a lost learner: the summary of what ran; `advice experiment` reruns it).
-    #[serde(default)]
-    pub complete: bool,
-    /// Wall time of the whole run, s (the only field that differs between identical runs).
-    pub wall_seconds: f64,
-}
-
-impl Summary {
-    /// Whether the run went through all its episodes and the last evaluation: `complete`, or,
-    /// in a summary written before that field existed, the control process's stop reason and
-    /// an evaluation at the last episode.
-    pub fn finished(&self) -> bool {
-        self.complete
-            || (self.stop_reason == "episode count reached"
-                && self.eval.episodes.last() == Some(&self.episodes))
-    }
-}
-
-/// Evaluations as arrays.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
-pub struct EvalCurve {
-    /// Training episodes before each evaluation.
-    pub episodes: Vec<u64>,
-    /// Training environment steps before each evaluation.
-    pub env_steps: Vec<u64>,
-    /// Success rate.
-    pub success_rate: Vec<f64>,
-    /// Mean return.
-    pub return_mean: Vec<f64>,
-    /// Standard deviation of the return.
-    pub return_std: Vec<f64>,
-}
-
-impl EvalCurve {
-    fn from_results(results: &[EvalResult]) -> Self {
-        Self {
-            episodes: results.iter().map(|r| r.train_episodes).collect(),
-            env_steps: results.iter().map(|r| r.env_steps).collect(),
-            success_rate: results.iter().map(|r| r.success_rate).collect(),
-            return_mean: results.iter().map(|r| r.return_mean).collect(),
-            return_std: results.iter().map(|r| r.return_std).collect(),
-        }
-    }
-}
-
-/// Live figures for the progress line.
-#[derive(Default)]
-struct Progress {
-    episodes: AtomicU64,
-    successes: AtomicU64,
-    updates: AtomicU64,
-    /// updates/s times 1000.
-    rate_milli: AtomicU64,
-    last_eval: Mutex<Option<(u64, f64)>>,
-}
+use crate::cli::config::Config;
+use crate::control::ClockKind;
+use crate::tasks::{EvalResult, RewardKind, Task};
 
 /// The run folder for `config` when `--out` is not given.
 pub fn default_out(config: &Config) -> PathBuf {
@@ -248,9 +105,7 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
 fn write_config(config: &Config, path: &Path) -> Result<()> {
     let task = Task::new(config.task.clone());
     let preset = match task.name() {
-        "peg_insertion" if config.task.reward == crate::config::RewardKind::Real => {
-            "peg_insertion_real"
-        }
+        "peg_insertion" if config.task.reward == RewardKind::Real => "peg_insertion_real",
         n => n,
     };
     let text = format!(
@@ -332,30 +187,6 @@ fn follow_control(
     }))
 }
 
-fn show_progress(progress: &Progress, total: u64, started: Instant) {
-    let done = progress.episodes.load(Ordering::Relaxed);
-    let width = 30usize;
-    let filled = ((done as f64 / total.max(1) as f64) * width as f64) as usize;
-    let eval = progress
-        .last_eval
-        .lock()
-        .ok()
-        .and_then(|e| *e)
-        .map_or("-".to_string(), |(ep, s)| {
-            format!("{:.0}% @{ep}", 100.0 * s)
-        });
-    let succ = progress.successes.load(Ordering::Relaxed);
-    eprint!(
-        "\r[{}{}] {done}/{total} episodes  train success {:.0}%  eval {eval}  updates {} ({:.0}/s)  {:.0} s   ",
-        "=".repeat(filled.min(width)),
-        " ".repeat(width - filled.min(width)),
-        100.0 * succ as f64 / done.max(1) as f64,
-        progress.updates.load(Ordering::Relaxed),
-        progress.rate_milli.load(Ordering::Relaxed) as f64 / 1000.0,
-        started.elapsed().as_secs_f64(),
-    );
-}
-
 fn interrupt(child: &Child) {
     // SAFETY: kill(2) on our own child's pid, no memory involved.
     unsafe {
@@ -374,61 +205,6 @@ fn wait_timeout(child: &mut Child, timeout: Duration) -> Result<Option<ExitStatu
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-/// Reads `eval.jsonl`.
-pub fn read_evals(path: &Path) -> Result<Vec<EvalResult>> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            serde_json::from_str(l)
-                .with_context(|| format!("{}:{}: not an evaluation", path.display(), i + 1))
-        })
-        .collect()
-}
-
-/// Draws `curve.png`: evaluation success rate and return against training episodes (and, in
-/// the panel titles' axis labels, environment steps per episode).
-pub fn draw_curve(summary: &Summary, steps_per_episode: u64, path: &Path) -> Result<()> {
-    use crate::plot::{Panel, Series};
-    let x: Vec<f64> = summary.eval.episodes.iter().map(|&e| e as f64).collect();
-    let label = format!("training episodes (x {steps_per_episode} env steps)");
-    let name = format!("{} seed {}", summary.method, summary.seed);
-    crate::plot::save_png(
-        path,
-        &[
-            Panel {
-                title: format!("{}: eval success", summary.task),
-                x_label: label.clone(),
-                y_label: "success rate".into(),
-                series: vec![Series {
-                    label: name.clone(),
-                    x: x.clone(),
-                    y: summary.eval.success_rate.clone(),
-                    spread: None,
-                }],
-                y_range: Some((-0.02, 1.02)),
-            },
-            Panel {
-                title: format!("{}: eval return", summary.task),
-                x_label: label,
-                y_label: "return (mean, +-1 std over episodes)".into(),
-                series: vec![Series {
-                    label: name,
-                    x,
-                    y: summary.eval.return_mean.clone(),
-                    spread: Some(summary.eval.return_std.clone()),
-                }],
-                y_range: None,
-            },
-        ],
-    )
 }
 
 /// Runs one training run into `out`. `exe` is the `advice` binary for the child processes.
@@ -461,12 +237,12 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         None
     } else if !t.demos.is_empty() {
         let p = absolute(Path::new(&t.demos))?;
-        crate::demo::read(&p).with_context(|| format!("train.demos = {}", t.demos))?;
+        crate::tasks::demo::read(&p).with_context(|| format!("train.demos = {}", t.demos))?;
         Some(p)
     } else {
         let p = out.join("demos.mcap");
-        let report = crate::demo::record(
-            config,
+        let report = crate::tasks::demo::record(
+            &config.demo_setup(),
             t.demo_episodes,
             config.control.seed,
             Some(&p),
@@ -490,7 +266,7 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         (Some(kind), true) => {
             let dir = out.join("potential");
             let demo_file = demos.as_deref().expect("shaping methods have demos");
-            crate::potential::run(config, kind, demo_file, &dir)?;
+            crate::learn::potential::run(&config.potential_setup(), kind, demo_file, &dir)?;
             Some(dir)
         }
     };
@@ -501,8 +277,9 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     let cfg_arg = config_path.display().to_string();
     let log_dir = out.join("log");
 
-    crate::control::install_signal_handlers();
+    crate::rt::install_signal_handlers();
     let progress = Arc::new(Progress::default());
+    let bar = progress::bar(t.episodes);
     let mut learner = spawn(exe, &["learn", "--config", &cfg_arg], Stdio::piped())?;
     let mut followers = vec![follow_learner(
         &mut learner,
@@ -518,8 +295,8 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     let mut learner_done = false;
     let control_status = loop {
         std::thread::sleep(Duration::from_millis(200));
-        show_progress(&progress, t.episodes, started);
-        if crate::control::terminate_requested() && !interrupted {
+        show_progress(&bar, &progress);
+        if crate::rt::terminate_requested() && !interrupted {
             interrupted = true;
             interrupt(&control);
             interrupt(&learner);
@@ -535,18 +312,22 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
                 continue;
             }
             if restarts >= t.learner_restarts {
-                eprintln!(
-                    "\nadvice train: the learner stopped ({status}) and has been restarted {restarts} times: stopping"
-                );
+                bar.suspend(|| {
+                    eprintln!(
+                        "advice train: the learner stopped ({status}) and has been restarted {restarts} times: stopping"
+                    )
+                });
                 interrupt(&control);
                 learner_done = true;
                 continue;
             }
             restarts += 1;
-            eprintln!(
-                "\nadvice train: the learner stopped ({status}); restarting it ({restarts}/{}) from its checkpoint and the control log",
-                t.learner_restarts
-            );
+            bar.suspend(|| {
+                eprintln!(
+                    "advice train: the learner stopped ({status}); restarting it ({restarts}/{}) from its checkpoint and the control log",
+                    t.learner_restarts
+                )
+            });
             // Let the control log's writer flush what the learner missed.
             std::thread::sleep(Duration::from_secs_f64(config.log.flush_seconds + 0.5));
             let mut args = vec!["learn", "--config", &cfg_arg];
@@ -563,8 +344,8 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
             )?);
         }
     };
-    show_progress(&progress, t.episodes, started);
-    eprintln!();
+    show_progress(&bar, &progress);
+    bar.finish();
     if !learner_done && wait_timeout(&mut learner, Duration::from_secs(30))?.is_none() {
         interrupt(&learner);
         if wait_timeout(&mut learner, Duration::from_secs(10))?.is_none() {

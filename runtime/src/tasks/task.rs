@@ -8,7 +8,80 @@ use advice_drivers::{ArmCommand, GripperCommand, RobotState, Scene, SimArm, SimE
 use advice_policy::Rng;
 use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
 
-use crate::config::{RewardKind, TaskConfig, TaskKind};
+use advice_drivers::{PegInHole, PickPlace};
+use serde::{Deserialize, Serialize};
+
+/// Which task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    /// 3-D peg insertion.
+    PegInsertion,
+    /// 3-D pick and place.
+    PickAndPlace,
+    /// Peg insertion in the vertical x-z plane from a fixed start.
+    Peg2d,
+}
+
+/// Reward of the peg tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// 0 on success, -1 otherwise.
+    Sparse,
+    /// The real-robot variant: 0 in the hole, -0.5 holding the peg above the hole, -1 otherwise.
+    Real,
+}
+
+/// The task section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// Which task.
+    pub kind: TaskKind,
+    /// Reward variant (peg tasks).
+    pub reward: RewardKind,
+    /// Policy steps per episode.
+    pub episode_steps: usize,
+    /// Control ticks (driver periods) per policy step.
+    pub policy_period: usize,
+    /// End-effector speed (m/s) at action magnitude 1.
+    pub max_speed: f64,
+    /// Lower corner of the box the TCP starts in (equal corners: a fixed start).
+    pub start_low: [f64; 3],
+    /// Upper corner of the start box.
+    pub start_high: [f64; 3],
+    /// Least distance (m) of the start from the target (hole or object).
+    pub min_start_distance: f64,
+    /// Lower corner of the box the TCP may move in; motion out of it is cut.
+    pub workspace_low: [f64; 3],
+    /// Upper corner of the workspace box.
+    pub workspace_high: [f64; 3],
+    /// Height band (m) above the hole that counts as "above the hole" for the real reward.
+    pub above_hole_height: f64,
+    /// The peg-in-hole scene.
+    pub peg: PegInHole,
+    /// The pick-and-place scene and goal.
+    pub pick: PickTask,
+}
+
+/// The pick-and-place part of the task section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PickTask {
+    /// The fixed goal of the object's centre (m).
+    pub goal: [f64; 3],
+    /// Success when the object's centre is within this distance of the goal (m).
+    pub success_distance: f64,
+    /// Lower corner of the box on the table the object starts in.
+    pub object_low: [f64; 2],
+    /// Upper corner of that box.
+    pub object_high: [f64; 2],
+    /// Least distance (m) of the object's start from the goal.
+    pub min_goal_distance: f64,
+    /// The object.
+    pub scene: PickPlace,
+}
 
 /// Widest gripper opening (m).
 pub const GRIPPER_MAX: f64 = 0.08;

@@ -4,8 +4,33 @@
 
 use advice_policy::{Policy, Rng};
 
-use crate::config::{ExpertConfig, ExpertKind, TaskKind};
-use crate::task::{GRIPPER_MAX, Task};
+use serde::{Deserialize, Serialize};
+
+use super::task::{GRIPPER_MAX, Task, TaskKind};
+
+/// Which scripted demonstrator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ExpertKind {
+    /// Near-optimal: the shortest safe path.
+    Optimal,
+    /// Peg2d only: lifts far too high, and pushes away from the optimal path where it passes.
+    Suboptimal,
+}
+
+/// The expert section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Which demonstrator.
+    pub kind: ExpertKind,
+    /// Standard deviation of Gaussian noise added to each action component.
+    pub noise: f64,
+    /// Proportional gain (1/s) of the expert's position controller.
+    pub gain: f64,
+    /// Height (m) above the hole the suboptimal expert lifts the peg to.
+    pub lift_height: f64,
+}
 
 /// Height (m) above the hole mouth at which the peg experts line up before descending.
 const HOVER: f64 = 0.012;

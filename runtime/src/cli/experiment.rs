@@ -27,10 +27,11 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
+use crate::cli::train::Summary;
 use crate::mean_std;
-use crate::train::Summary;
 
 /// One method of a study.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -115,6 +116,42 @@ struct RunSpec {
     /// The run's config before `advice train` resolves it, written to `SETTINGS` when the
     /// run finished.
     settings: String,
+    /// Its training episodes (the length of its progress bar).
+    episodes: u64,
+}
+
+/// Follows a running run's progress from its `learn.jsonl` (one line per episode the learner
+/// took), reading only what was appended since the last look.
+struct RunWatch {
+    path: PathBuf,
+    offset: u64,
+    episodes: u64,
+}
+
+impl RunWatch {
+    fn new(dir: &Path) -> Self {
+        Self {
+            path: dir.join("learn.jsonl"),
+            offset: 0,
+            episodes: 0,
+        }
+    }
+
+    /// Episodes so far.
+    fn poll(&mut self) -> u64 {
+        use std::io::{Read, Seek, SeekFrom};
+        let Ok(mut f) = std::fs::File::open(&self.path) else {
+            return self.episodes;
+        };
+        let mut text = String::new();
+        if f.seek(SeekFrom::Start(self.offset)).is_ok() && f.read_to_string(&mut text).is_ok() {
+            // Only whole lines count; a partial last line is read again next time.
+            let whole = text.rfind('\n').map_or(0, |i| i + 1);
+            self.episodes += text[..whole].matches("\"episode\":").count() as u64;
+            self.offset += whole as u64;
+        }
+        self.episodes
+    }
 }
 
 /// The file in a finished run's folder that records the config it ran with (the task's
@@ -214,9 +251,9 @@ pub fn run(
         for (k, m) in study.methods.iter().enumerate() {
             let dir = out.join(&m.key).join(format!("seed{seed}"));
             let sets = run_sets(study, m, *seed, quick);
-            let settings = crate::config::load(Some(&study.task), None, &sets)
-                .with_context(|| format!("method {} seed {seed}", m.key))?
-                .to_toml();
+            let resolved = crate::cli::config::load(Some(&study.task), None, &sets)
+                .with_context(|| format!("method {} seed {seed}", m.key))?;
+            let settings = resolved.to_toml();
             if read_summary(&dir).is_some() {
                 // Runs finished before settings were recorded count as they are.
                 match std::fs::read_to_string(dir.join(SETTINGS)) {
@@ -237,6 +274,7 @@ pub fn run(
                 args: run_args(study, &sets, &dir),
                 dir,
                 settings,
+                episodes: resolved.train.episodes,
             });
         }
     }
@@ -249,14 +287,17 @@ pub fn run(
         pending.len(),
         out.display()
     );
-    crate::control::install_signal_handlers();
+    crate::rt::install_signal_handlers();
     let started = Instant::now();
-    let mut running: Vec<(RunSpec, Child, Instant)> = Vec::new();
+    // One bar per running run, on a terminal only.
+    let bars = MultiProgress::new();
+    let say = |line: String| bars.suspend(|| eprintln!("{line}"));
+    let mut running: Vec<(RunSpec, Child, Instant, ProgressBar, RunWatch)> = Vec::new();
     let mut failed = Vec::new();
     pending.reverse();
     loop {
         while running.len() < parallel
-            && !crate::control::terminate_requested()
+            && !crate::rt::terminate_requested()
             && let Some(spec) = pending.pop()
         {
             set_aside(&spec.dir, "incomplete")?;
@@ -271,22 +312,34 @@ pub fn run(
                 .stdin(Stdio::null())
                 .spawn()
                 .with_context(|| format!("starting {}", exe.display()))?;
-            eprintln!(
-                "  start  {} seed {} ({})",
-                study.methods[spec.method].key,
+            let key = &study.methods[spec.method].key;
+            say(format!(
+                "  start  {key} seed {} ({})",
                 spec.seed,
                 log_path.display()
+            ));
+            let bar = bars.add(ProgressBar::new(spec.episodes));
+            bar.set_style(
+                ProgressStyle::with_template("{prefix:>20} [{bar:30}] {pos}/{len} {elapsed}")
+                    .expect("a valid template")
+                    .progress_chars("=> "),
             );
-            running.push((spec, child, Instant::now()));
+            bar.set_prefix(format!("{key} seed {}", spec.seed));
+            let watch = RunWatch::new(&spec.dir);
+            running.push((spec, child, Instant::now(), bar, watch));
         }
         if running.is_empty() {
             break;
         }
         std::thread::sleep(Duration::from_millis(250));
+        for (_, _, _, bar, watch) in &mut running {
+            bar.set_position(watch.poll());
+        }
         let mut k = 0;
         while k < running.len() {
             if let Some(status) = running[k].1.try_wait()? {
-                let (spec, _, t0) = running.remove(k);
+                let (spec, _, t0, bar, _) = running.remove(k);
+                bar.finish_and_clear();
                 let key = &study.methods[spec.method].key;
                 let finished = read_summary(&spec.dir).filter(|_| status.success());
                 if finished.is_some() {
@@ -295,20 +348,20 @@ pub fn run(
                     })?;
                 }
                 match finished {
-                    Some(s) => eprintln!(
+                    Some(s) => say(format!(
                         "  done   {key} seed {}: success {:.0}%, return {:.1}, {:.0} s  [{:.0} s total]",
                         spec.seed,
                         100.0 * s.success_rate,
                         s.return_mean,
                         t0.elapsed().as_secs_f64(),
                         started.elapsed().as_secs_f64()
-                    ),
+                    )),
                     _ => {
-                        eprintln!(
+                        say(format!(
                             "  FAILED {key} seed {} ({status}); see {}.log",
                             spec.seed,
                             spec.dir.display()
-                        );
+                        ));
                         failed.push(format!("{key} seed {}", spec.seed));
                     }
                 }
@@ -316,9 +369,9 @@ pub fn run(
                 k += 1;
             }
         }
-        if crate::control::terminate_requested() {
+        if crate::rt::terminate_requested() {
             // The children got the same Ctrl-C; wait for them to stop.
-            for (_, child, _) in &mut running {
+            for (_, child, _, _, _) in &mut running {
                 let _ = child.wait();
             }
             running.clear();
@@ -367,7 +420,7 @@ pub struct MethodResult {
 /// Aggregates the finished runs of `study` in `out` into `results.md`, `results.json` and
 /// `<name>.png`.
 pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<MethodResult>> {
-    use crate::plot::{Panel, Series};
+    use crate::cli::plot::{Panel, Series};
     let mut results = Vec::new();
     for m in &study.methods {
         let runs: Vec<(u64, Summary)> = seeds
@@ -486,7 +539,7 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
             })
             .collect()
     };
-    crate::plot::save_png(
+    crate::cli::plot::save_png(
         &out.join(format!("{}.png", study.name)),
         &[
             Panel {

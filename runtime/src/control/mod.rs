@@ -1,0 +1,101 @@
+//! `advice control`: the real-time process. A fixed-rate loop runs the current policy on the
+//! arm through the safety filter, streams state and transitions over iceoryx2, swaps in new
+//! weights at tick boundaries, and logs to MCAP through the writer thread.
+//!
+//! | file | what |
+//! |---|---|
+//! | [`tick`] | the loop core: one tick (read, swap weights, act, filter, command, publish, timing) |
+//! | [`schedule`] | the episode, evaluation, lockstep and stopping schedule: a plain state machine |
+//! | `intake` | weight blobs validated off the control thread |
+//! | `report` | evaluation results to stdout and files, off the control thread |
+//!
+//! Nothing on the tick allocates, locks, or waits for the learner (lockstep waiting, sim
+//! clock only, happens at an episode boundary and is not counted as tick work).
+
+mod intake;
+mod report;
+pub mod schedule;
+mod setup;
+mod summary;
+pub mod tick;
+
+pub use setup::{ClockKind, ControlConfig, ControlSetup, InitialPolicy};
+pub use summary::{ControlError, ControlSummary};
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use advice_drivers::SimArm;
+
+use crate::ipc::{ControlLink, MAX_ACT, MAX_OBS};
+use crate::log::{LogSender, LogWriter};
+use crate::rt::{Clock, SimClock, WallClock, apply_realtime};
+use crate::tasks::Task;
+
+/// Runs `advice control` with `setup` until its episode or time limit, or a signal.
+pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
+    match setup.control.clock {
+        ClockKind::Wall => run_with(setup, WallClock::start()),
+        ClockKind::Sim => run_with(setup, SimClock::default()),
+    }
+}
+
+fn run_with<C: Clock>(setup: &ControlSetup<'_>, clock: C) -> Result<ControlSummary, ControlError> {
+    let task = Task::new(setup.task.clone());
+    let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
+    if obs_dim > MAX_OBS || act_dim > MAX_ACT {
+        return Err(ControlError::TooBig(obs_dim, act_dim));
+    }
+    let c = setup.control;
+    let arm = SimArm::from_config(setup.sim.clone(), task.scene())?;
+    let chain = arm.chain().clone();
+    let (log, writer) = if setup.log.enabled {
+        std::fs::create_dir_all(&c.log_dir).map_err(|e| crate::log::LogError::Io {
+            path: PathBuf::from(&c.log_dir),
+            message: e.to_string(),
+        })?;
+        let meta = BTreeMap::from([
+            ("task".to_string(), task.name().to_string()),
+            ("run".to_string(), c.run.clone()),
+            ("config".to_string(), setup.snapshot.clone()),
+        ]);
+        let base = Path::new(&c.log_dir).join("control.mcap");
+        let (tx, w) = LogWriter::start(&base, setup.log, meta, chain)?;
+        (tx, Some(w))
+    } else {
+        (LogSender::disabled(), None)
+    };
+    for warning in apply_realtime(setup.realtime) {
+        tracing::warn!("{warning}");
+    }
+    let stop_intake = Arc::new(AtomicBool::new(false));
+    // The loop publishes its driver time here so the intake thread can time-stamp its records.
+    let driver_time = Arc::new(AtomicU64::new(0.0f64.to_bits()));
+    let (link, intake) = if c.ipc {
+        let link = ControlLink::create(&c.run)?;
+        let intake = intake::spawn_policy_intake(
+            c.run.clone(),
+            obs_dim,
+            act_dim,
+            log.clone(),
+            stop_intake.clone(),
+            driver_time.clone(),
+        )?;
+        (Some(link), Some(intake))
+    } else {
+        (None, None)
+    };
+    let mut control = tick::Loop::new(setup, task, arm, clock, link, log.clone(), intake)?;
+    control.shared_time = Some(driver_time);
+    let mut summary = control.run();
+    stop_intake.store(true, Ordering::Relaxed);
+    drop(control);
+    summary.log_dropped = log.dropped();
+    drop(log);
+    if let Some(w) = writer {
+        summary.log_files = w.finish()?;
+    }
+    Ok(summary)
+}

@@ -1,0 +1,494 @@
+//! The loop core: [`Loop::tick`] is one control period. Read the state; swap in new weights
+//! if the schedule allows; on a policy tick end the step and choose the next action (at an
+//! episode boundary the [`Schedule`] says what comes next); filter; command; publish; time.
+//!
+//! Real-time rules: no allocation, no lock, no I/O on the tick (records go to the log thread
+//! through a bounded channel, evaluation files to their own thread). The only wait is the
+//! lockstep wait for weights at an episode boundary, which the config allows with the
+//! simulated clock only.
+
+use std::ops::ControlFlow;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use advice_drivers::{ArmCommand, ArmDriver, RobotState};
+use advice_policy::{Actor, RandomPolicy, Rng};
+use crossbeam_channel::{Receiver, Sender};
+
+use super::intake::ActivePolicy;
+use super::report::EvalReporter;
+use super::schedule::{Next, Schedule, ScheduleConfig};
+use super::setup::{ControlConfig, ControlSetup, InitialPolicy};
+use super::summary::{ControlError, ControlSummary};
+use crate::ipc::{ControlLink, EpisodeMsg, TransitionMsg};
+use crate::log::{LogRecord, LogSender};
+use crate::rt::{Clock, LoopStats, Phase, SafetyConfig, SafetyFilter};
+use crate::tasks::{EvalResult, Expert, Scenario, Task};
+
+/// The episode being run: step index, return so far, first successful step.
+#[derive(Debug, Clone, Copy)]
+struct Episode {
+    step: usize,
+    ret: f64,
+    first_success: i32,
+}
+
+impl Episode {
+    const START: Self = Self {
+        step: 0,
+        ret: 0.0,
+        first_success: -1,
+    };
+}
+
+/// The control loop over a driver `D` and a clock `C`.
+pub struct Loop<D, C> {
+    config: ControlConfig,
+    safety_config: SafetyConfig,
+    task: Task,
+    driver: D,
+    clock: C,
+    link: Option<ControlLink>,
+    log: LogSender,
+    ready: Option<Receiver<Box<Actor>>>,
+    dispose: Option<Sender<ActivePolicy>>,
+    policy: ActivePolicy,
+    version: u64,
+    safety: SafetyFilter,
+    schedule: Schedule,
+    stats: LoopStats,
+    summary: ControlSummary,
+    episode: Episode,
+    /// Ticks run, the next deadline and the last tick's start (clock seconds).
+    tick: u64,
+    deadline: f64,
+    last_start: Option<f64>,
+    rng: Rng,
+    explore: Rng,
+    obs: Vec<f64>,
+    next_obs: Vec<f64>,
+    action: Vec<f64>,
+    desired: [f64; 6],
+    /// Where the loop publishes its driver time for the intake thread.
+    pub(super) shared_time: Option<Arc<AtomicU64>>,
+    /// Initial states of evaluation episodes (the same held-out ones in every evaluation).
+    eval_rng: Rng,
+    /// Action noise during evaluation.
+    eval_explore: Rng,
+    reporter: EvalReporter,
+}
+
+impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
+    /// A loop over `driver` and `clock`, started (the driver's `start`), not yet run.
+    pub(super) fn new(
+        setup: &ControlSetup<'_>,
+        task: Task,
+        mut driver: D,
+        clock: C,
+        link: Option<ControlLink>,
+        log: LogSender,
+        intake: Option<(Receiver<Box<Actor>>, Sender<ActivePolicy>)>,
+    ) -> Result<Self, ControlError> {
+        driver.start()?;
+        let c = setup.control;
+        let policy = match c.initial_policy {
+            InitialPolicy::Hold => ActivePolicy::Hold,
+            InitialPolicy::Random => ActivePolicy::Random(RandomPolicy::new(c.seed ^ 0x5eed)),
+            InitialPolicy::Expert => ActivePolicy::Expert(Box::new(Expert::new(
+                task.clone(),
+                setup.expert.clone(),
+                c.seed,
+            ))),
+        };
+        let (ready, dispose) = intake.map_or((None, None), |(r, d)| (Some(r), Some(d)));
+        let (n, m) = (task.obs_dim(), task.act_dim());
+        let schedule = Schedule::new(ScheduleConfig {
+            episodes: c.episodes,
+            duration: c.duration,
+            eval_every: c.eval_every,
+            eval_episodes: c.eval_episodes,
+            lockstep_episodes: if clock.is_wall() {
+                0
+            } else {
+                c.lockstep_episodes
+            },
+            episode_steps: task.config.episode_steps as u64,
+        });
+        Ok(Self {
+            config: c.clone(),
+            safety_config: setup.safety.clone(),
+            safety: SafetyFilter::new(setup.safety.clone(), driver.period()),
+            schedule,
+            task,
+            driver,
+            clock,
+            link,
+            log,
+            ready,
+            dispose,
+            policy,
+            version: 0,
+            stats: LoopStats::default(),
+            summary: ControlSummary::default(),
+            episode: Episode::START,
+            tick: 0,
+            deadline: 0.0,
+            last_start: None,
+            rng: Rng::new(c.seed),
+            explore: Rng::new(c.seed.wrapping_add(1)),
+            obs: vec![0.0; n],
+            next_obs: vec![0.0; n],
+            action: vec![0.0; m],
+            desired: [0.0; 6],
+            shared_time: None,
+            eval_rng: Rng::new(c.seed ^ 0x00e7_a100_0000_0000),
+            eval_explore: Rng::new(c.seed ^ 0x00e7_a200_0000_0000),
+            reporter: EvalReporter::new(&c.eval_file, &c.eval_best_file),
+        })
+    }
+
+    /// Runs ticks until the schedule ends the run or the driver fails, then stops the driver.
+    pub(super) fn run(&mut self) -> ControlSummary {
+        if let Err(e) = self.task.reset(&mut self.driver, &mut self.rng.fork(0)) {
+            self.summary.stop_reason = format!("reset failed: {e}");
+            return self.finish();
+        }
+        self.deadline = self.clock.now();
+        while let ControlFlow::Continue(()) = self.tick() {}
+        self.summary.driver_time = self.driver.read().map(|s| s.time).unwrap_or_default();
+        let _ = self.driver.stop();
+        self.log_timing(self.summary.driver_time);
+        self.finish()
+    }
+
+    /// One control period. `Break` ends the run (its reason is in the summary).
+    pub fn tick(&mut self) -> ControlFlow<()> {
+        self.clock.sleep_until(self.deadline);
+        let start = self.clock.now();
+        let mut work = Instant::now();
+        let state = match self.driver.read() {
+            Ok(s) => s,
+            Err(e) => return self.end(format!("lost the driver: {e}")),
+        };
+        if self.schedule.accepts_weights() {
+            self.take_weights();
+        }
+        if self
+            .schedule
+            .check(crate::rt::terminate_requested(), state.time)
+        {
+            self.safety.stop();
+        }
+        let policy_tick = self
+            .tick
+            .is_multiple_of(self.task.config.policy_period as u64);
+        if policy_tick && !self.schedule.stopping() {
+            match self.policy_step(&state) {
+                Ok(true) => work = Instant::now(), // waiting for the learner is not tick work
+                Ok(false) => {}
+                Err(reason) => return self.end(reason),
+            }
+        }
+        let (twist, _) = self.safety.filter(&self.desired, &state.ee_position);
+        if let Err(e) = self.driver.command(&ArmCommand::CartesianVelocity(twist)) {
+            return self.end(format!("lost the driver: {e}"));
+        }
+        self.publish(&state);
+        self.account(start, work, state.time);
+        let speed = state.ee_velocity.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let ramp_done = self.safety.phase() == Phase::Stopped;
+        if self
+            .schedule
+            .at_rest(ramp_done, speed, self.driver.period())
+        {
+            let reason = self.schedule.stop_reason().unwrap_or_default().to_string();
+            return self.end(reason);
+        }
+        ControlFlow::Continue(())
+    }
+
+    fn end(&mut self, reason: String) -> ControlFlow<()> {
+        self.summary.stop_reason = reason;
+        ControlFlow::Break(())
+    }
+
+    /// A policy tick: ends the step that ran (and the episode, if it was its last), then
+    /// chooses the next action. Returns whether it waited for the learner; `Err` ends the run.
+    fn policy_step(&mut self, state: &RobotState) -> Result<bool, String> {
+        let mut waited = false;
+        let ended = if self.tick > 0 {
+            self.finish_step(state)
+        } else {
+            None
+        };
+        if self.tick > 0 && ended.is_none() {
+            self.episode.step += 1;
+        }
+        if let Some(success) = ended {
+            let Episode { ret, .. } = std::mem::replace(&mut self.episode, Episode::START);
+            let (finished, mut next) = self.schedule.episode_ended(success, ret, self.version);
+            if let Some(r) = finished {
+                self.report_eval(state.time, r);
+            }
+            if let Next::WaitForWeights { since } = next {
+                let arrived = self.wait_for_weights(since);
+                next = self.schedule.waited(arrived, self.version);
+                waited = true;
+            }
+            let mut rng = match next {
+                Next::Train { episode } => self.rng.fork(episode),
+                Next::Eval { index } => self.eval_rng.fork(index),
+                Next::WaitForWeights { .. } | Next::Stop => {
+                    self.safety.stop();
+                    return Ok(waited);
+                }
+            };
+            if let Err(e) = self.task.reset(&mut self.driver, &mut rng) {
+                return Err(format!("reset failed: {e}"));
+            }
+            self.safety = SafetyFilter::new(self.safety_config.clone(), self.driver.period());
+        }
+        let state = if ended.is_some() {
+            self.driver.read().unwrap_or(*state)
+        } else {
+            *state
+        };
+        self.choose_action(&state);
+        self.log.send(LogRecord::Command {
+            time: state.time,
+            desired: self.desired,
+            filtered: self.safety.velocity(),
+        });
+        Ok(waited)
+    }
+
+    /// Swaps in the newest validated actor, if one arrived. Tick boundary only.
+    fn take_weights(&mut self) {
+        let Some(ready) = &self.ready else { return };
+        while let Ok(actor) = ready.try_recv() {
+            self.version = actor.version();
+            let old = std::mem::replace(&mut self.policy, ActivePolicy::Actor(actor));
+            if let Some(d) = &self.dispose {
+                let _ = d.try_send(old);
+            }
+            self.summary.policies_accepted += 1;
+            self.log.send(LogRecord::Policy {
+                time: self.clock.now(),
+                version: self.version,
+                accepted: true,
+                reason: String::new(),
+            });
+        }
+    }
+
+    /// The policy's action on the current observation, with exploration (training) or
+    /// evaluation noise, mapped to the arm's twist and the gripper.
+    fn choose_action(&mut self, state: &RobotState) {
+        self.task.observe(state, &self.driver, &mut self.obs);
+        self.policy.act(&self.obs, &mut self.action);
+        let c = &self.config;
+        if matches!(self.policy, ActivePolicy::Actor(_)) && self.schedule.evaluating() {
+            let noise = c.eval_noise;
+            self.action
+                .iter_mut()
+                .for_each(|a| *a = (*a + noise * self.eval_explore.normal()).clamp(-1.0, 1.0));
+        } else if matches!(self.policy, ActivePolicy::Actor(_)) {
+            if self.explore.uniform() < c.random_action_probability {
+                self.action
+                    .iter_mut()
+                    .for_each(|a| *a = self.explore.range(-1.0, 1.0));
+            } else {
+                self.action.iter_mut().for_each(|a| {
+                    *a = (*a + c.exploration_noise * self.explore.normal()).clamp(-1.0, 1.0)
+                });
+            }
+        }
+        let (arm, gripper) = self.task.command(&self.action, state);
+        if let ArmCommand::CartesianVelocity(t) = arm {
+            self.desired = t;
+        }
+        if let Some(g) = gripper {
+            let _ = self.driver.gripper(&g);
+        }
+    }
+
+    /// Ends a policy step: reward, and (training only) the transition and, at the episode's
+    /// last step, the episode record. Returns the episode's success if this step ended it.
+    fn finish_step(&mut self, state: &RobotState) -> Option<bool> {
+        self.task.observe(state, &self.driver, &mut self.next_obs);
+        let outcome = self.task.outcome(state, &self.driver);
+        let e = &mut self.episode;
+        let done = e.step + 1 == self.task.config.episode_steps;
+        e.ret += outcome.reward;
+        if outcome.success && e.first_success < 0 {
+            e.first_success = e.step as i32 + 1;
+        }
+        let ended = done.then_some(outcome.success);
+        if self.schedule.evaluating() {
+            return ended; // evaluation trains nothing: no transition, no episode to the learner
+        }
+        let e = *e;
+        let fill = |m: &mut TransitionMsg| {
+            m.episode = self.schedule.trained();
+            m.policy_version = self.version;
+            m.time = state.time;
+            m.step = e.step as u32;
+            m.obs_dim = self.obs.len() as u32;
+            m.act_dim = self.action.len() as u32;
+            m.done = u8::from(done);
+            m.success = u8::from(outcome.success);
+            m.reward = outcome.reward;
+            m.obs[..self.obs.len()].copy_from_slice(&self.obs);
+            m.action[..self.action.len()].copy_from_slice(&self.action);
+            m.next_obs[..self.next_obs.len()].copy_from_slice(&self.next_obs);
+        };
+        let mut msg = TransitionMsg::default();
+        fill(&mut msg);
+        msg.seq = match &mut self.link {
+            Some(link) => link.publish_transition(fill),
+            None => self.summary.transitions_published + 1,
+        };
+        self.summary.transitions_published += 1;
+        let time = state.time;
+        self.log.send(LogRecord::Transition { time, msg });
+        if done {
+            let record = EpisodeMsg {
+                seq: 0,
+                episode: self.schedule.trained(),
+                policy_version: self.version,
+                ret: e.ret,
+                length: (e.step + 1) as u32,
+                first_success: e.first_success,
+                success: u8::from(outcome.success),
+            };
+            if let Some(link) = &mut self.link {
+                link.publish_episode(record);
+            }
+            let seq = self.summary.episodes + 1;
+            let msg = EpisodeMsg { seq, ..record };
+            self.log.send(LogRecord::Episode { time, msg });
+            self.summary.episodes += 1;
+            self.summary.successes += u64::from(outcome.success);
+        }
+        ended
+    }
+
+    /// Reports a finished evaluation: stdout, files, the log, the summary.
+    fn report_eval(&mut self, time: f64, result: EvalResult) {
+        let actor = match &self.policy {
+            ActivePolicy::Actor(a) => Some(a.as_ref()),
+            _ => None,
+        };
+        self.reporter
+            .report(&result, actor, &self.summary.evaluations);
+        self.log.send(LogRecord::Eval {
+            time,
+            result: result.clone(),
+        });
+        self.summary.evaluations.push(result);
+    }
+
+    /// Lockstep: waits (sim clock only) until weights newer than `since` arrive.
+    fn wait_for_weights(&mut self, since: u64) -> bool {
+        let timeout = Duration::from_secs_f64(self.config.lockstep_timeout);
+        let start = Instant::now();
+        while self.version <= since {
+            if start.elapsed() > timeout || crate::rt::terminate_requested() {
+                return false;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+            self.take_weights();
+        }
+        true
+    }
+
+    /// Streams the state (iceoryx2, log) and shares the driver time with the intake thread.
+    fn publish(&mut self, state: &RobotState) {
+        if let Some(link) = &mut self.link {
+            link.publish_state(self.tick, state);
+        }
+        self.log.send(LogRecord::State {
+            tick: self.tick,
+            state: *state,
+        });
+        if let Some(t) = &self.shared_time {
+            t.store(state.time.to_bits(), Ordering::Relaxed);
+        }
+    }
+
+    /// Timing of the tick that started at `start` (clock) with work since `work`; moves the
+    /// deadline on and stops the arm after too many consecutive misses.
+    fn account(&mut self, start: f64, work: Instant, time: f64) {
+        let period = self.driver.period();
+        let end = self.clock.now();
+        self.deadline += period;
+        self.stats.tick(
+            start - (self.deadline - period),
+            work.elapsed().as_secs_f64(),
+            self.last_start.map(|l| start - l),
+            end - self.deadline,
+        );
+        self.last_start = Some(start);
+        self.tick += 1;
+        if self.tick.is_multiple_of(1000) {
+            self.log_timing(time);
+        }
+        let misses = self.stats.consecutive_missed;
+        if misses >= self.config.max_consecutive_misses
+            && self
+                .schedule
+                .request_stop(format!("{misses} consecutive missed deadlines"))
+        {
+            self.safety.stop();
+        }
+    }
+
+    fn log_timing(&self, time: f64) {
+        let s = &self.stats;
+        let us = |x: f64| x * 1e6;
+        self.log.send(LogRecord::Timing {
+            time,
+            figures: [
+                s.ticks as f64,
+                s.missed as f64,
+                us(s.jitter.quantile(0.5)),
+                us(s.jitter.quantile(0.99)),
+                us(s.jitter.max()),
+                us(s.compute.quantile(0.5)),
+                us(s.compute.quantile(0.99)),
+                s.worst_consecutive as f64,
+                self.log.dropped() as f64,
+            ],
+        });
+    }
+
+    fn finish(&mut self) -> ControlSummary {
+        self.reporter.finish();
+        let s = &self.stats;
+        let us = |x: f64| (x * 1e7).round() / 10.0;
+        self.summary.ticks = s.ticks;
+        self.summary.missed_deadlines = s.missed;
+        self.summary.worst_consecutive_missed = s.worst_consecutive;
+        self.summary.jitter_us = [
+            us(s.jitter.quantile(0.5)),
+            us(s.jitter.quantile(0.99)),
+            us(s.jitter.quantile(0.999)),
+            us(s.jitter.max()),
+        ];
+        self.summary.compute_us = [
+            us(s.compute.quantile(0.5)),
+            us(s.compute.quantile(0.99)),
+            us(s.compute.max()),
+        ];
+        self.summary.interval_us = [
+            us(s.interval.quantile(0.5)),
+            us(s.interval.quantile(0.99)),
+            us(s.interval.max()),
+        ];
+        self.summary.ipc_send_errors = self.link.as_ref().map_or(0, |l| l.send_errors);
+        self.summary.policy_version = self.version;
+        self.summary.safety_rejected = self.safety.rejected;
+        self.summary.clone()
+    }
+}

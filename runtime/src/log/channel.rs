@@ -1,0 +1,138 @@
+//! The loop's end of the log: the records it hands over, the sender that never blocks, the
+//! `[log]` section and the log's error.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use advice_drivers::RobotState;
+use crossbeam_channel::{Sender, TrySendError};
+use serde::{Deserialize, Serialize};
+
+use crate::ipc::{EpisodeMsg, TransitionMsg};
+use crate::tasks::EvalResult;
+
+/// The `[log]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    /// Write a log at all.
+    pub enabled: bool,
+    /// Records the channel holds before it drops.
+    pub channel_capacity: usize,
+    /// Longest time (s) between chunk flushes.
+    pub flush_seconds: f64,
+    /// Start a new file after this many bytes.
+    pub rotate_bytes: u64,
+    /// Log the robot state every this many ticks.
+    pub state_every: u64,
+    /// Log the arm's frames (`/tf`) every this many ticks.
+    pub tf_every: u64,
+}
+
+/// A record for the log.
+// Records are passed by value: boxing the large transition variant would allocate on the
+// control path.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum LogRecord {
+    /// A state sample.
+    State {
+        /// Control tick.
+        tick: u64,
+        /// The state.
+        state: RobotState,
+    },
+    /// A policy-step command.
+    Command {
+        /// Driver time.
+        time: f64,
+        /// What the policy asked.
+        desired: [f64; 6],
+        /// What the safety filter passed.
+        filtered: [f64; 6],
+    },
+    /// A transition.
+    Transition {
+        /// Driver time.
+        time: f64,
+        /// The message as published.
+        msg: TransitionMsg,
+    },
+    /// An episode.
+    Episode {
+        /// Driver time.
+        time: f64,
+        /// The record as published.
+        msg: EpisodeMsg,
+    },
+    /// New weights accepted or refused.
+    Policy {
+        /// Driver time.
+        time: f64,
+        /// Version in the blob (0 if unreadable).
+        version: u64,
+        /// Whether it was swapped in.
+        accepted: bool,
+        /// Why it was refused.
+        reason: String,
+    },
+    /// An evaluation's result.
+    Eval {
+        /// Driver time.
+        time: f64,
+        /// The result.
+        result: EvalResult,
+    },
+    /// Loop timing summary.
+    Timing {
+        /// Driver time.
+        time: f64,
+        /// Timing figures (seconds and counts).
+        figures: [f64; 9],
+    },
+}
+
+/// The loop's end of the log channel.
+#[derive(Clone)]
+pub struct LogSender {
+    pub(crate) tx: Option<Sender<LogRecord>>,
+    pub(crate) dropped: Arc<AtomicU64>,
+}
+
+impl LogSender {
+    /// A sender that logs nothing.
+    pub fn disabled() -> Self {
+        Self {
+            tx: None,
+            dropped: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
+    /// Hands `record` to the writer; never blocks, counts a drop when the channel is full.
+    pub fn send(&self, record: LogRecord) {
+        if let Some(tx) = &self.tx
+            && let Err(TrySendError::Full(_)) = tx.try_send(record)
+        {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Records dropped because the channel was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+}
+
+/// Why the log could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    /// File system.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        message: String,
+    },
+}

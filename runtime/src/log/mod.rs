@@ -1,0 +1,27 @@
+//! The run log: an MCAP writer thread fed by a bounded lock-free channel, and a reader that
+//! recovers what a killed writer left.
+//!
+//! The control loop hands [`LogRecord`]s to [`LogSender::send`], which never blocks: when the
+//! channel is full the record is dropped and counted. The writer thread encodes each record as
+//! JSON with a JSON Schema (Foxglove and the Python `mcap` reader decode both), closes a chunk
+//! at least every `flush_seconds` (a killed process loses at most that much), and starts a new
+//! file when one passes `rotate_bytes`. Topics:
+//!
+//! | topic | schema | content |
+//! |---|---|---|
+//! | `/robot/state` | `advice.RobotState` | joint and TCP state, every `state_every` ticks |
+//! | `/tf` | `foxglove.FrameTransforms` | link frames of the arm (Foxglove draws it in 3-D) |
+//! | `/control/command` | `advice.Command` | desired and filtered twist, every policy step |
+//! | `/control/transition` | `advice.Transition` | every transition published |
+//! | `/control/episode` | `advice.EpisodeRecord` | one per episode |
+//! | `/control/policy` | `advice.PolicyEvent` | weights accepted or refused |
+//! | `/control/timing` | `advice.LoopTiming` | loop jitter, compute, misses, drops; once a second |
+//! | `/control/eval` | `advice.Evaluation` | one per evaluation: success rate and returns |
+
+mod channel;
+mod reader;
+mod writer;
+
+pub use channel::{LogConfig, LogError, LogRecord, LogSender};
+pub use reader::{LogInfo, print_info, read_log};
+pub use writer::{LogWriter, frame_transforms, rotated_path};
