@@ -35,18 +35,26 @@ pub fn lifecycle<D: ArmDriver>(mut arm: D) {
 }
 
 /// Reported state is consistent: finite, unit quaternion, joints inside their limits, time
-/// advancing by one period per command.
+/// advancing by one period per command (a robot-paced arm: by whole periods, at least one
+/// per command, since a late client misses cycles).
 pub fn state_is_consistent<D: ArmDriver>(mut arm: D) {
     arm.start().unwrap();
     let limits = arm.joint_limits();
     let t0 = arm.read().unwrap().time;
     run(&mut arm, ArmCommand::Hold, 10);
     let s = arm.read().unwrap();
-    assert!(
-        (s.time - t0 - 10.0 * arm.period()).abs() < 1e-9,
-        "time advanced {}",
-        s.time - t0
-    );
+    let periods = (s.time - t0) / arm.period();
+    if arm.robot_paced() {
+        assert!(
+            periods >= 10.0 - 1e-6 && (periods - periods.round()).abs() < 1e-6,
+            "time advanced {periods} periods"
+        );
+    } else {
+        assert!(
+            (periods - 10.0).abs() < 1e-6,
+            "time advanced {periods} periods"
+        );
+    }
     let norm: f64 = s.ee_orientation.iter().map(|x| x * x).sum::<f64>().sqrt();
     assert!((norm - 1.0).abs() < 1e-9, "orientation norm {norm}");
     for i in 0..DOF {

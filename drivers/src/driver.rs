@@ -29,6 +29,13 @@ pub enum DriverError {
     /// The connection to the robot is gone (the real robot, or a robot server).
     #[error("lost the robot: {0}")]
     Lost(String),
+    /// The robot stopped or refused a motion: a reflex, the user stop, an error (the message
+    /// names the robot mode, the Move status and the error flags).
+    #[error("{0}")]
+    Reflex(String),
+    /// The robot sent something this driver does not understand, or speaks another version.
+    #[error("protocol: {0}")]
+    Protocol(String),
 }
 
 /// A Franka-like arm: read its state, command it once per control period.
@@ -64,4 +71,9 @@ pub trait ArmDriver {
 
     /// Joint velocity limits (rad/s).
     fn velocity_limits(&self) -> [f64; crate::DOF];
+    /// Whether the arm sets the pace: `read` waits for the robot's next state (FCI), so the
+    /// loop must not sleep on a clock of its own. The default (false): the loop's clock paces.
+    fn robot_paced(&self) -> bool {
+        false
+    }
 }

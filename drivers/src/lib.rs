@@ -1,5 +1,6 @@
-//! `advice-drivers`: the [`ArmDriver`] trait, its conformance suite, and [`SimArm`], the
-//! Franka Panda simulated in rapier3d.
+//! `advice-drivers`: the [`ArmDriver`] trait, its conformance suite, [`SimArm`] (the Franka
+//! Panda simulated in rapier3d), and [`FciArm`] (a real Panda or FR3 over the Franka Control
+//! Interface) with [`SimRobot`] (the sim arm served behind that protocol).
 //!
 //! ```
 //! use advice_drivers::{ArmCommand, ArmDriver, Scene, SimArm, SimConfig};
@@ -15,9 +16,11 @@
 
 pub mod conformance;
 mod driver;
+pub mod fci;
 pub mod sim;
 mod state;
 
 pub use driver::{ArmDriver, DriverError};
+pub use fci::{FciArm, FciConfig, SimRobot, SimRobotConfig};
 pub use sim::{PegInHole, PickPlace, Scene, SimArm, SimConfig, SimError};
 pub use state::{ArmCommand, DOF, GripperCommand, RobotState};

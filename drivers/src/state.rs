@@ -26,6 +26,16 @@ pub struct RobotState {
     pub ee_velocity: [f64; 6],
     /// Distance between the fingers (m).
     pub gripper_width: f64,
+    /// Fraction of the last 100 commands the robot received (FCI's
+    /// `control_command_success_rate`; the sim arm: 1 while started, else 0).
+    pub command_success_rate: f64,
+    /// Active errors: bit i is FCI error flag i (`fci::wire::ERROR_NAMES`); 0 on the sim arm.
+    pub errors: u64,
+    /// What caused the last reflex, as the same bit mask.
+    pub reflex_reason: u64,
+    /// FCI `robot_mode`: 0 other, 1 idle, 2 move, 3 guiding, 4 reflex, 5 user stopped,
+    /// 6 automatic error recovery (the sim arm: 2 while started, else 1).
+    pub robot_mode: u8,
 }
 
 /// A motion command for one control period.

@@ -501,7 +501,10 @@ pub fn status_name(command: Command, code: u8, v: Version) -> &'static str {
         (_, Version::V5) => &SETTER_V5,
         (_, Version::V10) => &SETTER_V10,
     };
-    table.get(code as usize).copied().unwrap_or("unknown status")
+    table
+        .get(code as usize)
+        .copied()
+        .unwrap_or("unknown status")
 }
 
 /// The `StopMove` status "command not possible" (1 in both versions).
@@ -734,9 +737,8 @@ impl WireState {
         let at = at + 2 + 2 * ERRORS;
         out[at] = self.robot_mode;
         match v {
-            Version::V5 => {
-                out[at + 1..at + 9].copy_from_slice(&self.control_command_success_rate.to_le_bytes())
-            }
+            Version::V5 => out[at + 1..at + 9]
+                .copy_from_slice(&self.control_command_success_rate.to_le_bytes()),
             Version::V10 => out[at + 1..at + 5]
                 .copy_from_slice(&(self.control_command_success_rate as f32).to_le_bytes()),
         }
@@ -753,9 +755,9 @@ impl WireState {
         self.robot_mode = b[at];
         self.control_command_success_rate = match v {
             Version::V5 => f64::from_le_bytes(b[at + 1..at + 9].try_into().expect("8 bytes")),
-            Version::V10 => {
-                f64::from(f32::from_le_bytes(b[at + 1..at + 5].try_into().expect("4 bytes")))
-            }
+            Version::V10 => f64::from(f32::from_le_bytes(
+                b[at + 1..at + 5].try_into().expect("4 bytes"),
+            )),
         };
     }
 }
@@ -949,7 +951,14 @@ mod tests {
             let mut buf = vec![0u8; v.state_size()];
             s.encode(v, &mut buf);
             let back = WireState::decode(&buf, v).unwrap();
-            assert_eq!(back.q, s.q.map(|x| if v == Version::V10 { f64::from(x as f32) } else { x }));
+            assert_eq!(
+                back.q,
+                s.q.map(|x| if v == Version::V10 {
+                    f64::from(x as f32)
+                } else {
+                    x
+                })
+            );
             assert_eq!(back.robot_mode, 2);
             assert_eq!(back.errors, s.errors);
             assert_eq!(back.reflex_reason, s.reflex_reason);
@@ -1006,11 +1015,17 @@ mod tests {
         assert_eq!(Command::GetRobotModel.code(Version::V5), None);
         assert_eq!(Command::AutomaticErrorRecovery.code(Version::V5), Some(12));
         assert_eq!(Command::AutomaticErrorRecovery.code(Version::V10), Some(10));
-        assert_eq!(Command::from_code(13, Version::V5), Some(Command::LoadModelLibrary));
+        assert_eq!(
+            Command::from_code(13, Version::V5),
+            Some(Command::LoadModelLibrary)
+        );
         assert_eq!(Command::from_code(12, Version::V10), None);
         assert_eq!(MoveStatus::ReflexAborted.code(Version::V5), 6);
         assert_eq!(MoveStatus::ReflexAborted.code(Version::V10), 8);
-        assert_eq!(MoveStatus::from_code(5, Version::V10), Some(MoveStatus::CommandNotPossibleRejected));
+        assert_eq!(
+            MoveStatus::from_code(5, Version::V10),
+            Some(MoveStatus::CommandNotPossibleRejected)
+        );
         assert_eq!(MotionMode::from_code(4, Version::V5), None);
         assert_eq!(
             flag_names(1 << COMMUNICATION_CONSTRAINTS_VIOLATION | 1 << CARTESIAN_REFLEX),
@@ -1023,7 +1038,13 @@ mod tests {
 
     #[test]
     fn gripper_state_is_23_bytes() {
-        let g = GripperState { message_id: 7, width: 0.04, max_width: 0.08, is_grasped: true, temperature: 31 };
+        let g = GripperState {
+            message_id: 7,
+            width: 0.04,
+            max_width: 0.08,
+            is_grasped: true,
+            temperature: 31,
+        };
         let mut b = [0u8; GRIPPER_STATE];
         g.encode(&mut b);
         assert_eq!(GripperState::decode(&b).unwrap(), g);

@@ -696,6 +696,10 @@ impl ArmDriver for SimArm {
             ee_orientation: [r.i, r.j, r.k, r.w],
             ee_velocity: twist.into(),
             gripper_width: width,
+            command_success_rate: if self.started { 1.0 } else { 0.0 },
+            errors: 0,
+            reflex_reason: 0,
+            robot_mode: if self.started { 2 } else { 1 },
         })
     }
 

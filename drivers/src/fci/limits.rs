@@ -1,0 +1,220 @@
+//! Client-side command shaping, as libfranka does it before every send: a first-order
+//! low-pass filter (`franka/lowpass_filter.h`, 100 Hz by default), then rate limiting to the
+//! Panda's velocity, acceleration and jerk limits (`franka/rate_limiting.h`). Plain arrays,
+//! no allocation.
+
+use advice_urdf::Chain;
+
+use crate::DOF;
+
+/// Panda Cartesian limits: translation (m/s, m/s^2, m/s^3), rotation (rad/s, ...).
+pub const CARTESIAN_LIMITS: [[f64; 3]; 2] = [[1.7, 13.0, 6500.0], [2.5, 25.0, 12500.0]];
+/// Panda joint velocity limits (rad/s).
+pub const JOINT_VELOCITY: [f64; DOF] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
+/// Panda joint acceleration limits (rad/s^2).
+pub const JOINT_ACCELERATION: [f64; DOF] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
+/// Panda joint jerk limits (rad/s^3).
+pub const JOINT_JERK: [f64; DOF] = [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0];
+
+/// libfranka's limits are met with a safety margin; a command is scaled into 99 % of them.
+const MARGIN: f64 = 0.99;
+
+fn lowpass(dt: f64, cutoff: f64, last: f64, x: f64) -> f64 {
+    let gain = dt / (dt + 1.0 / (2.0 * std::f64::consts::PI * cutoff));
+    gain * x + (1.0 - gain) * last
+}
+
+/// Limits the change of `v` (a vector of `n` components, as one norm) from `last` given the
+/// last acceleration `acc`: jerk, then acceleration, then velocity.
+fn limit_norm<const N: usize>(
+    dt: f64,
+    [vmax, amax, jmax]: [f64; 3],
+    target: [f64; N],
+    last: &mut [f64; N],
+    acc: &mut [f64; N],
+) -> [f64; N] {
+    let scale_into = |v: &mut [f64; N], max: f64| {
+        let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if n > max * MARGIN {
+            let s = max * MARGIN / n;
+            v.iter_mut().for_each(|x| *x *= s);
+        }
+    };
+    let mut jerk: [f64; N] = std::array::from_fn(|i| ((target[i] - last[i]) / dt - acc[i]) / dt);
+    scale_into(&mut jerk, jmax);
+    let mut a: [f64; N] = std::array::from_fn(|i| acc[i] + jerk[i] * dt);
+    scale_into(&mut a, amax);
+    let mut v: [f64; N] = std::array::from_fn(|i| last[i] + a[i] * dt);
+    scale_into(&mut v, vmax);
+    *acc = std::array::from_fn(|i| (v[i] - last[i]) / dt);
+    *last = v;
+    v
+}
+
+/// Shapes twists: low-pass, then translation and rotation rate limits.
+#[derive(Debug, Clone)]
+pub struct CartesianLimiter {
+    dt: f64,
+    cutoff: f64,
+    rate_limit: bool,
+    filtered: [f64; 6],
+    last: [[f64; 3]; 2],
+    acc: [[f64; 3]; 2],
+}
+
+impl CartesianLimiter {
+    /// A limiter for period `dt` (s), filter cutoff (Hz; >= 1000: off), limits on or off.
+    pub fn new(dt: f64, cutoff: f64, rate_limit: bool) -> Self {
+        Self {
+            dt,
+            cutoff,
+            rate_limit,
+            filtered: [0.0; 6],
+            last: [[0.0; 3]; 2],
+            acc: [[0.0; 3]; 2],
+        }
+    }
+
+    /// Back to rest (a motion starts from zero velocity).
+    pub fn reset(&mut self) {
+        self.filtered = [0.0; 6];
+        self.last = [[0.0; 3]; 2];
+        self.acc = [[0.0; 3]; 2];
+    }
+
+    /// The twist to send for the desired `twist`.
+    pub fn next(&mut self, twist: &[f64; 6]) -> [f64; 6] {
+        for i in 0..6 {
+            self.filtered[i] = if self.cutoff < 1000.0 {
+                lowpass(self.dt, self.cutoff, self.filtered[i], twist[i])
+            } else {
+                twist[i]
+            };
+        }
+        if !self.rate_limit {
+            return self.filtered;
+        }
+        let lin = [self.filtered[0], self.filtered[1], self.filtered[2]];
+        let ang = [self.filtered[3], self.filtered[4], self.filtered[5]];
+        let l = limit_norm(
+            self.dt,
+            CARTESIAN_LIMITS[0],
+            lin,
+            &mut self.last[0],
+            &mut self.acc[0],
+        );
+        let a = limit_norm(
+            self.dt,
+            CARTESIAN_LIMITS[1],
+            ang,
+            &mut self.last[1],
+            &mut self.acc[1],
+        );
+        [l[0], l[1], l[2], a[0], a[1], a[2]]
+    }
+}
+
+/// Shapes joint velocities: low-pass, per-joint rate limits, and braking before the
+/// position limits of `chain`.
+#[derive(Debug, Clone)]
+pub struct JointLimiter {
+    dt: f64,
+    cutoff: f64,
+    rate_limit: bool,
+    filtered: [f64; DOF],
+    last: [f64; DOF],
+    acc: [f64; DOF],
+}
+
+impl JointLimiter {
+    /// A limiter for period `dt`, filter cutoff (Hz), limits on or off.
+    pub fn new(dt: f64, cutoff: f64, rate_limit: bool) -> Self {
+        Self {
+            dt,
+            cutoff,
+            rate_limit,
+            filtered: [0.0; DOF],
+            last: [0.0; DOF],
+            acc: [0.0; DOF],
+        }
+    }
+
+    /// Starts from the measured velocity `dq`.
+    pub fn reset(&mut self, dq: &[f64; DOF]) {
+        self.filtered = *dq;
+        self.last = *dq;
+        self.acc = [0.0; DOF];
+    }
+
+    /// The joint velocities to send for the desired `dq` at joint positions `q`.
+    pub fn next(&mut self, dq: &[f64; DOF], q: &[f64; DOF], chain: &Chain) -> [f64; DOF] {
+        let mut out = [0.0; DOF];
+        for i in 0..DOF {
+            self.filtered[i] = if self.cutoff < 1000.0 {
+                lowpass(self.dt, self.cutoff, self.filtered[i], dq[i])
+            } else {
+                dq[i]
+            };
+            let mut target = self.filtered[i];
+            if !self.rate_limit {
+                out[i] = target;
+                continue;
+            }
+            // Brake in time for the position limits: |v| <= sqrt(2 a d).
+            let j = &chain.joints[i];
+            let amax = JOINT_ACCELERATION[i] * MARGIN;
+            let room_up = (j.upper - q[i]).max(0.0);
+            let room_down = (q[i] - j.lower).max(0.0);
+            target = target
+                .min((2.0 * amax * room_up).sqrt())
+                .max(-(2.0 * amax * room_down).sqrt());
+            let mut last = [self.last[i]];
+            let mut acc = [self.acc[i]];
+            let limits = [JOINT_VELOCITY[i], JOINT_ACCELERATION[i], JOINT_JERK[i]];
+            out[i] = limit_norm(self.dt, limits, [target], &mut last, &mut acc)[0];
+            self.last[i] = last[0];
+            self.acc[i] = acc[0];
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_step_in_twist_is_smoothed_within_the_limits() {
+        let mut l = CartesianLimiter::new(0.001, 100.0, true);
+        let (mut last, mut acc) = ([0.0f64; 6], [0.0f64; 6]);
+        let mut out = [0.0; 6];
+        for _ in 0..2000 {
+            out = l.next(&[5.0, 0.0, 0.0, 0.0, 0.0, 10.0]);
+            let a: [f64; 6] = std::array::from_fn(|i| (out[i] - last[i]) / 0.001);
+            let j: [f64; 6] = std::array::from_fn(|i| (a[i] - acc[i]) / 0.001);
+            assert!(
+                out[0] <= 1.7 + 1e-9 && a[0].abs() <= 13.0 + 1e-6 && j[0].abs() <= 6500.0 + 1e-3
+            );
+            assert!(out[5] <= 2.5 + 1e-9 && a[5].abs() <= 25.0 + 1e-6);
+            (last, acc) = (out, a);
+        }
+        assert!(
+            (out[0] - 1.7 * MARGIN).abs() < 1e-6,
+            "settles at the velocity limit: {}",
+            out[0]
+        );
+        // Off: the command passes unchanged.
+        let mut off = CartesianLimiter::new(0.001, 1000.0, false);
+        assert_eq!(
+            off.next(&[5.0, 0.0, 0.0, 0.0, 0.0, 10.0]),
+            [5.0, 0.0, 0.0, 0.0, 0.0, 10.0]
+        );
+    }
+
+    #[test]
+    fn the_lowpass_has_libfrankas_gain() {
+        let g = 0.001 / (0.001 + 1.0 / (2.0 * std::f64::consts::PI * 100.0));
+        assert!((lowpass(0.001, 100.0, 0.0, 1.0) - g).abs() < 1e-12);
+        assert!((g - 0.3859).abs() < 1e-3);
+    }
+}
