@@ -170,6 +170,23 @@ enum Command {
         #[arg(long)]
         stall_after: Option<f64>,
     },
+    /// Serve the simulated arm (with the task's scene) behind the Franka Control Interface at
+    /// 1 kHz wall clock, as an FR3 (FCI 10) or a Panda (FCI 5), for hardware-in-the-loop runs:
+    /// `advice control --set driver.kind=\"fci\"` (or libfranka) drives it as a robot. Faults
+    /// from `[sim_robot.faults]`. Until Ctrl-C.
+    SimRobot {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// 10 (FR3) or 5 (Panda) [default: sim_robot.version].
+        #[arg(long)]
+        fci_version: Option<u16>,
+        /// Listen address [default: sim_robot.address, loopback].
+        #[arg(long)]
+        address: Option<String>,
+        /// Stop after this many seconds (0: at Ctrl-C only).
+        #[arg(long, default_value_t = 0.0)]
+        seconds: f64,
+    },
     /// MCAP logs.
     Log {
         #[command(subcommand)]
@@ -528,6 +545,23 @@ fn run(cli: Cli) -> Result<()> {
             advice_runtime::rt::install_signal_handlers();
             bench::run_loop(&cfg, seconds, &hidden)
         }
+        Command::SimRobot {
+            config,
+            fci_version,
+            address,
+            seconds,
+        } => {
+            let mut extra = Vec::new();
+            if let Some(v) = fci_version {
+                extra.push(format!("sim_robot.version={v}"));
+            }
+            if let Some(a) = address {
+                extra.push(format!("sim_robot.address=\"{a}\""));
+            }
+            let cfg = config.load(&extra)?;
+            advice_runtime::rt::install_signal_handlers();
+            sim_robot(&cfg, seconds)
+        }
         Command::Config {
             what: ConfigCommand::Show { config },
         } => {
@@ -535,4 +569,47 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `advice sim-robot`: serves until Ctrl-C (or `seconds`), then prints what it served.
+fn sim_robot(cfg: &Config, seconds: f64) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let task = Task::new(cfg.task.clone());
+    let arm = advice_drivers::SimArm::from_config(cfg.sim.clone(), task.scene())?;
+    let urdf = if cfg.sim.urdf.is_empty() {
+        advice_urdf::PANDA_URDF.to_string()
+    } else {
+        std::fs::read_to_string(&cfg.sim.urdf)
+            .with_context(|| format!("reading {}", cfg.sim.urdf))?
+    };
+    let mut robot = advice_drivers::SimRobot::new(arm, cfg.sim_robot.clone(), urdf)?;
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    std::thread::spawn(move || {
+        let start = std::time::Instant::now();
+        while !advice_runtime::rt::terminate_requested()
+            && (seconds <= 0.0 || start.elapsed().as_secs_f64() < seconds)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        flag.store(true, Ordering::Relaxed);
+    });
+    let version = cfg.sim_robot.version;
+    let summary = robot.serve(&stop, |addr, gripper| {
+        println!(
+            "sim-robot: {} (FCI {version}) on {addr}{}, task {}",
+            if version == 5 { "Panda" } else { "FR3" },
+            gripper.map_or(String::new(), |g| format!(", gripper on {g}")),
+            task.name()
+        );
+    })?;
+    println!(
+        "sim-robot: served {} states, {} commands received, {} clients; reflexes: [{}]; refused: {}",
+        summary.states,
+        summary.commands,
+        summary.clients,
+        summary.reflexes.join(", "),
+        summary.refused.len()
+    );
+    Ok(())
 }

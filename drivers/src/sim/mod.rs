@@ -52,6 +52,9 @@ pub enum SimError {
     /// The requested initial pose is out of reach.
     #[error("no joint configuration reaches the TCP position {0:?}")]
     Unreachable([f64; 3]),
+    /// A reset that moves a real arm (over FCI) failed.
+    #[error("moving to the episode's start: {0}")]
+    Driver(#[from] crate::DriverError),
 }
 
 /// Franka's joint acceleration limits (rad/s^2).

@@ -8,12 +8,12 @@
 
 use std::path::{Path, PathBuf};
 
-use advice_drivers::SimConfig;
+use advice_drivers::{SimConfig, SimRobotConfig};
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
 
 use super::train::settings::TrainConfig;
-use crate::control::{ClockKind, ControlConfig, ControlSetup};
+use crate::control::{ClockKind, ControlConfig, ControlSetup, DriverConfig, DriverKind};
 use crate::learn::potential::{PotentialConfig, PotentialSetup};
 use crate::learn::{LearnConfig, LearnSetup};
 use crate::log::LogConfig;
@@ -118,6 +118,10 @@ pub struct Config {
     pub safety: SafetyConfig,
     /// Real-time scheduling of the control thread.
     pub realtime: RealtimeConfig,
+    /// Which arm the control process drives.
+    pub driver: DriverConfig,
+    /// `advice sim-robot`: the sim arm served behind FCI.
+    pub sim_robot: SimRobotConfig,
     /// The run log.
     pub log: LogConfig,
     /// The learner.
@@ -144,6 +148,7 @@ impl Config {
         ControlSetup {
             task: &self.task,
             sim: &self.sim,
+            driver: &self.driver,
             expert: &self.expert,
             control: &self.control,
             safety: &self.safety,
@@ -535,6 +540,46 @@ impl Config {
             return Err(ConfigError::Invalid("`control.lockstep_episodes` needs `control.clock = \"sim\"`: in wall time the loop never waits".into()));
         }
         self.safety.validate().map_err(ConfigError::Invalid)?;
+        let f = &self.driver.fci;
+        range("driver.fci.lost_after", f.lost_after, 0.002, 10.0)?;
+        range("driver.fci.cutoff_frequency", f.cutoff_frequency, 1.0, 1e6)?;
+        range("driver.fci.timeout", f.timeout, 0.01, 60.0)?;
+        if ![0, 5, 10].contains(&f.version) {
+            return Err(ConfigError::Invalid(format!(
+                "`driver.fci.version` = {}: 10 (FR3), 5 (Panda) or 0 (ask the robot)",
+                f.version
+            )));
+        }
+        if self.driver.kind == DriverKind::Fci && c.clock != ClockKind::Wall {
+            return Err(ConfigError::Invalid(
+                "`driver.kind = \"fci\"` needs `control.clock = \"wall\"`: a robot runs in real time (its state stream paces the loop)".into(),
+            ));
+        }
+        let r = &self.sim_robot;
+        if ![5, 10].contains(&r.version) {
+            return Err(ConfigError::Invalid(format!(
+                "`sim_robot.version` = {}: 10 (an FR3) or 5 (a Panda)",
+                r.version
+            )));
+        }
+        range(
+            "sim_robot.faults.command_loss",
+            r.faults.command_loss,
+            0.0,
+            1.0,
+        )?;
+        range(
+            "sim_robot.faults.state_delay_us",
+            r.faults.state_delay_us,
+            0,
+            5_000,
+        )?;
+        range(
+            "sim_robot.faults.state_jitter_us",
+            r.faults.state_jitter_us,
+            0,
+            5_000,
+        )?;
         range("realtime.fifo_priority", self.realtime.fifo_priority, 0, 99)?;
         range("realtime.cpu", self.realtime.cpu, -1, 1023)?;
         let l = &self.log;

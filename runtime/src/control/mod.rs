@@ -19,7 +19,7 @@ mod setup;
 mod summary;
 pub mod tick;
 
-pub use setup::{ClockKind, ControlConfig, ControlSetup, InitialPolicy};
+pub use setup::{ClockKind, ControlConfig, ControlSetup, DriverConfig, DriverKind, InitialPolicy};
 pub use summary::{ControlError, ControlSummary};
 
 use std::collections::BTreeMap;
@@ -27,30 +27,60 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use advice_drivers::SimArm;
+use advice_drivers::{ArmDriver, FciArm, SimArm};
+use advice_urdf::{Chain, PANDA_BASE, PANDA_TCP, RobotModel};
 
 use crate::ipc::{ControlLink, MAX_ACT, MAX_OBS};
 use crate::log::{LogSender, LogWriter};
-use crate::rt::{Clock, SimClock, WallClock, apply_realtime};
-use crate::tasks::Task;
+use crate::rt::{Clock, RobotClock, SimClock, WallClock, apply_realtime};
+use crate::tasks::{Scenario, Task};
 
 /// Runs `advice control` with `setup` until its episode or time limit, or a signal.
 pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
-    match setup.control.clock {
-        ClockKind::Wall => run_with(setup, WallClock::start()),
-        ClockKind::Sim => run_with(setup, SimClock::default()),
-    }
-}
-
-fn run_with<C: Clock>(setup: &ControlSetup<'_>, clock: C) -> Result<ControlSummary, ControlError> {
     let task = Task::new(setup.task.clone());
     let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
     if obs_dim > MAX_OBS || act_dim > MAX_ACT {
         return Err(ControlError::TooBig(obs_dim, act_dim));
     }
+    match setup.driver.kind {
+        DriverKind::Sim => {
+            let arm = SimArm::from_config(setup.sim.clone(), task.scene())?;
+            let chain = arm.chain().clone();
+            match setup.control.clock {
+                ClockKind::Wall => run_with(setup, task, arm, chain, WallClock::start()),
+                ClockKind::Sim => run_with(setup, task, arm, chain, SimClock::default()),
+            }
+        }
+        DriverKind::Fci => {
+            let model = if setup.sim.urdf.is_empty() {
+                RobotModel::panda()
+            } else {
+                RobotModel::from_file(&setup.sim.urdf).map_err(advice_drivers::SimError::from)?
+            };
+            let chain = model
+                .chain(PANDA_BASE, PANDA_TCP)
+                .map_err(advice_drivers::SimError::from)?;
+            let arm = FciArm::connect(setup.driver.fci.clone(), chain.clone())?;
+            tracing::info!(
+                "connected to the robot at {} ({})",
+                setup.driver.fci.address,
+                arm.version().robot()
+            );
+            // The robot's state stream is the clock: read() waits for it.
+            run_with(setup, task, arm, chain, RobotClock::start())
+        }
+    }
+}
+
+fn run_with<D: ArmDriver + Scenario, C: Clock>(
+    setup: &ControlSetup<'_>,
+    task: Task,
+    arm: D,
+    chain: Chain,
+    clock: C,
+) -> Result<ControlSummary, ControlError> {
+    let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
     let c = setup.control;
-    let arm = SimArm::from_config(setup.sim.clone(), task.scene())?;
-    let chain = arm.chain().clone();
     let (log, writer) = if setup.log.enabled {
         std::fs::create_dir_all(&c.log_dir).map_err(|e| crate::log::LogError::Io {
             path: PathBuf::from(&c.log_dir),

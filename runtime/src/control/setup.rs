@@ -1,6 +1,6 @@
 //! The `[control]` section and what the control process runs on.
 
-use advice_drivers::SimConfig;
+use advice_drivers::{FciConfig, SimConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::log::LogConfig;
@@ -82,6 +82,8 @@ pub struct ControlSetup<'a> {
     pub task: &'a TaskConfig,
     /// The simulated arm.
     pub sim: &'a SimConfig,
+    /// Which arm, and how to reach a robot.
+    pub driver: &'a DriverConfig,
     /// The scripted demonstrator (the `expert` initial policy).
     pub expert: &'a ExpertConfig,
     /// The control process's own section.
@@ -94,4 +96,24 @@ pub struct ControlSetup<'a> {
     pub log: &'a LogConfig,
     /// The resolved config as TOML.
     pub snapshot: String,
+}
+
+/// Which arm the control process drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriverKind {
+    /// The rapier arm, in-process.
+    Sim,
+    /// A Franka over FCI: a real Panda or FR3, or `advice sim-robot`.
+    Fci,
+}
+
+/// The `[driver]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriverConfig {
+    /// "sim" or "fci".
+    pub kind: DriverKind,
+    /// How to reach the robot (kind = "fci").
+    pub fci: FciConfig,
 }

@@ -77,6 +77,8 @@ pub struct Loop<D, C> {
     /// Action noise during evaluation.
     eval_explore: Rng,
     reporter: EvalReporter,
+    /// The driver's state stream paces the loop (FCI).
+    robot_paced: bool,
 }
 
 impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
@@ -103,6 +105,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         };
         let (ready, dispose) = intake.map_or((None, None), |(r, d)| (Some(r), Some(d)));
         let (n, m) = (task.obs_dim(), task.act_dim());
+        let robot_paced = driver.robot_paced();
         let schedule = Schedule::new(ScheduleConfig {
             episodes: c.episodes,
             duration: c.duration,
@@ -145,6 +148,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             eval_rng: Rng::new(c.seed ^ 0x00e7_a100_0000_0000),
             eval_explore: Rng::new(c.seed ^ 0x00e7_a200_0000_0000),
             reporter: EvalReporter::new(&c.eval_file, &c.eval_best_file),
+            robot_paced,
         })
     }
 
@@ -165,12 +169,15 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
     /// One control period. `Break` ends the run (its reason is in the summary).
     pub fn tick(&mut self) -> ControlFlow<()> {
         self.clock.sleep_until(self.deadline);
-        let start = self.clock.now();
-        let mut work = Instant::now();
         let state = match self.driver.read() {
             Ok(s) => s,
             Err(e) => return self.end(format!("lost the driver: {e}")),
         };
+        let mut start = self.clock.now();
+        if self.robot_paced {
+            self.deadline = start; // the robot's state opened this cycle
+        }
+        let mut work = Instant::now();
         if self.schedule.accepts_weights() {
             self.take_weights();
         }
@@ -185,7 +192,14 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             .is_multiple_of(self.task.config.policy_period as u64);
         if policy_tick && !self.schedule.stopping() {
             match self.policy_step(&state) {
-                Ok(true) => work = Instant::now(), // waiting for the learner is not tick work
+                // Waiting for the learner, or a robot's motion to the next start, is not tick
+                // work; a robot's cycle starts anew after it.
+                Ok(true) => {
+                    work = Instant::now();
+                    if self.robot_paced {
+                        (start, self.deadline) = (self.clock.now(), self.clock.now());
+                    }
+                }
                 Ok(false) => {}
                 Err(reason) => return self.end(reason),
             }
@@ -248,6 +262,8 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
                 return Err(format!("reset failed: {e}"));
             }
             self.safety = SafetyFilter::new(self.safety_config.clone(), self.driver.period());
+            // A robot moved to the start over many of its cycles.
+            waited |= self.robot_paced;
         }
         let state = if ended.is_some() {
             self.driver.read().unwrap_or(*state)

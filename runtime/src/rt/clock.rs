@@ -147,3 +147,31 @@ pub fn apply_realtime(config: &RealtimeConfig) -> Vec<String> {
     }
     warnings
 }
+
+/// The robot's own clock (FCI): the robot sends one state per millisecond and the driver's
+/// `read` waits for it, so sleeping here would only make the loop late. Deadlines still
+/// advance by one period a tick, so a tick that ends after the next state was due counts as
+/// missed, as on the wall clock.
+pub struct RobotClock {
+    start: libc::timespec,
+}
+
+impl RobotClock {
+    /// A clock whose zero is now.
+    pub fn start() -> Self {
+        Self { start: monotonic() }
+    }
+}
+
+impl Clock for RobotClock {
+    fn now(&self) -> f64 {
+        let t = monotonic();
+        (t.tv_sec - self.start.tv_sec) as f64 + (t.tv_nsec - self.start.tv_nsec) as f64 * 1e-9
+    }
+
+    fn sleep_until(&mut self, _deadline: f64) {}
+
+    fn is_wall(&self) -> bool {
+        true
+    }
+}

@@ -4,7 +4,9 @@
 //! end-effector pose), so they run unchanged on a real arm. Pick and place also needs the
 //! object's position, which a [`Scenario`] provides (the simulator here; a tracker on a robot).
 
-use advice_drivers::{ArmCommand, GripperCommand, RobotState, Scene, SimArm, SimError};
+use advice_drivers::{
+    ArmCommand, ArmDriver, FciArm, GripperCommand, RobotState, Scene, SimArm, SimError,
+};
 use advice_policy::Rng;
 use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
 
@@ -112,6 +114,31 @@ impl Scenario for SimArm {
 
     fn object(&self) -> Option<([f64; 3], [f64; 3])> {
         SimArm::object(self)
+    }
+}
+
+/// A robot over FCI cannot be teleported: an episode starts after a motion to its start pose
+/// (at 0.1 m/s), and the gripper opens to the width asked. Nothing places objects on a real
+/// table: the peg tasks (which read only the robot state) run over FCI, pick and place needs a
+/// person or a tracker.
+impl Scenario for FciArm {
+    fn reset_tcp(&mut self, tcp: [f64; 3], gripper_width: f64) -> Result<(), SimError> {
+        let _ = ArmDriver::gripper(
+            self,
+            &GripperCommand {
+                width: gripper_width.clamp(0.0, 0.08),
+                speed: 0.1,
+                force: 20.0,
+            },
+        );
+        self.move_tcp_to(tcp, 0.1, 10.0)?;
+        Ok(())
+    }
+
+    fn place_object(&mut self, _position: [f64; 3]) {}
+
+    fn object(&self) -> Option<([f64; 3], [f64; 3])> {
+        None
     }
 }
 
