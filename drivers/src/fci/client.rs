@@ -447,6 +447,7 @@ impl FciArm {
             self.wire = s;
             self.answered = false;
             self.read_gripper();
+            self.update_state();
             return Ok(());
         }
     }
