@@ -44,19 +44,31 @@ fn arm(robot: &RobotThread) -> FciArm {
 fn drive(arm: &mut FciArm, periods: usize) -> Result<(), DriverError> {
     for _ in 0..periods {
         arm.read()?;
-        arm.command(&ArmCommand::CartesianVelocity([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]))?;
+        arm.command(&ArmCommand::CartesianVelocity([
+            0.0, 0.0, 0.02, 0.0, 0.0, 0.0,
+        ]))?;
     }
     Ok(())
 }
 
 #[test]
 fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
-    let robot = robot(10, Faults { command_loss: 0.05, seed: 3, ..Faults::default() });
+    let robot = robot(
+        10,
+        Faults {
+            command_loss: 0.05,
+            seed: 3,
+            ..Faults::default()
+        },
+    );
     let mut arm = arm(&robot);
     arm.start().unwrap();
     drive(&mut arm, 1500).expect("5 % loss does not stop the motion");
     let rate = arm.read().unwrap().command_success_rate;
-    assert!((0.85..=0.99).contains(&rate), "success rate {rate}, about 0.95 expected");
+    assert!(
+        (0.85..=0.99).contains(&rate),
+        "success rate {rate}, about 0.95 expected"
+    );
     arm.stop().unwrap();
     let served = robot.stop().unwrap();
     assert!(served.reflexes.is_empty(), "{:?}", served.reflexes);
@@ -64,42 +76,80 @@ fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
 
 #[test]
 fn twenty_lost_commands_stop_the_motion_with_the_communication_reflex_then_recovery_works() {
-    let faults = Faults { burst_at: 0.3, burst_length: 25, ..Faults::default() };
+    let faults = Faults {
+        burst_at: 0.3,
+        burst_length: 25,
+        ..Faults::default()
+    };
     let robot = robot(10, faults);
     let mut arm = arm(&robot);
     arm.start().unwrap();
     let err = drive(&mut arm, 3000).expect_err("the burst ends the motion");
     let text = err.to_string();
     assert!(matches!(err, DriverError::Reflex(_)), "{err:?}");
-    assert!(text.contains("communication_constraints_violation"), "{text}");
-    assert!(text.contains("ReflexAborted"), "the Move's final status: {text}");
+    assert!(
+        text.contains("communication_constraints_violation"),
+        "{text}"
+    );
+    assert!(
+        text.contains("ReflexAborted"),
+        "the Move's final status: {text}"
+    );
     let s = arm.read().unwrap();
     assert_eq!(s.robot_mode, 4, "reflex mode");
     assert!(s.errors & (1 << wire::COMMUNICATION_CONSTRAINTS_VIOLATION) != 0);
     // A new motion is refused until the error is recovered; then it runs.
     let refused = arm.command(&ArmCommand::Hold).unwrap_err();
-    assert!(refused.to_string().contains("CommandNotPossibleRejected"), "{refused}");
+    assert!(
+        refused.to_string().contains("CommandNotPossibleRejected"),
+        "{refused}"
+    );
     arm.recover().unwrap();
     assert_eq!(arm.read().unwrap().robot_mode, 1, "idle after recovery");
     drive(&mut arm, 200).expect("a motion after recovery");
     arm.stop().unwrap();
     let served = robot.stop().unwrap();
-    assert_eq!(served.reflexes, vec!["communication_constraints_violation".to_string()]);
+    assert_eq!(
+        served.reflexes,
+        vec!["communication_constraints_violation".to_string()]
+    );
 }
 
 #[test]
 fn a_user_stop_and_a_collision_end_the_motion_with_their_reason() {
-    let robot_u = robot(5, Faults { user_stop_at: 0.2, ..Faults::default() });
+    let robot_u = robot(
+        5,
+        Faults {
+            user_stop_at: 0.2,
+            ..Faults::default()
+        },
+    );
     let mut a = arm(&robot_u);
-    assert_eq!(a.version(), Version::V5, "negotiated down to the Panda's version");
+    assert_eq!(
+        a.version(),
+        Version::V5,
+        "negotiated down to the Panda's version"
+    );
     a.start().unwrap();
     let e = drive(&mut a, 2000).unwrap_err().to_string();
-    assert!(e.contains("user stopped") && e.contains("InputErrorAborted"), "{e}");
-    let robot_c = robot(10, Faults { collision_at: 0.2, ..Faults::default() });
+    assert!(
+        e.contains("user stopped") && e.contains("InputErrorAborted"),
+        "{e}"
+    );
+    let robot_c = robot(
+        10,
+        Faults {
+            collision_at: 0.2,
+            ..Faults::default()
+        },
+    );
     let mut b = arm(&robot_c);
     b.start().unwrap();
     let e = drive(&mut b, 2000).unwrap_err().to_string();
-    assert!(e.contains("cartesian_reflex") && e.contains("reflex"), "{e}");
+    assert!(
+        e.contains("cartesian_reflex") && e.contains("reflex"),
+        "{e}"
+    );
     b.recover().unwrap();
     drive(&mut b, 100).expect("moves again after recovery");
 }
@@ -115,7 +165,10 @@ fn a_robot_that_stops_sending_is_lost_within_the_bound() {
     let e = drive(&mut arm, 10_000).unwrap_err();
     let waited = t0.elapsed();
     assert!(matches!(e, DriverError::Lost(_)), "{e:?}");
-    assert!(e.to_string().contains("no state from the robot for 100 ms"), "{e}");
+    assert!(
+        e.to_string().contains("no state from the robot for 100 ms"),
+        "{e}"
+    );
     assert!(waited < Duration::from_secs(2), "noticed after {waited:?}");
 }
 
@@ -129,7 +182,10 @@ fn the_model_is_the_bundled_urdf_on_fci_10_and_refused_on_fci_5() {
     let mut b = arm(&r5);
     assert!(b.robot_model().is_err());
     let (status, _) = b.call(Command::LoadModelLibrary, &[0, 0]).unwrap();
-    assert_ne!(status, 0, "a v5 client's model-library request gets the robot's refusal");
+    assert_ne!(
+        status, 0,
+        "a v5 client's model-library request gets the robot's refusal"
+    );
 }
 
 /// A raw client: Connect as `version`, return the stream and the UDP socket.
@@ -139,7 +195,12 @@ fn raw_connect(robot: &RobotThread, version: u16) -> (TcpStream, UdpSocket, Vec<
     let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
     udp.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
     let mut msg = [0u8; 16];
-    Header { command: 0, command_id: 1, size: 16 }.encode(&mut msg);
+    Header {
+        command: 0,
+        command_id: 1,
+        size: 16,
+    }
+    .encode(&mut msg);
     msg[12..14].copy_from_slice(&version.to_le_bytes());
     msg[14..16].copy_from_slice(&udp.local_addr().unwrap().port().to_le_bytes());
     tcp.write_all(&msg).unwrap();
@@ -159,12 +220,22 @@ fn bad_input_is_refused_and_nothing_crashes() {
     assert_eq!(body[0], 0);
     // A second client while one is connected is refused.
     let mut second = TcpStream::connect(robot.address).unwrap();
-    second.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    second
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
     let mut buf = [0u8; 16];
-    assert!(matches!(second.read(&mut buf), Ok(0) | Err(_)), "the second client is closed");
+    assert!(
+        matches!(second.read(&mut buf), Ok(0) | Err(_)),
+        "the second client is closed"
+    );
     // A Move for a mode this robot does not run: refused with InvalidArgumentRejected.
     let mut msg = vec![0u8; 12 + 113];
-    Header { command: 1, command_id: 2, size: msg.len() as u32 }.encode(&mut msg);
+    Header {
+        command: 1,
+        command_id: 2,
+        size: msg.len() as u32,
+    }
+    .encode(&mut msg);
     MoveRequest {
         controller_mode: 0,
         motion_mode: 0, // joint position
@@ -176,7 +247,10 @@ fn bad_input_is_refused_and_nothing_crashes() {
     let mut resp = [0u8; 13];
     tcp.read_exact(&mut resp).unwrap();
     assert_eq!(Header::decode(&resp).command_id, 2);
-    assert_eq!(MoveStatus::from_code(resp[12], Version::V10), Some(MoveStatus::InvalidArgumentRejected));
+    assert_eq!(
+        MoveStatus::from_code(resp[12], Version::V10),
+        Some(MoveStatus::InvalidArgumentRejected)
+    );
     // Datagrams of the wrong size are dropped; states keep coming.
     let mut state = [0u8; 2048];
     let (n, from) = udp.recv_from(&mut state).unwrap();
@@ -193,7 +267,10 @@ fn bad_input_is_refused_and_nothing_crashes() {
     let refused = served.refused.join("\n");
     assert!(refused.contains("client speaks FCI 7"), "{refused}");
     assert!(refused.contains("refused a second client"), "{refused}");
-    assert!(refused.contains("Move (controller 0, motion 0) refused"), "{refused}");
+    assert!(
+        refused.contains("Move (controller 0, motion 0) refused"),
+        "{refused}"
+    );
     assert!(refused.contains("99 bytes, expected 371"), "{refused}");
     assert!(refused.contains("garbage"), "{refused}");
 }
@@ -209,7 +286,12 @@ fn the_driver_refuses_datagrams_of_the_wrong_size() {
         s.read_exact(&mut req).unwrap();
         let port = u16::from_le_bytes([req[14], req[15]]);
         let mut resp = [0u8; 15];
-        Header { command: 0, command_id: 1, size: 15 }.encode(&mut resp);
+        Header {
+            command: 0,
+            command_id: 1,
+            size: 15,
+        }
+        .encode(&mut resp);
         resp[13..15].copy_from_slice(&10u16.to_le_bytes());
         s.write_all(&resp).unwrap();
         let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -217,7 +299,10 @@ fn the_driver_refuses_datagrams_of_the_wrong_size() {
         udp.send_to(&[1u8; 1000], to).unwrap();
         let mut b = vec![0u8; 1377];
         for id in 1..50u64 {
-            let st = wire::WireState { message_id: id, ..wire::WireState::default() };
+            let st = wire::WireState {
+                message_id: id,
+                ..wire::WireState::default()
+            };
             st.encode(Version::V10, &mut b);
             udp.send_to(&b, to).unwrap();
             std::thread::sleep(Duration::from_millis(1));
@@ -225,9 +310,17 @@ fn the_driver_refuses_datagrams_of_the_wrong_size() {
         s
     });
     let chain = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
-    let cfg = FciConfig { address: addr.to_string(), gripper: false, version: 10, ..FciConfig::default() };
+    let cfg = FciConfig {
+        address: addr.to_string(),
+        gripper: false,
+        version: 10,
+        ..FciConfig::default()
+    };
     let mut arm = FciArm::connect(cfg, chain).unwrap();
     let _ = arm.read();
-    assert!(arm.protocol_errors >= 1, "the 1000-byte datagram was counted and skipped");
+    assert!(
+        arm.protocol_errors >= 1,
+        "the 1000-byte datagram was counted and skipped"
+    );
     drop(server.join());
 }

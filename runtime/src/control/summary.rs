@@ -60,6 +60,9 @@ pub struct ControlSummary {
     pub policies_accepted: u64,
     /// Commands the safety filter found non-finite.
     pub safety_rejected: u64,
+    /// Mean over the ticks in motion of the fraction of commands the robot received
+    /// (FCI's `control_command_success_rate`; the sim arm: 1).
+    pub command_success_rate: f64,
     /// Why the loop ended.
     pub stop_reason: String,
     /// Log files written.

@@ -79,6 +79,8 @@ pub struct Loop<D, C> {
     reporter: EvalReporter,
     /// The driver's state stream paces the loop (FCI).
     robot_paced: bool,
+    /// Sum and count of the robot's command success rate over ticks in motion.
+    rate_sum: (f64, u64),
 }
 
 impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
@@ -149,6 +151,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             eval_explore: Rng::new(c.seed ^ 0x00e7_a200_0000_0000),
             reporter: EvalReporter::new(&c.eval_file, &c.eval_best_file),
             robot_paced,
+            rate_sum: (0.0, 0),
         })
     }
 
@@ -421,6 +424,10 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
 
     /// Streams the state (iceoryx2, log) and shares the driver time with the intake thread.
     fn publish(&mut self, state: &RobotState) {
+        if state.robot_mode == 2 {
+            self.rate_sum.0 += state.command_success_rate;
+            self.rate_sum.1 += 1;
+        }
         if let Some(link) = &mut self.link {
             link.publish_state(self.tick, state);
         }
@@ -505,6 +512,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         self.summary.ipc_send_errors = self.link.as_ref().map_or(0, |l| l.send_errors);
         self.summary.policy_version = self.version;
         self.summary.safety_rejected = self.safety.rejected;
+        self.summary.command_success_rate = self.rate_sum.0 / self.rate_sum.1.max(1) as f64;
         self.summary.clone()
     }
 }

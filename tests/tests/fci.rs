@@ -1,0 +1,164 @@
+//! Hardware in the loop: `advice control` driving `advice sim-robot` over the Franka Control
+//! Interface, both as real processes on loopback; faults on the robot side end runs with the
+//! robot's reason, and a robot that dies is noticed, the arm stopped and the log closed.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+use common::{advice, binary, summary, temp, text};
+
+/// A running `advice sim-robot`, and the thread that collects its stdout.
+struct Robot {
+    child: Child,
+    out: std::thread::JoinHandle<String>,
+}
+
+/// `advice sim-robot` on free ports with `sets`; returns it, its address and gripper port.
+fn sim_robot(sets: &[&str]) -> (Robot, String, String) {
+    let mut cmd = Command::new(binary());
+    cmd.args(["sim-robot", "--task", "peg2d", "--seconds", "120"]);
+    for s in ["sim_robot.port=0", "sim_robot.gripper_port=0"]
+        .iter()
+        .chain(sets)
+    {
+        cmd.args(["--set", s]);
+    }
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    // "sim-robot: FR3 (FCI 10) on 127.0.0.1:PORT, gripper on 127.0.0.1:PORT, task peg2d"
+    let addr = |after: &str| -> String {
+        let rest = &line[line.find(after).unwrap_or_else(|| panic!("{line}")) + after.len()..];
+        rest.split([',', ' ']).next().unwrap().to_string()
+    };
+    let (robot, gripper) = (addr(" on "), addr("gripper on "));
+    let port = gripper.rsplit(':').next().unwrap().to_string();
+    // Keep draining its stdout so it never blocks on a full pipe.
+    let out = std::thread::spawn(move || {
+        out.lines()
+            .map_while(Result::ok)
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
+    (Robot { child, out }, robot, port)
+}
+
+/// `advice control` over FCI on peg2d, the scripted expert acting.
+fn control(robot: &str, gripper_port: &str, log: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["control".to_string(), "--task".into(), "peg2d".into()];
+    let sets = [
+        "driver.kind=fci".to_string(),
+        format!("driver.fci.address=\"{robot}\""),
+        format!("driver.fci.gripper_port={gripper_port}"),
+        "control.clock=wall".into(),
+        "control.ipc=false".into(),
+        "control.initial_policy=expert".into(),
+        "control.eval_every=0".into(),
+        format!("control.log_dir=\"{log}\""),
+        "control.max_consecutive_misses=1000".into(),
+    ];
+    for s in sets.iter().map(String::as_str).chain(extra.iter().copied()) {
+        args.push("--set".into());
+        args.push(s.to_string());
+    }
+    Command::new(binary()).args(&args).output().unwrap()
+}
+
+/// Ctrl-C to the robot; returns what it printed.
+fn stop(robot: Robot) -> String {
+    let _ = Command::new("kill")
+        .args(["-INT", &robot.child.id().to_string()])
+        .status();
+    let out = robot.child.wait_with_output().unwrap();
+    format!("{}{}", robot.out.join().unwrap(), text(&out))
+}
+
+#[test]
+fn the_control_process_runs_the_task_through_fci_as_on_the_sim_arm() {
+    let (robot, addr, gport) = sim_robot(&[]);
+    let log = temp("hil-log");
+    let out = control(
+        &addr,
+        &gport,
+        log.to_str().unwrap(),
+        &["control.episodes=2"],
+    );
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    let s = summary(&String::from_utf8_lossy(&out.stdout));
+    assert_eq!(s["stop_reason"], "episode count reached", "{t}");
+    assert_eq!(s["episodes"], 2);
+    assert_eq!(
+        s["successes"], 2,
+        "the expert inserts the peg over FCI too: {t}"
+    );
+    assert!(s["command_success_rate"].as_f64().unwrap() > 0.9, "{s}");
+    let served = stop(robot);
+    assert!(served.contains("reflexes: []"), "{served}");
+    // The log is whole.
+    let info = advice(&["log", "info", log.join("control.mcap").to_str().unwrap()]);
+    assert!(text(&info).contains("episodes: 2"), "{}", text(&info));
+}
+
+#[test]
+fn twenty_lost_commands_stop_the_run_with_the_reflex_on_both_sides() {
+    let (robot, addr, gport) = sim_robot(&[
+        "sim_robot.faults.burst_at=1.0",
+        "sim_robot.faults.burst_length=30",
+    ]);
+    let log = temp("burst-log");
+    let out = control(
+        &addr,
+        &gport,
+        log.to_str().unwrap(),
+        &["control.episodes=5"],
+    );
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    let s = summary(&String::from_utf8_lossy(&out.stdout));
+    let reason = s["stop_reason"].as_str().unwrap();
+    assert!(
+        reason.contains("communication_constraints_violation"),
+        "{reason}"
+    );
+    let served = stop(robot);
+    assert!(
+        served.contains("reflexes: [communication_constraints_violation]"),
+        "{served}"
+    );
+}
+
+#[test]
+fn a_killed_robot_is_noticed_the_arm_stopped_and_the_log_complete() {
+    let (robot, addr, gport) = sim_robot(&[]);
+    let mut robot = robot.child;
+    let log = temp("kill-log");
+    let log_dir = log.to_str().unwrap().to_string();
+    let control =
+        std::thread::spawn(move || control(&addr, &gport, &log_dir, &["control.episodes=50"]));
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    robot.kill().unwrap(); // SIGKILL mid-motion
+    let _ = robot.wait();
+    let out = control.join().unwrap();
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    let s = summary(&String::from_utf8_lossy(&out.stdout));
+    let reason = s["stop_reason"].as_str().unwrap();
+    assert!(
+        reason.contains("lost the robot: no state from the robot for 100 ms"),
+        "{reason}"
+    );
+    let info = advice(&["log", "info", log.join("control.mcap").to_str().unwrap()]);
+    let info = text(&info);
+    assert!(
+        info.contains(": complete"),
+        "the log closed cleanly: {info}"
+    );
+}
