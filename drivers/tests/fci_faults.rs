@@ -24,7 +24,8 @@ fn robot(version: u16, faults: Faults) -> RobotThread {
         faults,
         ..SimRobotConfig::default()
     };
-    RobotThread::spawn(SimRobot::new(sim, config, PANDA_URDF.to_string()).unwrap()).unwrap()
+    let urdf = advice_drivers::fci::with_fci_limits(PANDA_URDF);
+    RobotThread::spawn(SimRobot::new(sim, config, urdf).unwrap()).unwrap()
 }
 
 fn arm(robot: &RobotThread) -> FciArm {
@@ -177,7 +178,18 @@ fn the_model_is_the_bundled_urdf_on_fci_10_and_refused_on_fci_5() {
     let r10 = robot(10, Faults::default());
     let mut a = arm(&r10);
     let urdf = a.robot_model().unwrap();
-    assert_eq!(urdf, PANDA_URDF);
+    assert_eq!(urdf, advice_drivers::fci::with_fci_limits(PANDA_URDF));
+    assert_eq!(urdf.matches("<position_based_velocity_limits").count(), 7);
+    assert!(
+        !urdf.contains("finger"),
+        "the fingers are not in the robot's model"
+    );
+    // Still the bundled arm: the same chain to the TCP.
+    let served = RobotModel::from_str(&urdf, "served.urdf").unwrap();
+    let chain = served.chain(PANDA_BASE, PANDA_TCP).unwrap();
+    let bundled = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
+    let q = [0.1, -0.5, 0.2, -2.0, 0.3, 1.6, 0.7];
+    assert_eq!(chain.forward_kinematics(&q), bundled.forward_kinematics(&q));
     let r5 = robot(5, Faults::default());
     let mut b = arm(&r5);
     assert!(b.robot_model().is_err());

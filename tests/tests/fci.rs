@@ -162,3 +162,69 @@ fn a_killed_robot_is_noticed_the_arm_stopped_and_the_log_complete() {
         "the log closed cleanly: {info}"
     );
 }
+
+/// Franka's own libfranka (`tests/python/libfranka_client.py`) against `advice sim-robot`.
+fn libfranka_against(client: &str, ip: &str, version: &str) -> serde_json::Value {
+    let mut cmd = Command::new(binary());
+    cmd.args([
+        "sim-robot",
+        "--task",
+        "peg2d",
+        "--seconds",
+        "60",
+        "--fci-version",
+        version,
+    ])
+    .args(["--address", ip]);
+    let mut robot = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(robot.stdout.as_mut().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(first.contains(&format!("{ip}:1337")), "{first}");
+    let script = common::workspace().join("tests/python/libfranka_client.py");
+    let out = Command::new(common::python())
+        .arg(script)
+        .args([client, ip])
+        .output()
+        .unwrap();
+    let _ = robot.kill();
+    let _ = robot.wait();
+    let line = String::from_utf8_lossy(&out.stdout).to_string();
+    serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("{e}: {}", text(&out)))
+}
+
+#[test]
+fn official_libfranka_for_the_fr3_drives_the_sim_robot() {
+    let r = libfranka_against("pylibfranka", "127.0.0.21", "10");
+    assert!(r.get("error").is_none(), "{r}");
+    assert_eq!(r["robot_mode_start"], "RobotMode.Idle");
+    // The model came from GetRobotModel: libfranka computed gravity torques from it.
+    let g: Vec<f64> = serde_json::from_value(r["gravity"].clone()).unwrap();
+    assert!(g.iter().map(|x| x.abs()).sum::<f64>() > 1.0, "{g:?}");
+    // 1 s of joint velocity control moved joint 7 (0.2 sin(pi t) rad/s: 0.127 rad), then 1 s
+    // of zero torques; the robot is idle after each.
+    assert!(r["velocity_cycles"].as_u64().unwrap() >= 1000, "{r}");
+    assert!(r["torque_cycles"].as_u64().unwrap() >= 1000, "{r}");
+    let (q0, q1) = (r["q"][6].as_f64().unwrap(), r["q_end"][6].as_f64().unwrap());
+    assert!((q1 - q0 - 0.127).abs() < 0.03, "joint 7 moved {}", q1 - q0);
+    assert_eq!(r["robot_mode_end"], "RobotMode.Idle");
+}
+
+#[test]
+fn libfranka_0_9_for_the_panda_drives_the_sim_robot() {
+    let r = libfranka_against("panda_py", "127.0.0.22", "5");
+    assert!(r.get("error").is_none(), "{r}");
+    assert_eq!(r["robot_mode_start"], "RobotMode.kIdle");
+    let model = r["model"].as_str().unwrap();
+    assert!(
+        model.starts_with("refused"),
+        "a v5 robot refuses LoadModelLibrary: {model}"
+    );
+    assert!(r["torque_cycles"].as_u64().unwrap() >= 1000, "{r}");
+    assert_eq!(r["robot_mode_end"], "RobotMode.kIdle");
+}

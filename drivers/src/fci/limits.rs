@@ -24,8 +24,10 @@ fn lowpass(dt: f64, cutoff: f64, last: f64, x: f64) -> f64 {
     gain * x + (1.0 - gain) * last
 }
 
-/// Limits the change of `v` (a vector of `n` components, as one norm) from `last` given the
-/// last acceleration `acc`: jerk, then acceleration, then velocity.
+/// Limits the change from `last` towards `target` (a vector of `N` components, limited as one
+/// norm) given the last acceleration `acc`, as libfranka's `limitRate`: the jerk is bounded,
+/// then the acceleration by a bound that shrinks as the velocity nears its limit (so the
+/// approach to the limit needs no jerk beyond the bound), then integrated.
 fn limit_norm<const N: usize>(
     dt: f64,
     [vmax, amax, jmax]: [f64; 3],
@@ -33,20 +35,29 @@ fn limit_norm<const N: usize>(
     last: &mut [f64; N],
     acc: &mut [f64; N],
 ) -> [f64; N] {
+    let (vmax, amax, jmax) = (vmax * MARGIN, amax * MARGIN, jmax * MARGIN);
+    let norm = |v: &[f64; N]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
     let scale_into = |v: &mut [f64; N], max: f64| {
-        let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if n > max * MARGIN {
-            let s = max * MARGIN / n;
+        let n = norm(v);
+        if n > max {
+            let s = max / n;
             v.iter_mut().for_each(|x| *x *= s);
         }
     };
     let mut jerk: [f64; N] = std::array::from_fn(|i| ((target[i] - last[i]) / dt - acc[i]) / dt);
     scale_into(&mut jerk, jmax);
     let mut a: [f64; N] = std::array::from_fn(|i| acc[i] + jerk[i] * dt);
-    scale_into(&mut a, amax);
-    let mut v: [f64; N] = std::array::from_fn(|i| last[i] + a[i] * dt);
-    scale_into(&mut v, vmax);
-    *acc = std::array::from_fn(|i| (v[i] - last[i]) / dt);
+    let speed = norm(last);
+    let safe = ((jmax / amax) * (vmax - speed)).clamp(0.0, amax);
+    // Speeding up is bounded by the safe acceleration; slowing down by the plain limit.
+    let along: f64 = if speed > 0.0 {
+        a.iter().zip(last.iter()).map(|(x, v)| x * v).sum::<f64>() / speed
+    } else {
+        norm(&a)
+    };
+    scale_into(&mut a, if along > 0.0 { safe.max(0.0) } else { amax });
+    let v: [f64; N] = std::array::from_fn(|i| last[i] + a[i] * dt);
+    *acc = a;
     *last = v;
     v
 }

@@ -9,4 +9,6 @@ mod server;
 pub mod wire;
 
 pub use client::{FciArm, FciConfig};
-pub use server::{Faults, RobotThread, ServeError, ServeSummary, SimRobot, SimRobotConfig};
+pub use server::{
+    Faults, RobotThread, ServeError, ServeSummary, SimRobot, SimRobotConfig, with_fci_limits,
+};
