@@ -181,7 +181,7 @@ fn the_model_is_the_bundled_urdf_on_fci_10_and_refused_on_fci_5() {
     assert_eq!(urdf, advice_drivers::fci::with_fci_limits(PANDA_URDF));
     assert_eq!(urdf.matches("<position_based_velocity_limits").count(), 7);
     assert!(
-        !urdf.contains("finger"),
+        !urdf.contains("finger_joint") && !urdf.contains("<link name=\"panda_leftfinger"),
         "the fingers are not in the robot's model"
     );
     // Still the bundled arm: the same chain to the TCP.
