@@ -24,8 +24,7 @@ fn robot(version: u16, faults: Faults) -> RobotThread {
         faults,
         ..SimRobotConfig::default()
     };
-    let urdf = advice_drivers::fci::with_fci_limits(PANDA_URDF);
-    RobotThread::spawn(SimRobot::new(sim, config, urdf).unwrap()).unwrap()
+    RobotThread::spawn(SimRobot::new(sim, config, PANDA_URDF.to_string()).unwrap()).unwrap()
 }
 
 fn arm(robot: &RobotThread) -> FciArm {
@@ -335,4 +334,46 @@ fn the_driver_refuses_datagrams_of_the_wrong_size() {
         "the 1000-byte datagram was counted and skipped"
     );
     drop(server.join());
+}
+
+#[test]
+fn measured_torques_are_the_models_inverse_dynamics() {
+    let robot = robot(10, Faults::default());
+    let mut arm = arm(&robot);
+    let dynamics = RobotModel::panda().dynamics(PANDA_BASE, PANDA_TCP).unwrap();
+    let _ = arm.read().unwrap();
+    let w = *arm.wire_state();
+    let mut g = [0.0; 7];
+    dynamics.gravity(&w.q, &mut g);
+    // At rest: gravity (f32 on the wire); not zeros.
+    assert!(g.iter().map(|x| x.abs()).sum::<f64>() > 10.0, "{g:?}");
+    for i in 0..7 {
+        assert!(
+            (w.tau_j[i] - g[i]).abs() < 0.05,
+            "joint {i}: tau_J {} vs gravity {}",
+            w.tau_j[i],
+            g[i]
+        );
+    }
+    // Moving: the inertial and Coriolis terms show.
+    arm.start().unwrap();
+    let mut moved = 0.0f64;
+    for _ in 0..300 {
+        arm.read().unwrap();
+        arm.command(&ArmCommand::JointVelocity([
+            0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0,
+        ]))
+        .unwrap();
+        let w = arm.wire_state();
+        dynamics.gravity(&w.q, &mut g);
+        moved = moved.max(
+            (0..7)
+                .map(|i| (w.tau_j[i] - g[i]).abs())
+                .fold(0.0, f64::max),
+        );
+    }
+    assert!(
+        moved > 0.05,
+        "tau_J differs from gravity while accelerating: {moved}"
+    );
 }

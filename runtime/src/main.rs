@@ -583,7 +583,6 @@ fn sim_robot(cfg: &Config, seconds: f64) -> Result<()> {
         std::fs::read_to_string(&cfg.sim.urdf)
             .with_context(|| format!("reading {}", cfg.sim.urdf))?
     };
-    let urdf = advice_drivers::fci::with_fci_limits(&urdf);
     let mut robot = advice_drivers::SimRobot::new(arm, cfg.sim_robot.clone(), urdf)?;
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

@@ -2,7 +2,8 @@
 //!
 //! Owns the bundled Franka Panda (`robots/panda.urdf`), URDF loading with errors that name the
 //! element and the line, serial chains between two links, forward kinematics, the geometric
-//! Jacobian and damped-least-squares differential IK, all on nalgebra in f64. It knows nothing
+//! Jacobian, damped-least-squares differential IK, and rigid-body dynamics (inverse dynamics,
+//! gravity, Coriolis, mass matrix, as libfranka's `Model`), all on nalgebra in f64. It knows nothing
 //! of physics, tasks or learning.
 //!
 //! ```
@@ -15,11 +16,13 @@
 //! ```
 
 mod chain;
+mod dynamics;
 mod error;
 mod ik;
 mod model;
 
 pub use chain::{Chain, ChainJoint, JointKind, origin_to_isometry};
+pub use dynamics::{Body, Dynamics, GRAVITY};
 pub use error::UrdfError;
 pub use ik::{DiffIk, MAX_DOF};
 pub use model::{PANDA_SOURCE, PANDA_URDF, RobotModel};

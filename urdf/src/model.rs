@@ -7,6 +7,7 @@ use rapier3d_urdf::urdf_rs;
 use roxmltree::{Document, Node};
 
 use crate::chain::Chain;
+use crate::dynamics::Dynamics;
 use crate::error::UrdfError;
 
 /// The bundled Franka Panda with the Franka Hand (`robots/panda.urdf`).
@@ -61,6 +62,11 @@ impl RobotModel {
     /// The kinematic chain from link `base` to link `tip`.
     pub fn chain(&self, base: &str, tip: &str) -> Result<Chain, UrdfError> {
         Chain::between(&self.robot, &self.source, base, tip)
+    }
+
+    /// The rigid-body dynamics of the chain from `base` to `tip`, from this model's inertias.
+    pub fn dynamics(&self, base: &str, tip: &str) -> Result<Dynamics, UrdfError> {
+        Dynamics::new(&self.robot, &self.source, &self.chain(base, tip)?)
     }
 }
 

@@ -198,3 +198,57 @@ fn solve_pose_reaches_targets_in_the_workspace() {
         );
     }
 }
+
+#[test]
+fn dynamics_match_pinocchio() {
+    let model = RobotModel::panda();
+    let dynamics = model.dynamics(PANDA_BASE, PANDA_TCP).unwrap();
+    let qs = random_configs(100, 7);
+    let speeds = random_configs(100, 8);
+    let accels = random_configs(100, 9);
+    let (mut tau, mut grav, mut cor, mut mass) = (vec![], vec![], vec![], vec![]);
+    for k in 0..100 {
+        let (q, qd, qdd) = (&qs[k], &speeds[k], &accels[k]);
+        let mut t = [0.0; 7];
+        dynamics.inverse_dynamics(q, qd, qdd, advice_urdf::GRAVITY, &mut t);
+        tau.push(t.to_vec());
+        dynamics.gravity(q, &mut t);
+        grav.push(t.to_vec());
+        dynamics.coriolis(q, qd, &mut t);
+        cor.push(t.to_vec());
+        let m = dynamics.mass_matrix(q);
+        assert!((m.clone() - m.transpose()).abs().max() < 1e-12, "symmetric");
+        mass.push(m.transpose().iter().copied().collect::<Vec<f64>>());
+    }
+    let spec = serde_json::json!({
+        "urdf": workspace().join("urdf/robots/panda.urdf"),
+        "q": qs, "qd": speeds, "qdd": accels,
+        "tau": tau, "gravity": grav, "coriolis": cor, "mass": mass,
+    });
+    let file = std::env::temp_dir().join(format!("advice-dyn-{}.json", std::process::id()));
+    std::fs::write(&file, spec.to_string()).unwrap();
+    let out = Command::new(python())
+        .arg(workspace().join("tests/python/dynamics_check.py"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "pinocchio: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["n"], 100);
+    eprintln!("largest errors against pinocchio: {report}");
+    for what in ["tau", "gravity", "coriolis", "mass"] {
+        let e = report[what].as_f64().unwrap();
+        assert!(
+            e < 1e-6,
+            "{what}: largest error {e} against pinocchio ({report})"
+        );
+    }
+    // And not trivially: gravity at the ready pose is far from zero.
+    let mut g = [0.0; 7];
+    dynamics.gravity(&advice_urdf::PANDA_READY, &mut g);
+    assert!(g.iter().map(|x| x.abs()).sum::<f64>() > 10.0, "{g:?}");
+}

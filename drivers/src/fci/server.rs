@@ -96,6 +96,9 @@ pub enum ServeError {
     /// The version is not one this robot speaks.
     #[error("sim-robot: FCI version {0} is not served (5: Panda, 10: FR3)")]
     Version(u16),
+    /// The robot description cannot be used for the model.
+    #[error("sim-robot: the robot model: {0}")]
+    Model(#[from] advice_urdf::UrdfError),
 }
 
 /// What a served session came to.
@@ -156,6 +159,10 @@ pub struct SimRobot {
     gripper: GripperSide,
     /// The final response of a motion that ended: (its Move's id, status), to send.
     pending_final: Option<(u32, MoveStatus)>,
+    /// The arm's rigid-body dynamics: `tau_J` is their inverse dynamics.
+    dynamics: advice_urdf::Dynamics,
+    /// Last cycle's joint velocities (for the accelerations).
+    last_dq: Option<[f64; 7]>,
 }
 
 /// The gripper service's state.
@@ -169,11 +176,15 @@ struct GripperSide {
 }
 
 impl SimRobot {
-    /// A robot serving `arm` (its scene included) with `config`; `urdf` is what
-    /// GetRobotModel answers.
+    /// A robot serving `arm` (its scene included) with `config`. `urdf` is the arm's
+    /// description: GetRobotModel serves it as an FR3 would ([`with_fci_limits`]), and the
+    /// measured torques `tau_J` are its inverse dynamics.
     pub fn new(mut arm: SimArm, config: SimRobotConfig, urdf: String) -> Result<Self, ServeError> {
         let version =
             Version::from_number(config.version).ok_or(ServeError::Version(config.version))?;
+        let dynamics = advice_urdf::RobotModel::from_str(&urdf, "<served model>")?
+            .dynamics(advice_urdf::PANDA_BASE, advice_urdf::PANDA_TCP)?;
+        let urdf = with_fci_limits(&urdf);
         let _ = arm.start();
         let rng = config.faults.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
         Ok(Self {
@@ -196,6 +207,8 @@ impl SimRobot {
             summary: ServeSummary::default(),
             gripper: GripperSide::default(),
             pending_final: None,
+            dynamics,
+            last_dq: None,
         })
     }
 
@@ -690,14 +703,26 @@ impl SimRobot {
     /// The state of this cycle from the arm.
     fn fill_state(&mut self) {
         let Ok(s) = self.arm.read() else { return };
+        // Measured torques: the inverse dynamics of the model at the measured motion
+        // (accelerations by finite differences over one cycle), gravity included.
+        let ddq: [f64; 7] = match self.last_dq {
+            Some(last) => std::array::from_fn(|i| (s.dq[i] - last[i]) / 0.001),
+            None => [0.0; 7],
+        };
+        self.last_dq = Some(s.dq);
+        let (mut tau, mut gravity) = ([0.0; 7], [0.0; 7]);
+        self.dynamics
+            .inverse_dynamics(&s.q, &s.dq, &ddq, advice_urdf::GRAVITY, &mut tau);
+        self.dynamics.gravity(&s.q, &mut gravity);
         let st = &mut self.state;
+        st.dtau_j = std::array::from_fn(|i| (tau[i] - st.tau_j[i]) / 0.001);
+        st.tau_j = tau;
+        st.tau_j_d = gravity;
         st.q = s.q;
         st.dq = s.dq;
         st.q_d = s.q_d;
         st.theta = s.q;
         st.dtheta = s.dq;
-        st.tau_j = s.tau;
-        st.tau_j_d = s.tau;
         let r = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             s.ee_orientation[3],
             s.ee_orientation[0],
