@@ -81,6 +81,10 @@ enum Command {
         /// Run folder [default: runs/<task>-<method>-seed<control.seed>]; must not hold a run.
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
+        /// Hardware in the loop: run `advice sim-robot` as a third process and drive it over
+        /// FCI in wall time (`train.hil = true`).
+        #[arg(long)]
+        hil: bool,
     },
     /// Record scripted demonstrations to MCAP and print the demonstrator's success rate.
     Demo {
@@ -240,6 +244,10 @@ enum BenchCommand {
         /// Hidden layer widths of the actor.
         #[arg(long, value_delimiter = ',', default_value = "256,256")]
         hidden: Vec<usize>,
+        /// Drive the arm over FCI through a sim-robot on a thread of this process (the loop
+        /// paced by the robot's states) instead of the in-process sim arm.
+        #[arg(long)]
+        fci: bool,
     },
     /// Physics steps per second (free motion, peg contact) and whole-episode time of the
     /// task's scripted expert.
@@ -348,8 +356,13 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", out.join("results.md").display());
             Ok(())
         }
-        Command::Train { config, out } => {
-            let cfg = config.load(&[])?;
+        Command::Train { config, out, hil } => {
+            let extra: Vec<String> = if hil {
+                vec!["train.hil=true".into()]
+            } else {
+                vec![]
+            };
+            let cfg = config.load(&extra)?;
             let out = out.unwrap_or_else(|| train::default_out(&cfg));
             let exe = std::env::current_exe().context("locating the advice binary")?;
             train::run(&cfg, &out, &exe)?;
@@ -540,11 +553,12 @@ fn run(cli: Cli) -> Result<()> {
                     config,
                     seconds,
                     hidden,
+                    fci,
                 },
         } => {
             let cfg = config.load(&[])?;
             advice_runtime::rt::install_signal_handlers();
-            bench::run_loop(&cfg, seconds, &hidden)
+            bench::run_loop(&cfg, seconds, &hidden, fci)
         }
         Command::SimRobot {
             config,

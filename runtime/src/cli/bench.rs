@@ -91,8 +91,10 @@ pub fn run(config: &Config, steps: usize, episodes: usize) -> SimBench {
 
 /// `advice bench loop`: the control loop at 1 / sim.dt in wall time for `seconds`, acting with
 /// a random actor of `hidden` widths (published over iceoryx2 once a second, so weight swaps
-/// happen during the run), then actor inference timing.
-pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Result<()> {
+/// happen during the run), then actor inference timing. With `fci`, the loop drives the arm
+/// over FCI through a `SimRobot` served on a thread of this process (free loopback ports),
+/// paced by the robot's states.
+pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize], fci: bool) -> anyhow::Result<()> {
     use advice_policy::{Actor, ActorWeights};
     let task = Task::new(config.task.clone());
     let mut sizes = vec![task.obs_dim()];
@@ -106,6 +108,22 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Resu
     cfg.control.duration = seconds;
     cfg.control.ipc = true;
     cfg.log.enabled = false;
+    let _robot = if fci {
+        let arm = SimArm::from_config(cfg.sim.clone(), task.scene())?;
+        let robot_cfg = advice_drivers::SimRobotConfig {
+            port: 0,
+            gripper_port: 0,
+            ..cfg.sim_robot.clone()
+        };
+        let robot = advice_drivers::SimRobot::new(arm, robot_cfg, advice_urdf::PANDA_URDF.into())?;
+        let thread = advice_drivers::fci::RobotThread::spawn(robot)?;
+        cfg.driver.kind = crate::control::DriverKind::Fci;
+        cfg.driver.fci.address = thread.address.to_string();
+        cfg.driver.fci.gripper_port = thread.gripper.map_or(0, |g| g.port());
+        Some(thread)
+    } else {
+        None
+    };
     let publisher = {
         let (run, sizes) = (run.clone(), sizes.clone());
         std::thread::spawn(move || {
@@ -127,7 +145,12 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Resu
     let [i50, i99, imax] = summary.interval_us;
     let [c50, c99, cmax] = summary.compute_us;
     println!(
-        "control loop, wall clock at {:.0} Hz for {seconds} s, sim arm, actor {sizes:?}, task {}",
+        "control loop, {} at {:.0} Hz for {seconds} s, actor {sizes:?}, task {}",
+        if fci {
+            "paced by the robot's states (FCI to sim-robot on loopback)"
+        } else {
+            "wall clock, sim arm in-process"
+        },
         1.0 / cfg.sim.dt,
         task.name()
     );
@@ -141,6 +164,12 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize]) -> anyhow::Resu
     println!("  tick-start jitter  p50 {j50} us, p99 {j99} us, p99.9 {j999} us, max {jmax} us");
     println!("  tick interval      p50 {i50} us, p99 {i99} us, max {imax} us");
     println!("  compute per tick   p50 {c50} us, p99 {c99} us, max {cmax} us");
+    if fci {
+        println!(
+            "  robot's command success rate (mean over the run) {:.4}",
+            summary.command_success_rate
+        );
+    }
     for sizes in [sizes.clone(), vec![30, 256, 256, 4]] {
         let mut actor = Actor::from_blob(&ActorWeights::random(&sizes, 1, 1).to_blob())?;
         let obs: Vec<f64> = (0..sizes[0]).map(|i| (i as f64 * 0.37).sin()).collect();

@@ -72,6 +72,10 @@ pub struct ControlConfig {
     /// as a weight blob, replaced (atomically) after each better evaluation. Empty: none.
     #[serde(default)]
     pub eval_best_file: String,
+    /// A weight blob (`actor.advw`, `actor_best.advw`) that acts from the start instead of
+    /// `initial_policy`; a learner's newer versions still replace it. Empty: none.
+    #[serde(default)]
+    pub actor: String,
 }
 
 /// What the control process runs on: its sections of the config, and the whole config as

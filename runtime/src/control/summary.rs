@@ -27,6 +27,14 @@ pub enum ControlError {
         "task observation/action ({0}/{1}) exceeds the transition message ({MAX_OBS}/{MAX_ACT})"
     )]
     TooBig(usize, usize),
+    /// `control.actor` cannot act on this task.
+    #[error("control.actor = {path}: {reason}")]
+    Actor {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        reason: String,
+    },
 }
 
 /// What a control run came to (printed at the end, as text and as one JSON line).

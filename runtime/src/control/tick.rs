@@ -105,6 +105,21 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
                 c.seed,
             ))),
         };
+        let (policy, version) = if c.actor.is_empty() {
+            (policy, 0)
+        } else {
+            let bad = |reason: String| ControlError::Actor {
+                path: c.actor.clone(),
+                reason,
+            };
+            let blob = std::fs::read(&c.actor).map_err(|e| bad(e.to_string()))?;
+            let actor = Actor::from_blob(&blob).map_err(|e| bad(e.to_string()))?;
+            actor
+                .check_dims(task.obs_dim(), task.act_dim())
+                .map_err(|e| bad(e.to_string()))?;
+            let version = actor.version();
+            (ActivePolicy::Actor(Box::new(actor)), version)
+        };
         let (ready, dispose) = intake.map_or((None, None), |(r, d)| (Some(r), Some(d)));
         let (n, m) = (task.obs_dim(), task.act_dim());
         let robot_paced = driver.robot_paced();
@@ -133,7 +148,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             ready,
             dispose,
             policy,
-            version: 0,
+            version,
             stats: LoopStats::default(),
             summary: ControlSummary::default(),
             episode: Episode::START,
@@ -172,15 +187,18 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
     /// One control period. `Break` ends the run (its reason is in the summary).
     pub fn tick(&mut self) -> ControlFlow<()> {
         self.clock.sleep_until(self.deadline);
+        let mut start = self.clock.now();
+        let mut work = Instant::now();
         let state = match self.driver.read() {
             Ok(s) => s,
             Err(e) => return self.end(format!("lost the driver: {e}")),
         };
-        let mut start = self.clock.now();
         if self.robot_paced {
-            self.deadline = start; // the robot's state opened this cycle
+            // read() waited for the robot's state: that opened this cycle.
+            start = self.clock.now();
+            self.deadline = start;
+            work = Instant::now();
         }
-        let mut work = Instant::now();
         if self.schedule.accepts_weights() {
             self.take_weights();
         }

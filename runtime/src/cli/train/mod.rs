@@ -37,7 +37,7 @@ pub use summary::{EvalCurve, Summary, draw_curve, read_evals};
 use progress::{Progress, show_progress};
 
 use crate::cli::config::Config;
-use crate::control::ClockKind;
+use crate::control::{ClockKind, DriverKind};
 use crate::tasks::{EvalResult, RewardKind, Task};
 
 /// The run folder for `config` when `--out` is not given.
@@ -85,6 +85,14 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
     if c.control.eval_every == 0 {
         c.control.eval_every = (t.episodes / 10).max(1);
     }
+    if t.hil {
+        // The robot runs in real time: no lockstep, the learner keeps up as it can.
+        c.control.clock = ClockKind::Wall;
+        c.control.lockstep_episodes = 0;
+        c.driver.kind = DriverKind::Fci;
+        c.sim_robot.port = 0;
+        c.sim_robot.gripper_port = 0;
+    }
     if c.control.clock == ClockKind::Sim && c.control.lockstep_episodes == 0 {
         c.control.lockstep_episodes = 1;
     }
@@ -123,6 +131,35 @@ fn spawn(exe: &Path, args: &[&str], stdout: Stdio) -> Result<Child> {
         .stderr(Stdio::inherit())
         .spawn()
         .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
+}
+
+/// Starts `advice sim-robot` on the run's config (free ports) and reads where it listens;
+/// the rest of its output goes to `log`.
+fn start_sim_robot(exe: &Path, config: &str, log: &Path) -> Result<(Child, String, u16)> {
+    let mut child = spawn(exe, &["sim-robot", "--config", config], Stdio::piped())?;
+    let stdout = child.stdout.take().context("sim-robot stdout")?;
+    let mut lines = BufReader::new(stdout).lines();
+    let first = lines
+        .next()
+        .and_then(Result::ok)
+        .context("sim-robot ended before it listened")?;
+    let after = |key: &str| -> Option<String> {
+        let rest = &first[first.find(key)? + key.len()..];
+        rest.split([',', ' ']).next().map(str::to_string)
+    };
+    let address = after(" on ").with_context(|| format!("sim-robot said {first:?}"))?;
+    let gripper = after("gripper on ")
+        .and_then(|g| g.rsplit(':').next().and_then(|p| p.parse().ok()))
+        .unwrap_or(0);
+    let mut out =
+        std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    let _ = writeln!(out, "{first}");
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            let _ = writeln!(out, "{line}");
+        }
+    });
+    Ok((child, address, gripper))
 }
 
 /// Copies the learner's stdout to `learn.jsonl` and reads its metrics into `progress`; the
@@ -271,13 +308,27 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         }
     };
 
-    let snap = snapshot(config, &out, demos.as_deref(), potential.as_deref());
+    let mut snap = snapshot(config, &out, demos.as_deref(), potential.as_deref());
     let config_path = out.join("config.toml");
     write_config(&snap, &config_path)?;
     let cfg_arg = config_path.display().to_string();
     let log_dir = out.join("log");
 
     crate::rt::install_signal_handlers();
+    // Hardware in the loop: the robot first; the others are pointed at where it listens.
+    let robot = if t.hil {
+        let (child, address, gripper) = start_sim_robot(exe, &cfg_arg, &out.join("robot.txt"))?;
+        snap.driver.fci.address = address;
+        snap.driver.fci.gripper_port = gripper;
+        write_config(&snap, &config_path)?;
+        eprintln!(
+            "advice train: hardware in the loop: sim-robot on {} (see robot.txt)",
+            snap.driver.fci.address
+        );
+        Some(child)
+    } else {
+        None
+    };
     let progress = Arc::new(Progress::default());
     let bar = progress::bar(t.episodes);
     let mut learner = spawn(exe, &["learn", "--config", &cfg_arg], Stdio::piped())?;
@@ -346,6 +397,13 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     };
     show_progress(&bar, &progress);
     bar.finish();
+    if let Some(mut robot) = robot {
+        interrupt(&robot);
+        if wait_timeout(&mut robot, Duration::from_secs(5))?.is_none() {
+            let _ = robot.kill();
+        }
+        let _ = robot.wait();
+    }
     if !learner_done && wait_timeout(&mut learner, Duration::from_secs(30))?.is_none() {
         interrupt(&learner);
         if wait_timeout(&mut learner, Duration::from_secs(10))?.is_none() {

@@ -61,4 +61,8 @@ pub struct TrainConfig {
     pub potential: String,
     /// How many times a learner that died is restarted before the run gives up.
     pub learner_restarts: u32,
+    /// Hardware in the loop: `advice sim-robot` runs as a third supervised process and the
+    /// control process drives it over FCI, in wall time (`advice train --hil`).
+    #[serde(default)]
+    pub hil: bool,
 }
