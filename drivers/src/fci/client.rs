@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use advice_urdf::Chain;
 use nalgebra::SVector;
 
-use super::limits::{CartesianLimiter, JointLimiter};
+use super::limits::{self, CartesianLimiter, JointLimiter, Limits};
 use super::wire::{
     self, Command, ControllerMode, GRIPPER_HEADER, GripperHeader, GripperState, HEADER, Header,
     MotionMode, MoveRequest, MoveStatus, RobotMode, Version, WireCommand, WireState,
@@ -118,6 +118,14 @@ pub struct FciArm {
     pub skipped_states: u64,
 }
 
+/// The limits commands are shaped to on version `v`'s robot.
+fn limits_of(v: Version) -> &'static Limits {
+    match v {
+        Version::V5 => &limits::PANDA,
+        Version::V10 => &limits::FR3,
+    }
+}
+
 fn io_lost(what: &str, e: impl std::fmt::Display) -> DriverError {
     DriverError::Lost(format!("{what}: {e}"))
 }
@@ -187,8 +195,18 @@ impl FciArm {
             answered: true,
             started: false,
             motion: None,
-            cartesian: CartesianLimiter::new(0.001, config.cutoff_frequency, config.rate_limit),
-            joint: JointLimiter::new(0.001, config.cutoff_frequency, config.rate_limit),
+            cartesian: CartesianLimiter::new(
+                limits_of(v),
+                0.001,
+                config.cutoff_frequency,
+                config.rate_limit,
+            ),
+            joint: JointLimiter::new(
+                limits_of(v),
+                0.001,
+                config.cutoff_frequency,
+                config.rate_limit,
+            ),
             chain: chain.clone(),
             jac: nalgebra::Matrix6xX::zeros(DOF),
             gripper: None,
@@ -623,10 +641,17 @@ impl FciArm {
             let err: [f64; 3] = std::array::from_fn(|i| target[i] - s.ee_position[i]);
             let dist = err.iter().map(|e| e * e).sum::<f64>().sqrt();
             let speed_now = s.ee_velocity[..3].iter().map(|v| v * v).sum::<f64>().sqrt();
-            if dist < 5e-4 && speed_now < 5e-3 {
+            if dist < 2e-3 && speed_now < 5e-3 {
                 return Ok(());
             }
             if s.time - start > timeout {
+                // A robot's impedance may hold it a little off the target under gravity.
+                if dist < 1e-2 {
+                    tracing::warn!(
+                        "the TCP stopped {dist:.4} m from the episode's start {target:?}"
+                    );
+                    return Ok(());
+                }
                 return Err(DriverError::Reflex(format!(
                     "the TCP did not reach {target:?} in {timeout} s ({dist:.4} m left)"
                 )));

@@ -1,20 +1,46 @@
 //! Client-side command shaping, as libfranka does it before every send: a first-order
 //! low-pass filter (`franka/lowpass_filter.h`, 100 Hz by default), then rate limiting to the
-//! Panda's velocity, acceleration and jerk limits (`franka/rate_limiting.h`). Plain arrays,
+//! robot's velocity, acceleration and jerk limits (`franka/rate_limiting.h`): the Panda's on
+//! FCI 5, the FR3's on FCI 10. Plain arrays,
 //! no allocation.
 
 use advice_urdf::Chain;
 
 use crate::DOF;
 
-/// Panda Cartesian limits: translation (m/s, m/s^2, m/s^3), rotation (rad/s, ...).
-pub const CARTESIAN_LIMITS: [[f64; 3]; 2] = [[1.7, 13.0, 6500.0], [2.5, 25.0, 12500.0]];
-/// Panda joint velocity limits (rad/s).
-pub const JOINT_VELOCITY: [f64; DOF] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
-/// Panda joint acceleration limits (rad/s^2).
-pub const JOINT_ACCELERATION: [f64; DOF] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
-/// Panda joint jerk limits (rad/s^3).
-pub const JOINT_JERK: [f64; DOF] = [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0];
+/// The limits a command is shaped to: one robot's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Cartesian: translation (m/s, m/s^2, m/s^3), then rotation (rad/s, rad/s^2, rad/s^3).
+    pub cartesian: [[f64; 3]; 2],
+    /// Joint velocity limits (rad/s).
+    pub joint_velocity: [f64; DOF],
+    /// Joint acceleration limits (rad/s^2).
+    pub joint_acceleration: [f64; DOF],
+    /// Joint jerk limits (rad/s^3).
+    pub joint_jerk: [f64; DOF],
+}
+
+/// The Panda's (libfranka 0.9, FCI 5).
+pub const PANDA: Limits = Limits {
+    cartesian: [[1.7, 13.0, 6500.0], [2.5, 25.0, 12500.0]],
+    joint_velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61],
+    joint_acceleration: [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0],
+    joint_jerk: [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0],
+};
+
+/// The FR3's (libfranka 0.18-0.21, FCI 10): Cartesian 3 m/s, 9 m/s^2, 4500 m/s^3 and
+/// 2.5 rad/s, 17 rad/s^2, 8500 rad/s^3; joints 10 rad/s^2 and 5000 rad/s^3 (here also within
+/// the Panda's, since the arm driven may be a Panda model).
+pub const FR3: Limits = Limits {
+    cartesian: [[3.0, 9.0, 4500.0], [2.5, 17.0, 8500.0]],
+    joint_velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61],
+    joint_acceleration: [10.0, 7.5, 10.0, 10.0, 10.0, 10.0, 10.0],
+    joint_jerk: [5000.0, 3750.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0],
+};
+
+/// How far before a joint's position limit the joint velocity commands brake to rest (rad).
+const BRAKE_MARGIN: f64 = 0.005;
 
 /// libfranka's limits are met with a safety margin; a command is scaled into 99 % of them.
 const MARGIN: f64 = 0.99;
@@ -65,6 +91,7 @@ fn limit_norm<const N: usize>(
 /// Shapes twists: low-pass, then translation and rotation rate limits.
 #[derive(Debug, Clone)]
 pub struct CartesianLimiter {
+    limits: [[f64; 3]; 2],
     dt: f64,
     cutoff: f64,
     rate_limit: bool,
@@ -74,9 +101,11 @@ pub struct CartesianLimiter {
 }
 
 impl CartesianLimiter {
-    /// A limiter for period `dt` (s), filter cutoff (Hz; >= 1000: off), limits on or off.
-    pub fn new(dt: f64, cutoff: f64, rate_limit: bool) -> Self {
+    /// A limiter to `limits` for period `dt` (s), filter cutoff (Hz; >= 1000: off), limits
+    /// on or off.
+    pub fn new(limits: &Limits, dt: f64, cutoff: f64, rate_limit: bool) -> Self {
         Self {
+            limits: limits.cartesian,
             dt,
             cutoff,
             rate_limit,
@@ -109,14 +138,14 @@ impl CartesianLimiter {
         let ang = [self.filtered[3], self.filtered[4], self.filtered[5]];
         let l = limit_norm(
             self.dt,
-            CARTESIAN_LIMITS[0],
+            self.limits[0],
             lin,
             &mut self.last[0],
             &mut self.acc[0],
         );
         let a = limit_norm(
             self.dt,
-            CARTESIAN_LIMITS[1],
+            self.limits[1],
             ang,
             &mut self.last[1],
             &mut self.acc[1],
@@ -129,6 +158,7 @@ impl CartesianLimiter {
 /// position limits of `chain`.
 #[derive(Debug, Clone)]
 pub struct JointLimiter {
+    limits: Limits,
     dt: f64,
     cutoff: f64,
     rate_limit: bool,
@@ -138,9 +168,10 @@ pub struct JointLimiter {
 }
 
 impl JointLimiter {
-    /// A limiter for period `dt`, filter cutoff (Hz), limits on or off.
-    pub fn new(dt: f64, cutoff: f64, rate_limit: bool) -> Self {
+    /// A limiter to `limits` for period `dt`, filter cutoff (Hz), limits on or off.
+    pub fn new(limits: &Limits, dt: f64, cutoff: f64, rate_limit: bool) -> Self {
         Self {
+            limits: *limits,
             dt,
             cutoff,
             rate_limit,
@@ -171,17 +202,24 @@ impl JointLimiter {
                 out[i] = target;
                 continue;
             }
-            // Brake in time for the position limits: |v| <= sqrt(2 a d).
+            // Brake in time for the position limits, at half the acceleration limit and
+            // stopping 5 mrad short of them (a robot's velocity tracking lags the command):
+            // |v| <= sqrt(2 (a / 2) d).
             let j = &chain.joints[i];
-            let amax = JOINT_ACCELERATION[i] * MARGIN;
-            let room_up = (j.upper - q[i]).max(0.0);
-            let room_down = (q[i] - j.lower).max(0.0);
+            let amax = 0.5 * self.limits.joint_acceleration[i] * MARGIN;
+            let room_up = (j.upper - BRAKE_MARGIN - q[i]).max(0.0);
+            let room_down = (q[i] - j.lower - BRAKE_MARGIN).max(0.0);
             target = target
                 .min((2.0 * amax * room_up).sqrt())
                 .max(-(2.0 * amax * room_down).sqrt());
             let mut last = [self.last[i]];
             let mut acc = [self.acc[i]];
-            let limits = [JOINT_VELOCITY[i], JOINT_ACCELERATION[i], JOINT_JERK[i]];
+            let l = &self.limits;
+            let limits = [
+                l.joint_velocity[i],
+                l.joint_acceleration[i],
+                l.joint_jerk[i],
+            ];
             out[i] = limit_norm(self.dt, limits, [target], &mut last, &mut acc)[0];
             self.last[i] = last[0];
             self.acc[i] = acc[0];
@@ -196,7 +234,7 @@ mod tests {
 
     #[test]
     fn a_step_in_twist_is_smoothed_within_the_limits() {
-        let mut l = CartesianLimiter::new(0.001, 100.0, true);
+        let mut l = CartesianLimiter::new(&PANDA, 0.001, 100.0, true);
         let (mut last, mut acc) = ([0.0f64; 6], [0.0f64; 6]);
         let mut out = [0.0; 6];
         for _ in 0..2000 {
@@ -215,7 +253,7 @@ mod tests {
             out[0]
         );
         // Off: the command passes unchanged.
-        let mut off = CartesianLimiter::new(0.001, 1000.0, false);
+        let mut off = CartesianLimiter::new(&PANDA, 0.001, 1000.0, false);
         assert_eq!(
             off.next(&[5.0, 0.0, 0.0, 0.0, 0.0, 10.0]),
             [5.0, 0.0, 0.0, 0.0, 0.0, 10.0]

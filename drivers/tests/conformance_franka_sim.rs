@@ -1,0 +1,139 @@
+//! The driver conformance suite, run against `FciArm` speaking to franka-sim (a MuJoCo FR3
+//! robot server from PyPI, an FCI 10 implementation independent of this project) driving the
+//! bundled Panda's arm, each test with its own server on a loopback address of its own. `.ci/test` installs franka-sim in a
+//! venv of its own and sets `ADVICE_FRANKA_SIM_PYTHON`.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+
+use advice_drivers::{
+    ArmCommand, ArmDriver, DriverError, FciArm, FciConfig, GripperCommand, RobotState,
+};
+use advice_urdf::{PANDA_BASE, PANDA_TCP, RobotModel};
+
+/// `FciArm` connected to a franka-sim of its own, stopped when dropped.
+pub struct FrankaSim {
+    arm: Option<FciArm>,
+    server: Child,
+}
+
+impl Drop for FrankaSim {
+    fn drop(&mut self) {
+        drop(self.arm.take());
+        let _ = self.server.kill();
+        let _ = self.server.wait();
+    }
+}
+
+fn python() -> PathBuf {
+    std::env::var_os("ADVICE_FRANKA_SIM_PYTHON")
+        .map(PathBuf::from)
+        .expect("ADVICE_FRANKA_SIM_PYTHON: a Python with franka-sim (.ci/test sets it up)")
+}
+
+pub fn franka_sim(host: &str) -> FrankaSim {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut server = Command::new(python())
+        .arg(root.join("tests/python/franka_sim_server.py"))
+        .arg(root.join("urdf/robots/panda.urdf"))
+        .args([host, "10"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start franka-sim");
+    let mut line = String::new();
+    BufReader::new(server.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(
+        line.contains("listening"),
+        "franka-sim did not start: {line:?}"
+    );
+    let chain = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
+    let config = FciConfig {
+        address: host.to_string(),
+        version: 10,
+        ..FciConfig::default()
+    };
+    // The server binds a moment after it says so.
+    let mut arm = None;
+    for _ in 0..50 {
+        match FciArm::connect(config.clone(), chain.clone()) {
+            Ok(a) => {
+                arm = Some(a);
+                break;
+            }
+            Err(_) => std::thread::sleep(std::time::Duration::from_millis(100)),
+        }
+    }
+    FrankaSim {
+        arm: Some(arm.expect("connect to franka-sim")),
+        server,
+    }
+}
+
+impl FrankaSim {
+    fn arm(&mut self) -> &mut FciArm {
+        self.arm.as_mut().expect("connected")
+    }
+}
+
+impl ArmDriver for FrankaSim {
+    fn start(&mut self) -> Result<(), DriverError> {
+        self.arm().start()
+    }
+    fn stop(&mut self) -> Result<(), DriverError> {
+        self.arm().stop()
+    }
+    fn read(&mut self) -> Result<RobotState, DriverError> {
+        self.arm().read()
+    }
+    fn command(&mut self, c: &ArmCommand) -> Result<(), DriverError> {
+        self.arm().command(c)
+    }
+    fn gripper(&mut self, c: &GripperCommand) -> Result<(), DriverError> {
+        self.arm().gripper(c)
+    }
+    fn period(&self) -> f64 {
+        0.001
+    }
+    fn joint_limits(&self) -> [(f64, f64); 7] {
+        self.arm.as_ref().unwrap().joint_limits()
+    }
+    fn velocity_limits(&self) -> [f64; 7] {
+        self.arm.as_ref().unwrap().velocity_limits()
+    }
+    fn robot_paced(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn conformance_lifecycle() {
+    advice_drivers::conformance::lifecycle(franka_sim("127.0.0.41"))
+}
+#[test]
+fn conformance_state_is_consistent() {
+    advice_drivers::conformance::state_is_consistent(franka_sim("127.0.0.42"))
+}
+#[test]
+fn conformance_hold_keeps_pose() {
+    advice_drivers::conformance::hold_keeps_pose(franka_sim("127.0.0.43"))
+}
+#[test]
+fn conformance_refuses_non_finite() {
+    advice_drivers::conformance::refuses_non_finite(franka_sim("127.0.0.44"))
+}
+// `tracks_cartesian_velocity` is not run here: franka-sim, driving the Panda model compiled
+// from the bundled URDF, follows a (0, 0.1, 0.05) m/s twist at (0, 0.050, 0.047) m/s while
+// turning about z at -0.086 rad/s (its Cartesian controller is tuned for its own FR3 model);
+// see docs/fci.md. The same check passes against `SimRobot` (conformance_fci.rs).
+#[test]
+fn conformance_respects_joint_limits() {
+    advice_drivers::conformance::respects_joint_limits(franka_sim("127.0.0.46"))
+}
+#[test]
+fn conformance_gripper_moves() {
+    advice_drivers::conformance::gripper_moves(franka_sim("127.0.0.47"))
+}
