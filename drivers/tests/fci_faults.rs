@@ -75,6 +75,36 @@ fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
 }
 
 #[test]
+fn lost_states_are_cycles_the_client_cannot_answer() {
+    let robot = robot(
+        10,
+        Faults {
+            state_loss: 0.05,
+            seed: 5,
+            ..Faults::default()
+        },
+    );
+    let mut arm = arm(&robot);
+    arm.start().unwrap();
+    let t0 = arm.read().unwrap().time;
+    drive(&mut arm, 1000).expect("5 % lost states do not stop the motion");
+    let s = arm.read().unwrap();
+    // About one cycle in 20 had no state: the 1000 commands took about 1050 robot cycles,
+    // and the robot counts the unanswered ones as lost.
+    let cycles = ((s.time - t0) / 0.001).round();
+    assert!(
+        (1020.0..=1100.0).contains(&cycles),
+        "{cycles} cycles for 1000 commands"
+    );
+    assert!(
+        (0.85..=0.99).contains(&s.command_success_rate),
+        "{}",
+        s.command_success_rate
+    );
+    arm.stop().unwrap();
+}
+
+#[test]
 fn twenty_lost_commands_stop_the_motion_with_the_communication_reflex_then_recovery_works() {
     let faults = Faults {
         burst_at: 0.3,

@@ -85,6 +85,10 @@ enum Command {
         /// FCI in wall time (`train.hil = true`).
         #[arg(long)]
         hil: bool,
+        /// One seed for the whole run: initial states, exploration, demonstrations, learner
+        /// and potential (as `advice experiment` seeds its runs) [default: the config's].
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Record scripted demonstrations to MCAP and print the demonstrator's success rate.
     Demo {
@@ -112,6 +116,9 @@ enum Command {
     Control {
         #[command(flatten)]
         config: ConfigArgs,
+        /// Seed of initial states and exploration (`control.seed`) [default: the config's].
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// The learner process: trains TD3 on the transitions `advice control` streams (same
     /// `control.run`) and publishes the actor after every episode.
@@ -138,6 +145,9 @@ enum Command {
         /// Output folder (created; its parent must exist).
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
+        /// Seed of the potential's training (both kinds) [default: the config's].
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Roll out the policy that follows a trained potential alone (`argmax_a Phi(s, a)` over a
     /// grid of actions) on the simulated task: how much of the demonstrator the advice carries.
@@ -356,12 +366,16 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", out.join("results.md").display());
             Ok(())
         }
-        Command::Train { config, out, hil } => {
-            let extra: Vec<String> = if hil {
-                vec!["train.hil=true".into()]
-            } else {
-                vec![]
-            };
+        Command::Train {
+            config,
+            out,
+            hil,
+            seed,
+        } => {
+            let mut extra: Vec<String> = seed.map(config::seed_sets).unwrap_or_default();
+            if hil {
+                extra.push("train.hil=true".into());
+            }
             let cfg = config.load(&extra)?;
             let out = out.unwrap_or_else(|| train::default_out(&cfg));
             let exe = std::env::current_exe().context("locating the advice binary")?;
@@ -474,8 +488,12 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Command::Control { config } => {
-            let cfg = config.load(&[])?;
+        Command::Control { config, seed } => {
+            let extra: Vec<String> = seed
+                .map(|s| format!("control.seed={s}"))
+                .into_iter()
+                .collect();
+            let cfg = config.load(&extra)?;
             advice_runtime::rt::install_signal_handlers();
             let summary = control::run(&cfg.control_setup()).context("advice control")?;
             print_summary(&summary);
@@ -486,8 +504,17 @@ fn run(cli: Cli) -> Result<()> {
             kind,
             demos,
             out,
+            seed,
         } => {
-            let cfg = config.load(&[])?;
+            let extra: Vec<String> = seed
+                .map(|s| {
+                    vec![
+                        format!("potential.gan.seed={s}"),
+                        format!("potential.flow.seed={s}"),
+                    ]
+                })
+                .unwrap_or_default();
+            let cfg = config.load(&extra)?;
             potential::run(&cfg.potential_setup(), &kind, &demos, &out)
         }
         Command::Rollout {

@@ -126,3 +126,27 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         Err(ConfigError::Io { .. })
     ));
 }
+
+#[test]
+fn one_seed_sets_every_seed_of_a_run() {
+    let c = load(
+        Some("peg2d"),
+        None,
+        &advice_runtime::cli::config::seed_sets(7),
+    )
+    .unwrap();
+    assert_eq!(
+        (
+            c.control.seed,
+            c.learn.td3.seed,
+            c.potential.gan.seed,
+            c.potential.flow.seed
+        ),
+        (7, 7, 7, 7)
+    );
+    let d = load(Some("peg2d"), None, &[]).unwrap();
+    assert_ne!(
+        d.learn.td3.seed, 7,
+        "the default is another seed, so the test means something"
+    );
+}

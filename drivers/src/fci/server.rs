@@ -29,6 +29,8 @@ use crate::{ArmCommand, ArmDriver, GripperCommand, SimArm};
 pub struct Faults {
     /// Probability that a command that arrived is dropped (0: none).
     pub command_loss: f64,
+    /// Probability that a state is not sent (0: none).
+    pub state_loss: f64,
     /// Seconds after the first motion started at which a burst of loss begins (0: never).
     pub burst_at: f64,
     /// Commands lost in a row in the burst.
@@ -271,7 +273,9 @@ impl SimRobot {
             self.serve_gripper(&udp);
             self.state.message_id += 1;
             self.fill_state();
-            if let Some(to) = client.as_ref().and_then(|c| c.udp) {
+            let state_lost = self.config.faults.state_loss > 0.0
+                && self.uniform() < self.config.faults.state_loss;
+            if let Some(to) = client.as_ref().and_then(|c| c.udp).filter(|_| !state_lost) {
                 self.delay_state();
                 let n = self.version.state_size();
                 self.state.encode(self.version, &mut out[..n]);

@@ -199,6 +199,18 @@ fn embedded_table(task: &str) -> Result<Table, ConfigError> {
     })
 }
 
+/// The `--set`s that derive every seed of a run from one number `seed`: the initial states and
+/// exploration (`control.seed`, which also seeds recorded demonstrations), the learner
+/// (`learn.td3.seed`), and both potentials. `advice experiment` seeds its runs the same way.
+pub fn seed_sets(seed: u64) -> Vec<String> {
+    vec![
+        format!("control.seed={seed}"),
+        format!("learn.td3.seed={seed}"),
+        format!("potential.gan.seed={seed}"),
+        format!("potential.flow.seed={seed}"),
+    ]
+}
+
 /// Resolves a config: the embedded one of `task` (or of the file's `preset`, default
 /// `peg_insertion`), the file merged over it, then each `key.path=value` of `sets`.
 pub fn load(

@@ -160,12 +160,7 @@ pub const SETTINGS: &str = "settings.toml";
 
 /// The overrides of one run: the study's, `--quick`'s, the method's, the seed's.
 fn run_sets(study: &Study, method: &MethodSpec, seed: u64, quick: bool) -> Vec<String> {
-    let seeds = [
-        format!("control.seed={seed}"),
-        format!("learn.td3.seed={seed}"),
-        format!("potential.gan.seed={seed}"),
-        format!("potential.flow.seed={seed}"),
-    ];
+    let seeds = crate::cli::config::seed_sets(seed);
     let quick_sets: &[String] = if quick { &study.quick } else { &[] };
     study
         .set
