@@ -60,6 +60,31 @@ pub struct GripperCommand {
     pub force: f64,
 }
 
+impl GripperCommand {
+    /// Checks the command against a Franka Hand's ranges: finite, width in [0, 0.08] m,
+    /// speed in [0, 0.2] m/s, force in [0, 140] N.
+    pub fn validate(&self) -> Result<(), crate::DriverError> {
+        if !(self.width.is_finite() && self.speed.is_finite() && self.force.is_finite()) {
+            return Err(crate::DriverError::NonFinite { what: "gripper" });
+        }
+        for (what, value, min, max) in [
+            ("gripper width", self.width, 0.0, 0.08),
+            ("gripper speed", self.speed, 0.0, 0.2),
+            ("gripper force", self.force, 0.0, 140.0),
+        ] {
+            if !(min..=max).contains(&value) {
+                return Err(crate::DriverError::OutOfRange {
+                    what,
+                    value,
+                    min,
+                    max,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 impl ArmCommand {
     /// Whether every number in the command is finite.
     pub fn is_finite(&self) -> bool {

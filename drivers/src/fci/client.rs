@@ -772,23 +772,7 @@ impl ArmDriver for FciArm {
         if !self.started {
             return Err(DriverError::NotStarted);
         }
-        if !(command.width.is_finite() && command.speed.is_finite() && command.force.is_finite()) {
-            return Err(DriverError::NonFinite { what: "gripper" });
-        }
-        for (what, value, min, max) in [
-            ("gripper width", command.width, 0.0, 0.08),
-            ("gripper speed", command.speed, 0.0, 0.2),
-            ("gripper force", command.force, 0.0, 140.0),
-        ] {
-            if !(min..=max).contains(&value) {
-                return Err(DriverError::OutOfRange {
-                    what,
-                    value,
-                    min,
-                    max,
-                });
-            }
-        }
+        command.validate()?;
         let g = self.gripper.as_mut().ok_or_else(|| {
             DriverError::Lost("no gripper connected (driver.fci.gripper = false)".into())
         })?;

@@ -725,24 +725,7 @@ impl ArmDriver for SimArm {
         if !self.started {
             return Err(DriverError::NotStarted);
         }
-        if !(command.width.is_finite() && command.speed.is_finite() && command.force.is_finite()) {
-            return Err(DriverError::NonFinite { what: "gripper" });
-        }
-        let ranges = [
-            ("gripper width", command.width, 0.0, 0.08),
-            ("gripper speed", command.speed, 0.0, 0.2),
-            ("gripper force", command.force, 0.0, 140.0),
-        ];
-        for (what, value, min, max) in ranges {
-            if !(min..=max).contains(&value) {
-                return Err(DriverError::OutOfRange {
-                    what,
-                    value,
-                    min,
-                    max,
-                });
-            }
-        }
+        command.validate()?;
         self.gripper = *command;
         Ok(())
     }

@@ -8,8 +8,11 @@
 //! joint velocity is kept), and 20 lost in a row end it with
 //! `communication_constraints_violation`, as the robot does. Faults can be injected: random
 //! command loss, a burst of loss, state delay and jitter, a user stop, a collision reflex.
+//!
+//! Here the robot's cycle; the TCP command service in `services`, the gripper in `gripper`,
+//! the model it serves in `model`.
 
-use std::io::{ErrorKind, Read, Write};
+use std::io::Write;
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -17,11 +20,10 @@ use std::time::{Duration, Instant};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 
 use super::wire::{
-    self, COMMUNICATION_CONSTRAINTS_VIOLATION, Command, ControllerMode, GRIPPER_HEADER,
-    GRIPPER_STATE, GripperHeader, GripperState, HEADER, Header, MotionMode, MoveRequest,
-    MoveStatus, RobotMode, Version, WireCommand, WireState,
+    self, COMMUNICATION_CONSTRAINTS_VIOLATION, Command, ControllerMode, MotionMode, MoveStatus,
+    RobotMode, Version, WireCommand, WireState,
 };
-use crate::{ArmCommand, ArmDriver, GripperCommand, SimArm};
+use crate::{ArmCommand, ArmDriver, SimArm};
 
 /// Faults the robot injects.
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -137,6 +139,15 @@ struct Client {
     udp: Option<SocketAddr>,
 }
 
+impl Client {
+    /// Writes a whole message (blocking for it; the stream is read without blocking).
+    fn send(&mut self, msg: &[u8]) {
+        let _ = self.stream.set_nonblocking(false);
+        let _ = self.stream.write_all(msg);
+        let _ = self.stream.set_nonblocking(true);
+    }
+}
+
 /// The simulated robot.
 pub struct SimRobot {
     arm: SimArm,
@@ -167,15 +178,12 @@ pub struct SimRobot {
     last_dq: Option<[f64; 7]>,
 }
 
-/// The gripper service's state.
-#[derive(Default)]
-struct GripperSide {
-    listener: Option<TcpListener>,
-    client: Option<Client>,
-    /// A Move or Grasp waiting to finish: (command, id, target width, deadline).
-    pending: Option<(u16, u32, f64, Instant, f64, f64)>,
-    message_id: u32,
-}
+mod gripper;
+mod model;
+mod services;
+
+use gripper::GripperSide;
+pub use model::with_fci_limits;
 
 impl SimRobot {
     /// A robot serving `arm` (its scene included) with `config`. `urdf` is the arm's
@@ -320,218 +328,6 @@ impl SimRobot {
                 udp: None,
             });
         }
-    }
-
-    /// Reads and answers what the client sent; false when the connection is over.
-    fn serve_tcp(&mut self, c: &mut Client) -> bool {
-        let mut chunk = [0u8; 4096];
-        loop {
-            match c.stream.read(&mut chunk) {
-                Ok(0) => return false,
-                Ok(n) => c.buf.extend_from_slice(&chunk[..n]),
-                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                Err(_) => return false,
-            }
-        }
-        while c.buf.len() >= HEADER {
-            let h = Header::decode(&c.buf);
-            if (h.size as usize) < HEADER || h.size > 1 << 20 {
-                self.refuse(format!(
-                    "garbage from {}: a message of {} bytes (command {}); closing the connection",
-                    c.peer, h.size, h.command
-                ));
-                return false;
-            }
-            if c.buf.len() < h.size as usize {
-                break;
-            }
-            let msg: Vec<u8> = c.buf.drain(..h.size as usize).collect();
-            if !self.handle(c, h, &msg[HEADER..]) {
-                return false;
-            }
-            self.flush_final(c);
-        }
-        true
-    }
-
-    /// Sends the final response of a motion that ended, under its Move's id.
-    fn flush_final(&mut self, c: &mut Client) {
-        if let Some((id, status)) = self.pending_final.take() {
-            let command = Command::Move.code(self.version).unwrap_or(1);
-            let h = Header {
-                command,
-                command_id: id,
-                size: 0,
-            };
-            self.respond(c, h, &[status.code(self.version)]);
-        }
-    }
-
-    fn respond(&self, c: &mut Client, h: Header, body: &[u8]) {
-        let mut msg = vec![0u8; HEADER + body.len()];
-        Header {
-            command: h.command,
-            command_id: h.command_id,
-            size: msg.len() as u32,
-        }
-        .encode(&mut msg);
-        msg[HEADER..].copy_from_slice(body);
-        let _ = c.stream.set_nonblocking(false);
-        let _ = c.stream.write_all(&msg);
-        let _ = c.stream.set_nonblocking(true);
-    }
-
-    /// Answers one request; false closes the connection.
-    fn handle(&mut self, c: &mut Client, h: Header, payload: &[u8]) -> bool {
-        let v = self.version;
-        if c.udp.is_none() && h.command != 0 {
-            self.refuse(format!(
-                "{}: command {} before Connect; closing the connection",
-                c.peer, h.command
-            ));
-            return false;
-        }
-        let Some(command) = Command::from_code(h.command, v) else {
-            self.refuse(format!(
-                "{}: unknown command number {} for FCI {}; closing the connection",
-                c.peer,
-                h.command,
-                v.number()
-            ));
-            return false;
-        };
-        if command != Command::Connect && payload.len() < command.request_size(v) {
-            self.refuse(format!(
-                "{}: {command:?} with {} payload bytes, expected {}",
-                c.peer,
-                payload.len(),
-                command.request_size(v)
-            ));
-            self.respond(c, h, &[wire::INVALID_ARGUMENT]);
-            return true;
-        }
-        match command {
-            Command::Connect => return self.connect(c, h, payload),
-            Command::Move => self.start_move(c, h, payload),
-            Command::StopMove => {
-                let status = if self.motion.is_some() {
-                    self.finish(MoveStatus::Preempted);
-                    0
-                } else {
-                    wire::NOT_POSSIBLE
-                };
-                self.respond(c, h, &[status]);
-            }
-            Command::AutomaticErrorRecovery => {
-                let mode = RobotMode::from_code(self.state.robot_mode);
-                let status = if matches!(mode, RobotMode::Reflex | RobotMode::Idle)
-                    && self.motion.is_none()
-                {
-                    self.state.errors = [false; wire::ERRORS];
-                    self.state.robot_mode = RobotMode::Idle as u8;
-                    0
-                } else {
-                    wire::NOT_POSSIBLE
-                };
-                self.respond(c, h, &[status]);
-            }
-            Command::GetRobotModel => {
-                let mut body = vec![0u8];
-                body.extend_from_slice(self.urdf.as_bytes());
-                self.respond(c, h, &body);
-            }
-            Command::LoadModelLibrary => {
-                // This robot has no model library (a shared object built for the client).
-                self.respond(c, h, &[1]);
-            }
-            Command::GetCartesianLimit => {
-                let mut body = vec![0u8; 1 + 3 * 8 + 16 * 8 + 1];
-                body[0] = 0;
-                self.respond(c, h, &body);
-            }
-            _ => {
-                let status = if payload_finite(command, payload) {
-                    self.settings
-                        .push((command, payload[..command.request_size(v)].to_vec()));
-                    0
-                } else {
-                    wire::INVALID_ARGUMENT
-                };
-                self.respond(c, h, &[status]);
-            }
-        }
-        true
-    }
-
-    fn connect(&mut self, c: &mut Client, h: Header, payload: &[u8]) -> bool {
-        if payload.len() < 4 {
-            self.refuse(format!(
-                "{}: a Connect of {} bytes; closing the connection",
-                c.peer,
-                payload.len()
-            ));
-            return false;
-        }
-        let asked = u16::from_le_bytes([payload[0], payload[1]]);
-        let port = u16::from_le_bytes([payload[2], payload[3]]);
-        let mine = self.version.number().to_le_bytes();
-        if asked != self.version.number() {
-            self.refuse(format!(
-                "{}: client speaks FCI {asked}, this robot is a {}",
-                c.peer,
-                self.version.robot()
-            ));
-            self.respond(c, h, &[1, mine[0], mine[1]]);
-            return false; // the client reconnects with the robot's version
-        }
-        c.udp = Some(SocketAddr::new(c.peer.ip(), port));
-        self.respond(c, h, &[0, mine[0], mine[1]]);
-        true
-    }
-
-    fn start_move(&mut self, c: &mut Client, h: Header, payload: &[u8]) {
-        let v = self.version;
-        let req = MoveRequest::decode(payload);
-        let mode = MotionMode::from_code(req.motion_mode, v);
-        let controller = ControllerMode::from_code(req.controller_mode);
-        let status = match (mode, controller) {
-            _ if self.motion.is_some()
-                || RobotMode::from_code(self.state.robot_mode) != RobotMode::Idle =>
-            {
-                MoveStatus::CommandNotPossibleRejected
-            }
-            (Some(m @ (MotionMode::CartesianVelocity | MotionMode::JointVelocity)), Some(ctl))
-                if ctl != ControllerMode::ExternalController || m == MotionMode::JointVelocity =>
-            {
-                MoveStatus::MotionStarted
-            }
-            (Some(MotionMode::None), Some(ControllerMode::ExternalController)) => {
-                MoveStatus::MotionStarted
-            }
-            _ => MoveStatus::InvalidArgumentRejected,
-        };
-        if status != MoveStatus::MotionStarted {
-            self.refuse(format!(
-                "{}: Move (controller {}, motion {}) refused: {status:?}",
-                c.peer, req.controller_mode, req.motion_mode
-            ));
-            self.respond(c, h, &[status.code(v)]);
-            return;
-        }
-        let (Some(mode), Some(controller)) = (mode, controller) else {
-            return;
-        };
-        self.motion = Some(Motion {
-            mode,
-            controller,
-            move_id: h.command_id,
-            last: WireCommand::default(),
-            lost_streak: 0,
-        });
-        self.motion_clock.get_or_insert_with(Instant::now);
-        self.state.robot_mode = RobotMode::Move as u8;
-        self.history_len = 0;
-        self.respond(c, h, &[status.code(v)]);
     }
 
     /// The command answering the state sent last cycle, if it came (and no fault ate it).
@@ -773,194 +569,6 @@ impl SimRobot {
             }
         }
     }
-
-    fn serve_gripper(&mut self, udp: &UdpSocket) {
-        let Some(listener) = &self.gripper.listener else {
-            return;
-        };
-        while let Ok((stream, peer)) = listener.accept() {
-            if self.gripper.client.is_some() {
-                tracing::warn!("sim-robot: refused a second gripper client from {peer}");
-                continue;
-            }
-            let _ = stream.set_nonblocking(true);
-            self.gripper.client = Some(Client {
-                stream,
-                peer,
-                buf: Vec::new(),
-                udp: None,
-            });
-        }
-        let Some(mut c) = self.gripper.client.take() else {
-            return;
-        };
-        let mut chunk = [0u8; 1024];
-        let mut open = true;
-        loop {
-            match c.stream.read(&mut chunk) {
-                Ok(0) => {
-                    open = false;
-                    break;
-                }
-                Ok(n) => c.buf.extend_from_slice(&chunk[..n]),
-                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                Err(_) => {
-                    open = false;
-                    break;
-                }
-            }
-        }
-        while open && c.buf.len() >= GRIPPER_HEADER {
-            let h = GripperHeader::decode(&c.buf);
-            if (h.size as usize) < GRIPPER_HEADER || h.size > 4096 || h.command > 4 {
-                tracing::warn!(
-                    "sim-robot: gripper: garbage from {} (command {}, {} bytes); closing",
-                    c.peer,
-                    h.command,
-                    h.size
-                );
-                open = false;
-                break;
-            }
-            if c.buf.len() < h.size as usize {
-                break;
-            }
-            let msg: Vec<u8> = c.buf.drain(..h.size as usize).collect();
-            self.gripper_request(&mut c, h, &msg[GRIPPER_HEADER..]);
-        }
-        self.gripper_progress(&mut c);
-        self.gripper.message_id += 1;
-        if let Some(to) = c.udp
-            && self.gripper.message_id.is_multiple_of(10)
-            && let Ok(s) = self.arm.read()
-        {
-            let mut b = [0u8; GRIPPER_STATE];
-            GripperState {
-                message_id: self.gripper.message_id,
-                width: s.gripper_width,
-                max_width: 0.08,
-                is_grasped: self.gripper.pending.is_none()
-                    && s.gripper_width < 0.079
-                    && s.gripper_width > 0.001,
-                temperature: 30,
-            }
-            .encode(&mut b);
-            let _ = udp.send_to(&b, to);
-        }
-        if open {
-            self.gripper.client = Some(c);
-        }
-    }
-
-    fn gripper_reply(c: &mut Client, h: GripperHeader, body: &[u8]) {
-        let mut msg = vec![0u8; GRIPPER_HEADER + body.len()];
-        GripperHeader {
-            command: h.command,
-            command_id: h.command_id,
-            size: msg.len() as u32,
-        }
-        .encode(&mut msg);
-        msg[GRIPPER_HEADER..].copy_from_slice(body);
-        let _ = c.stream.set_nonblocking(false);
-        let _ = c.stream.write_all(&msg);
-        let _ = c.stream.set_nonblocking(true);
-    }
-
-    fn gripper_request(&mut self, c: &mut Client, h: GripperHeader, p: &[u8]) {
-        let status = |s: u16| s.to_le_bytes();
-        match h.command {
-            0 if p.len() >= 4 => {
-                let version = u16::from_le_bytes([p[0], p[1]]);
-                let port = u16::from_le_bytes([p[2], p[3]]);
-                let ok = version == wire::GRIPPER_VERSION;
-                if ok {
-                    c.udp = Some(SocketAddr::new(c.peer.ip(), port));
-                }
-                let v = wire::GRIPPER_VERSION.to_le_bytes();
-                let s = status(u16::from(!ok));
-                Self::gripper_reply(c, h, &[s[0], s[1], v[0], v[1]]);
-            }
-            1 => self.gripper_target(h, 0.08, 0.1, 20.0),
-            2 if p.len() >= 40 => {
-                let [width, inner, outer, speed, force] = wire::f64s(p, 0);
-                let _ = (inner, outer);
-                self.gripper_target(h, width, speed, force);
-            }
-            3 if p.len() >= 16 => {
-                let [width, speed] = wire::f64s(p, 0);
-                self.gripper_target(h, width, speed, 20.0);
-            }
-            4 => {
-                if let Ok(s) = self.arm.read() {
-                    let _ = self.arm.gripper(&GripperCommand {
-                        width: s.gripper_width,
-                        speed: 0.1,
-                        force: 20.0,
-                    });
-                }
-                if let Some((cmd, id, ..)) = self.gripper.pending.take() {
-                    Self::gripper_reply(
-                        c,
-                        GripperHeader {
-                            command: cmd,
-                            command_id: id,
-                            size: 0,
-                        },
-                        &status(3),
-                    );
-                }
-                Self::gripper_reply(c, h, &status(0));
-            }
-            _ => {
-                tracing::warn!(
-                    "sim-robot: gripper: command {} with {} payload bytes refused",
-                    h.command,
-                    p.len()
-                );
-                Self::gripper_reply(c, h, &status(1));
-            }
-        }
-    }
-
-    fn gripper_target(&mut self, h: GripperHeader, width: f64, speed: f64, force: f64) {
-        let cmd = GripperCommand {
-            width,
-            speed: speed.clamp(0.0, 0.2),
-            force: force.clamp(0.0, 140.0),
-        };
-        if self.arm.gripper(&cmd).is_ok() {
-            let deadline = Instant::now() + Duration::from_secs(5);
-            self.gripper.pending = Some((h.command, h.command_id, width, deadline, f64::NAN, 0.0));
-        } else if let Some(c) = self.gripper.client.as_mut() {
-            Self::gripper_reply(c, h, &1u16.to_le_bytes());
-        }
-    }
-
-    /// Answers a Move or Grasp once the fingers reached their target or stopped moving.
-    fn gripper_progress(&mut self, c: &mut Client) {
-        let Some((cmd, id, target, deadline, last, still)) = self.gripper.pending else {
-            return;
-        };
-        let Ok(s) = self.arm.read() else { return };
-        let w = s.gripper_width;
-        let moving = !last.is_finite() || (w - last).abs() > 1e-6;
-        let still = if moving { 0.0 } else { still + 1.0 };
-        let reached = (w - target).abs() < 1e-3;
-        let h = GripperHeader {
-            command: cmd,
-            command_id: id,
-            size: 0,
-        };
-        if reached || (cmd == 2 && still > 50.0) {
-            Self::gripper_reply(c, h, &0u16.to_le_bytes());
-            self.gripper.pending = None;
-        } else if Instant::now() > deadline || still > 200.0 {
-            Self::gripper_reply(c, h, &2u16.to_le_bytes());
-            self.gripper.pending = None;
-        } else {
-            self.gripper.pending = Some((cmd, id, target, deadline, w, still));
-        }
-    }
 }
 
 fn identity() -> [f64; 16] {
@@ -970,16 +578,6 @@ fn identity() -> [f64; 16] {
     m[10] = 1.0;
     m[15] = 1.0;
     m
-}
-
-/// Whether every f64 of a setter's payload is finite (SetGuidingMode carries bools).
-fn payload_finite(command: Command, payload: &[u8]) -> bool {
-    if command == Command::SetGuidingMode {
-        return true;
-    }
-    payload
-        .chunks_exact(8)
-        .all(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")).is_finite())
 }
 
 /// A [`SimRobot`] serving on a thread of its own (tests, `advice control` rehearsals).
@@ -1038,58 +636,4 @@ impl Drop for RobotThread {
             let _ = t.join();
         }
     }
-}
-
-/// `urdf` as an FR3 serves its model (GetRobotModel): the seven arm joints carry Franka's
-/// `<position_based_velocity_limits>` (libfranka 0.18+ reads them), and the fingers (links
-/// and joints) are left out: libfranka builds its dynamics model for exactly seven joints and
-/// finds them by the suffix `joint1`..`joint7`, which `panda_finger_joint1` would also match.
-/// The limits' offset is 0 and the deceleration the Panda's joint acceleration limit, so the
-/// envelope libfranka computes, `min(v_max, sqrt(2 a (q_max - q)))`, is the one this robot
-/// brakes by.
-pub fn with_fci_limits(urdf: &str) -> String {
-    let mut out = String::with_capacity(urdf.len() + 1024);
-    let mut rest = urdf;
-    loop {
-        let next = ["<joint ", "<link "]
-            .iter()
-            .filter_map(|tag| rest.find(tag).map(|at| (at, *tag)))
-            .min();
-        let Some((at, tag)) = next else { break };
-        let close = if tag == "<joint " {
-            "</joint>"
-        } else {
-            "</link>"
-        };
-        let (before, from) = rest.split_at(at);
-        out.push_str(before);
-        let head_end = from.find('>').map_or(from.len(), |i| i + 1);
-        let self_closing = from[..head_end].ends_with("/>");
-        let end = if self_closing {
-            head_end
-        } else {
-            from.find(close).map_or(from.len(), |i| i + close.len())
-        };
-        let element = &from[..end];
-        rest = &from[end..];
-        let head = &from[..head_end];
-        if head.contains("finger") {
-            continue; // the fingers are not part of the robot's model
-        }
-        let index = (1..=7).find(|i| head.contains(&format!("joint{i}\"")));
-        match index {
-            Some(i) if tag == "<joint " && !element.contains("position_based_velocity_limits") => {
-                let a = crate::sim::PANDA_JOINT_ACCELERATION[i - 1];
-                let body = &element[..element.len() - close.len()];
-                out.push_str(body);
-                out.push_str(&format!(
-                    "  <position_based_velocity_limits velocity_offset=\"0.0\" deceleration_limit=\"{a}\"/>\n  "
-                ));
-                out.push_str(close);
-            }
-            _ => out.push_str(element),
-        }
-    }
-    out.push_str(rest);
-    out
 }
