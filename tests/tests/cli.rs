@@ -294,3 +294,42 @@ fn every_help_page_describes_its_own_command() {
     }
     assert!(pages > 15, "only {pages} help pages found");
 }
+
+#[test]
+fn a_bad_actor_file_is_refused_naming_it() {
+    let bad = temp("bad.advw");
+    std::fs::write(&bad, b"ADVW not really").unwrap();
+    let set = format!("control.actor=\"{}\"", bad.display());
+    let o = advice(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &set,
+        "--set",
+        "control.ipc=false",
+        "--set",
+        "control.episodes=1",
+    ]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains(&format!("control.actor = {}", bad.display())),
+        "{t}"
+    );
+    let missing = format!("control.actor=\"{}\"", temp("none.advw").display());
+    let o = advice(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &missing,
+        "--set",
+        "control.ipc=false",
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("none.advw"),
+        "{}",
+        text(&o)
+    );
+}

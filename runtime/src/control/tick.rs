@@ -96,30 +96,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
     ) -> Result<Self, ControlError> {
         driver.start()?;
         let c = setup.control;
-        let policy = match c.initial_policy {
-            InitialPolicy::Hold => ActivePolicy::Hold,
-            InitialPolicy::Random => ActivePolicy::Random(RandomPolicy::new(c.seed ^ 0x5eed)),
-            InitialPolicy::Expert => ActivePolicy::Expert(Box::new(Expert::new(
-                task.clone(),
-                setup.expert.clone(),
-                c.seed,
-            ))),
-        };
-        let (policy, version) = if c.actor.is_empty() {
-            (policy, 0)
-        } else {
-            let bad = |reason: String| ControlError::Actor {
-                path: c.actor.clone(),
-                reason,
-            };
-            let blob = std::fs::read(&c.actor).map_err(|e| bad(e.to_string()))?;
-            let actor = Actor::from_blob(&blob).map_err(|e| bad(e.to_string()))?;
-            actor
-                .check_dims(task.obs_dim(), task.act_dim())
-                .map_err(|e| bad(e.to_string()))?;
-            let version = actor.version();
-            (ActivePolicy::Actor(Box::new(actor)), version)
-        };
+        let (policy, version) = initial_policy(setup, &task)?;
         let (ready, dispose) = intake.map_or((None, None), |(r, d)| (Some(r), Some(d)));
         let (n, m) = (task.obs_dim(), task.act_dim());
         let robot_paced = driver.robot_paced();
@@ -533,4 +510,36 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         self.summary.command_success_rate = self.rate_sum.0 / self.rate_sum.1.max(1) as f64;
         self.summary.clone()
     }
+}
+
+/// The policy that acts first: `control.actor` if set (its version), else the initial policy
+/// (version 0).
+fn initial_policy(
+    setup: &ControlSetup<'_>,
+    task: &Task,
+) -> Result<(ActivePolicy, u64), ControlError> {
+    let c = setup.control;
+    if !c.actor.is_empty() {
+        let bad = |reason: String| ControlError::Actor {
+            path: c.actor.clone(),
+            reason,
+        };
+        let blob = std::fs::read(&c.actor).map_err(|e| bad(e.to_string()))?;
+        let actor = Actor::from_blob(&blob).map_err(|e| bad(e.to_string()))?;
+        actor
+            .check_dims(task.obs_dim(), task.act_dim())
+            .map_err(|e| bad(e.to_string()))?;
+        let version = actor.version();
+        return Ok((ActivePolicy::Actor(Box::new(actor)), version));
+    }
+    let policy = match c.initial_policy {
+        InitialPolicy::Hold => ActivePolicy::Hold,
+        InitialPolicy::Random => ActivePolicy::Random(RandomPolicy::new(c.seed ^ 0x5eed)),
+        InitialPolicy::Expert => ActivePolicy::Expert(Box::new(Expert::new(
+            task.clone(),
+            setup.expert.clone(),
+            c.seed,
+        ))),
+    };
+    Ok((policy, 0))
 }
