@@ -276,10 +276,19 @@ enum BenchCommand {
 #[derive(Subcommand)]
 enum LogCommand {
     /// Channels, message counts, time span and episode statistics of a log, also of one whose
-    /// writer was killed (every complete chunk is recovered).
+    /// writer was killed (every complete chunk is recovered). A rotated log is one log.
     Info {
-        /// The MCAP file.
+        /// An MCAP file (its rotations `NAME.1.mcap`, ... are read with it) or a folder of logs.
         file: PathBuf,
+    },
+    /// One row per episode, training and evaluation, in the order they ran: policy version,
+    /// return, success, steps, first successful step, start time.
+    Episodes {
+        /// An MCAP file (with its rotations) or a folder of logs (a run's `log/`).
+        file: PathBuf,
+        /// JSON lines instead of a table.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -570,8 +579,34 @@ fn run(cli: Cli) -> Result<()> {
         Command::Log {
             what: LogCommand::Info { file },
         } => {
-            let info = advice_runtime::log::read_log(&file, false)?;
-            advice_runtime::log::print_info(&file, &info);
+            let files = advice_runtime::log::log_files(&file)?;
+            let infos = files
+                .iter()
+                .map(|f| advice_runtime::log::read_log(f, false))
+                .collect::<Result<Vec<_>, _>>()?;
+            if let [first, .., last] = files.as_slice() {
+                println!(
+                    "{} files, {} .. {}",
+                    files.len(),
+                    first.display(),
+                    last.display()
+                );
+            }
+            advice_runtime::log::print_info(&file, &advice_runtime::log::merge_info(infos));
+            Ok(())
+        }
+        Command::Log {
+            what: LogCommand::Episodes { file, json },
+        } => {
+            let files = advice_runtime::log::log_files(&file)?;
+            let rows = advice_runtime::log::episodes(&files)?;
+            if json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+            } else {
+                advice_runtime::log::print_episodes(&rows);
+            }
             Ok(())
         }
         Command::Bench {

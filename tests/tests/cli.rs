@@ -333,3 +333,68 @@ fn a_bad_actor_file_is_refused_naming_it() {
         text(&o)
     );
 }
+
+#[test]
+fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
+    let dir = temp("review-log");
+    let o = advice(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        "control.initial_policy=expert",
+        "--set",
+        "control.episodes=3",
+        "--set",
+        "control.eval_every=3",
+        "--set",
+        "control.eval_episodes=2",
+        "--set",
+        "control.ipc=false",
+        "--set",
+        &format!("control.log_dir=\"{}\"", dir.display()),
+        "--set",
+        "log.rotate_bytes=65536",
+        "--set",
+        "log.flush_seconds=0.01",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(dir.join("control.2.mcap").exists(), "the log rotated");
+    // Every episode, training and evaluation, in order, from the folder or the first file.
+    for path in [dir.clone(), dir.join("control.mcap")] {
+        let o = advice(&["log", "episodes", path.to_str().unwrap(), "--json"]);
+        assert!(o.status.success(), "{}", text(&o));
+        let rows: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let kinds: Vec<&str> = rows.iter().map(|r| r["kind"].as_str().unwrap()).collect();
+        assert_eq!(kinds, ["train", "train", "train", "eval", "eval"]);
+        let index: Vec<u64> = rows
+            .iter()
+            .map(|r| r["episode"].as_u64().unwrap())
+            .collect();
+        assert_eq!(index, [0, 1, 2, 0, 1]);
+        assert!(
+            rows.iter()
+                .all(|r| r["steps"] == 40 && r["success"] == true)
+        );
+        let starts: Vec<f64> = rows.iter().map(|r| r["start"].as_f64().unwrap()).collect();
+        assert!(starts.windows(2).all(|w| w[1] > w[0]), "{starts:?}");
+        assert!(
+            rows.iter()
+                .all(|r| r["end"].as_f64().unwrap() > r["start"].as_f64().unwrap())
+        );
+    }
+    let o = advice(&["log", "info", dir.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(
+        t.contains("episodes: 3, success rate 100.0%"),
+        "every file's episodes: {t}"
+    );
+    assert!(
+        t.contains("/control/eval_episode          2 messages"),
+        "{t}"
+    );
+}

@@ -98,6 +98,13 @@ impl Schedule {
         self.trained
     }
 
+    /// Index of the evaluation episode running (0 when none runs).
+    pub fn eval_index(&self) -> u64 {
+        self.eval
+            .as_ref()
+            .map_or(0, |e| e.result.returns.len() as u64)
+    }
+
     /// Whether an evaluation is running (its transitions train nothing).
     pub fn evaluating(&self) -> bool {
         self.eval.is_some()

@@ -81,6 +81,10 @@ pub struct Loop<D, C> {
     robot_paced: bool,
     /// Sum and count of the robot's command success rate over ticks in motion.
     rate_sum: (f64, u64),
+    /// Driver time at the first step of the episode running.
+    episode_start: f64,
+    /// Evaluation episodes logged.
+    eval_logged: u64,
 }
 
 impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
@@ -144,6 +148,8 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             reporter: EvalReporter::new(&c.eval_file, &c.eval_best_file),
             robot_paced,
             rate_sum: (0.0, 0),
+            episode_start: 0.0,
+            eval_logged: 0,
         })
     }
 
@@ -268,6 +274,9 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         } else {
             *state
         };
+        if self.tick == 0 || ended.is_some() {
+            self.episode_start = state.time;
+        }
         self.choose_action(&state);
         self.log.send(LogRecord::Command {
             time: state.time,
@@ -340,7 +349,29 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         }
         let ended = done.then_some(outcome.success);
         if self.schedule.evaluating() {
-            return ended; // evaluation trains nothing: no transition, no episode to the learner
+            // Evaluation trains nothing: no transition, no episode to the learner; the log
+            // keeps the episode.
+            if done {
+                self.eval_logged += 1;
+                let msg = EpisodeMsg {
+                    seq: self.eval_logged,
+                    episode: self.schedule.eval_index(),
+                    policy_version: self.version,
+                    ret: e.ret,
+                    length: (e.step + 1) as u32,
+                    first_success: e.first_success,
+                    success: u8::from(outcome.success),
+                };
+                let (time, start) = (state.time, self.episode_start);
+                let eval = true;
+                self.log.send(LogRecord::Episode {
+                    time,
+                    start,
+                    eval,
+                    msg,
+                });
+            }
+            return ended;
         }
         let e = *e;
         let fill = |m: &mut TransitionMsg| {
@@ -381,7 +412,13 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             }
             let seq = self.summary.episodes + 1;
             let msg = EpisodeMsg { seq, ..record };
-            self.log.send(LogRecord::Episode { time, msg });
+            let (start, eval) = (self.episode_start, false);
+            self.log.send(LogRecord::Episode {
+                time,
+                start,
+                eval,
+                msg,
+            });
             self.summary.episodes += 1;
             self.summary.successes += u64::from(outcome.success);
         }

@@ -61,9 +61,14 @@ pub enum LogRecord {
     },
     /// An episode.
     Episode {
-        /// Driver time.
+        /// Driver time at its end.
         time: f64,
-        /// The record as published.
+        /// Driver time at its start.
+        start: f64,
+        /// An evaluation episode (logged only, never published to the learner).
+        eval: bool,
+        /// The record as published (an evaluation's: `episode` is its index in the
+        /// evaluation, `seq` counts evaluation episodes).
         msg: EpisodeMsg,
     },
     /// New weights accepted or refused.

@@ -13,7 +13,8 @@
 //! | `/tf` | `foxglove.FrameTransforms` | link frames of the arm (Foxglove draws it in 3-D) |
 //! | `/control/command` | `advice.Command` | desired and filtered twist, every policy step |
 //! | `/control/transition` | `advice.Transition` | every transition published |
-//! | `/control/episode` | `advice.EpisodeRecord` | one per episode |
+//! | `/control/episode` | `advice.EpisodeRecord` | one per training episode |
+//! | `/control/eval_episode` | `advice.EpisodeRecord` | one per evaluation episode |
 //! | `/control/policy` | `advice.PolicyEvent` | weights accepted or refused |
 //! | `/control/timing` | `advice.LoopTiming` | loop jitter, compute, misses, drops; once a second |
 //! | `/control/eval` | `advice.Evaluation` | one per evaluation: success rate and returns |
@@ -23,5 +24,8 @@ mod reader;
 mod writer;
 
 pub use channel::{LogConfig, LogError, LogRecord, LogSender};
-pub use reader::{LogInfo, print_info, read_log};
+pub use reader::{
+    EpisodeRow, LogInfo, episodes, log_files, merge_info, print_episodes, print_info, read_log,
+    read_log_with,
+};
 pub use writer::{LogWriter, frame_transforms, rotated_path};

@@ -1,7 +1,7 @@
 //! Reading a log back, also one whose writer was killed.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::channel::LogError;
 
@@ -27,6 +27,11 @@ pub struct LogInfo {
 /// Reads every complete chunk of `path`; a file whose writer was killed gives what was
 /// flushed before it died.
 pub fn read_log(path: &Path, keep_messages: bool) -> Result<LogInfo, LogError> {
+    read_log_with(path, |_| keep_messages)
+}
+
+/// As [`read_log`], keeping the messages of the topics `keep` accepts.
+pub fn read_log_with(path: &Path, keep: impl Fn(&str) -> bool) -> Result<LogInfo, LogError> {
     let bytes = std::fs::read(path).map_err(|e| LogError::Io {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -70,7 +75,7 @@ pub fn read_log(path: &Path, keep_messages: bool) -> Result<LogInfo, LogError> {
                 v["length"].as_u64().unwrap_or(0),
             ));
         }
-        if keep_messages {
+        if keep(&topic) {
             let value = serde_json::from_slice(&message.data).unwrap_or(serde_json::Value::Null);
             info.messages.push((topic, t, value));
         }
@@ -127,5 +132,147 @@ pub fn print_info(path: &Path, info: &LogInfo) {
         );
     } else {
         println!("  episodes: 0");
+    }
+}
+
+/// The files of the log at `path`, in order: a file and the rotations written after it
+/// (`control.mcap`, `control.1.mcap`, ...), or for a folder every log in it so (a run folder's
+/// `log/` holds one).
+pub fn log_files(path: &Path) -> Result<Vec<PathBuf>, LogError> {
+    let io = |e: std::io::Error| LogError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let rotations = |base: &Path| -> Vec<PathBuf> {
+        (0..)
+            .map(|i| super::rotated_path(base, i))
+            .take_while(|p| p.exists())
+            .collect()
+    };
+    if !path.is_dir() {
+        if !path.exists() {
+            return Err(io(std::io::Error::from(std::io::ErrorKind::NotFound)));
+        }
+        return Ok(rotations(path));
+    }
+    let mut bases: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(io)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .filter(|p| {
+            // `name.N.mcap` is a rotation of `name.mcap`.
+            let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+            !stem
+                .rsplit_once('.')
+                .is_some_and(|(_, n)| n.chars().all(|c| c.is_ascii_digit()))
+        })
+        .collect();
+    bases.sort();
+    if bases.is_empty() {
+        return Err(LogError::Io {
+            path: path.to_path_buf(),
+            message: "no MCAP log in this folder".into(),
+        });
+    }
+    Ok(bases.iter().flat_map(|b| rotations(b)).collect())
+}
+
+/// What a set of files holds together (a rotated log is one log).
+pub fn merge_info(infos: Vec<LogInfo>) -> LogInfo {
+    let mut all = LogInfo {
+        complete: true,
+        ..LogInfo::default()
+    };
+    for (k, info) in infos.into_iter().enumerate() {
+        for (topic, n) in info.counts {
+            *all.counts.entry(topic).or_default() += n;
+        }
+        all.span = match (all.span, info.span) {
+            (Some((a, b)), Some((c, d))) => Some((a.min(c), b.max(d))),
+            (x, y) => x.or(y),
+        };
+        all.complete &= info.complete;
+        all.episodes.extend(info.episodes);
+        if k == 0 {
+            all.meta = info.meta;
+        }
+        if info.stopped_at.is_some() {
+            all.stopped_at = info.stopped_at;
+        }
+        all.messages.extend(info.messages);
+    }
+    all
+}
+
+/// One episode of a log, training or evaluation.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct EpisodeRow {
+    /// "train" or "eval".
+    pub kind: &'static str,
+    /// The training episode's index, or the evaluation episode's index in its evaluation.
+    pub episode: u64,
+    /// The policy version that acted.
+    pub policy_version: u64,
+    /// Its return.
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// Successful at its end.
+    pub success: bool,
+    /// Policy steps.
+    pub steps: u64,
+    /// The first successful step (1-based), if any.
+    pub first_success: Option<u64>,
+    /// Driver time at its first step (s).
+    pub start: f64,
+    /// Driver time at its end (s).
+    pub end: f64,
+}
+
+/// Every episode of the log in `files`, in the order they ran.
+pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
+    let wanted = |t: &str| t == "/control/episode" || t == "/control/eval_episode";
+    let mut rows = Vec::new();
+    for file in files {
+        let info = read_log_with(file, wanted)?;
+        for (topic, time, v) in info.messages {
+            rows.push(EpisodeRow {
+                kind: if topic == "/control/eval_episode" {
+                    "eval"
+                } else {
+                    "train"
+                },
+                episode: v["episode"].as_u64().unwrap_or(0),
+                policy_version: v["policy_version"].as_u64().unwrap_or(0),
+                ret: v["return"].as_f64().unwrap_or(f64::NAN),
+                success: v["success"].as_bool().unwrap_or(false),
+                steps: v["length"].as_u64().unwrap_or(0),
+                first_success: v["first_success"].as_u64(),
+                start: v["start"].as_f64().unwrap_or(f64::NAN),
+                end: time,
+            });
+        }
+    }
+    rows.sort_by(|a, b| a.end.total_cmp(&b.end));
+    Ok(rows)
+}
+
+/// Prints `rows` as a table for a person.
+pub fn print_episodes(rows: &[EpisodeRow]) {
+    println!(
+        "{:<5} {:>7} {:>7} {:>9} {:>7} {:>5} {:>7} {:>10}",
+        "kind", "episode", "policy", "return", "success", "steps", "first", "start (s)"
+    );
+    for r in rows {
+        println!(
+            "{:<5} {:>7} {:>7} {:>9.2} {:>7} {:>5} {:>7} {:>10.3}",
+            r.kind,
+            r.episode,
+            r.policy_version,
+            r.ret,
+            if r.success { "yes" } else { "no" },
+            r.steps,
+            r.first_success.map_or("-".to_string(), |s| s.to_string()),
+            r.start
+        );
     }
 }

@@ -16,7 +16,7 @@ use serde_json::json;
 use super::channel::{LogConfig, LogError, LogRecord, LogSender};
 
 /// Schemas by topic: (topic, schema name, JSON Schema).
-const TOPICS: [(&str, &str, &str); 8] = [
+const TOPICS: [(&str, &str, &str); 9] = [
     (
         "/robot/state",
         "advice.RobotState",
@@ -40,7 +40,12 @@ const TOPICS: [(&str, &str, &str); 8] = [
     (
         "/control/episode",
         "advice.EpisodeRecord",
-        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"}}}"#,
+        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"}}}"#,
+    ),
+    (
+        "/control/eval_episode",
+        "advice.EpisodeRecord",
+        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"}}}"#,
     ),
     (
         "/control/policy",
@@ -205,10 +210,19 @@ fn encode(record: &LogRecord) -> (&'static str, f64, serde_json::Value) {
             *time,
             json!({"seq": m.seq, "episode": m.episode, "step": m.step, "policy_version": m.policy_version, "obs": m.obs(), "action": m.action(), "reward": m.reward, "next_obs": m.next_obs(), "done": m.done == 1, "success": m.success == 1}),
         ),
-        LogRecord::Episode { time, msg: m } => (
-            "/control/episode",
+        LogRecord::Episode {
+            time,
+            start,
+            eval,
+            msg: m,
+        } => (
+            if *eval {
+                "/control/eval_episode"
+            } else {
+                "/control/episode"
+            },
             *time,
-            json!({"seq": m.seq, "episode": m.episode, "return": m.ret, "success": m.success == 1, "length": m.length, "first_success": (m.first_success >= 0).then_some(m.first_success), "policy_version": m.policy_version}),
+            json!({"seq": m.seq, "episode": m.episode, "return": m.ret, "success": m.success == 1, "length": m.length, "first_success": (m.first_success >= 0).then_some(m.first_success), "policy_version": m.policy_version, "start": start}),
         ),
         LogRecord::Policy {
             time,
