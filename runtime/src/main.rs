@@ -281,6 +281,26 @@ enum LogCommand {
         /// An MCAP file (its rotations `NAME.1.mcap`, ... are read with it) or a folder of logs.
         file: PathBuf,
     },
+    /// Time series of logged fields (one line per field, episode starts marked) as a PNG.
+    Plot {
+        /// An MCAP file (with its rotations) or a folder of logs.
+        file: PathBuf,
+        /// The topic, e.g. `/robot/state` (`advice log info` lists them).
+        #[arg(long)]
+        topic: String,
+        /// A field path, e.g. `ee_position.2` or `reward`; repeatable.
+        #[arg(long = "field", required = true)]
+        fields: Vec<String>,
+        /// Only training episode N.
+        #[arg(long, conflicts_with = "eval")]
+        episode: Option<u64>,
+        /// Only the evaluation episodes.
+        #[arg(long)]
+        eval: bool,
+        /// The PNG to write.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
     /// One row per episode, training and evaluation, in the order they ran: policy version,
     /// return, success, steps, first successful step, start time.
     Episodes {
@@ -593,6 +613,28 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             advice_runtime::log::print_info(&file, &advice_runtime::log::merge_info(infos));
+            Ok(())
+        }
+        Command::Log {
+            what:
+                LogCommand::Plot {
+                    file,
+                    topic,
+                    fields,
+                    episode,
+                    eval,
+                    out,
+                },
+        } => {
+            use advice_runtime::cli::review::{Window, plot};
+            let files = advice_runtime::log::log_files(&file)?;
+            let window = match (episode, eval) {
+                (Some(n), _) => Window::Episode(n),
+                (None, true) => Window::Eval,
+                (None, false) => Window::All,
+            };
+            let points = plot(&files, &topic, &fields, window, &out)?;
+            println!("wrote {} ({points} points)", out.display());
             Ok(())
         }
         Command::Log {

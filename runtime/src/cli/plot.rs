@@ -138,9 +138,16 @@ where
         .y_label_formatter(&|v| tick_label(*v))
         .draw()
         .map_err(err)?;
-    for (k, s) in panel.series.iter().enumerate() {
-        let [r, g, b] = PALETTE[k % PALETTE.len()];
-        let colour = RGBColor(r, g, b);
+    let mut k = 0;
+    for s in &panel.series {
+        // An unlabelled series is a marker (an episode boundary): thin, grey, not in the legend.
+        let colour = if s.label.is_empty() {
+            RGBColor(170, 170, 170)
+        } else {
+            let [r, g, b] = PALETTE[k % PALETTE.len()];
+            k += 1;
+            RGBColor(r, g, b)
+        };
         if let Some(spread) = &s.spread {
             let upper =
                 s.x.iter()
@@ -162,13 +169,15 @@ where
                 .map_err(err)?;
         }
         let points = s.x.iter().copied().zip(s.y.iter().copied());
-        chart
-            .draw_series(LineSeries::new(points, colour.stroke_width(2)))
-            .map_err(err)?
-            .label(&s.label)
-            .legend(move |(x, y)| {
+        let width = if s.label.is_empty() { 1 } else { 2 };
+        let drawn = chart
+            .draw_series(LineSeries::new(points, colour.stroke_width(width)))
+            .map_err(err)?;
+        if !s.label.is_empty() {
+            drawn.label(&s.label).legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
             });
+        }
     }
     if panel.series.iter().any(|s| !s.label.is_empty()) {
         chart

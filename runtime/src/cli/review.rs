@@ -1,0 +1,156 @@
+//! `advice log plot`: time series of logged fields, drawn with plotters, one line per field,
+//! with the episode boundaries marked.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+use crate::cli::plot::{Panel, Series, save_png};
+use crate::log::{EpisodeRow, episodes, read_log_with};
+
+/// Which stretch of the log to draw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Window {
+    /// The whole log.
+    All,
+    /// Training episode N.
+    Episode(u64),
+    /// Every evaluation episode.
+    Eval,
+}
+
+/// The value at `path` (`ee_position.2`, `obs.0`, `return`) in `v`.
+fn field(v: &serde_json::Value, path: &str) -> Option<f64> {
+    path.split('.')
+        .try_fold(v, |v, key| match key.parse::<usize>() {
+            Ok(i) => v.get(i),
+            Err(_) => v.get(key),
+        })
+        .and_then(serde_json::Value::as_f64)
+}
+
+/// Draws `fields` of `topic` over `window` of the log in `files` into `out` (written beside
+/// it and renamed, so a failed plot leaves no file).
+pub fn plot(
+    files: &[PathBuf],
+    topic: &str,
+    fields: &[String],
+    window: Window,
+    out: &Path,
+) -> Result<usize> {
+    let rows = episodes(files)?;
+    let spans: Vec<&EpisodeRow> = match window {
+        Window::All => rows.iter().collect(),
+        Window::Episode(n) => rows
+            .iter()
+            .filter(|r| r.kind == "train" && r.episode == n)
+            .collect(),
+        Window::Eval => rows.iter().filter(|r| r.kind == "eval").collect(),
+    };
+    if spans.is_empty() && window != Window::All {
+        bail!(
+            "no {} in the log ({} training and {} evaluation episodes)",
+            match window {
+                Window::Episode(n) => format!("training episode {n}"),
+                _ => "evaluation episode".into(),
+            },
+            rows.iter().filter(|r| r.kind == "train").count(),
+            rows.iter().filter(|r| r.kind == "eval").count()
+        );
+    }
+    let (t0, t1) = match window {
+        Window::All => (f64::NEG_INFINITY, f64::INFINITY),
+        _ => (
+            spans.iter().map(|r| r.start).fold(f64::INFINITY, f64::min) - 1e-9,
+            spans
+                .iter()
+                .map(|r| r.end)
+                .fold(f64::NEG_INFINITY, f64::max)
+                + 1e-9,
+        ),
+    };
+    let mut series: Vec<Series> = fields
+        .iter()
+        .map(|f| Series {
+            label: f.clone(),
+            ..Series::default()
+        })
+        .collect();
+    let mut seen_topic = false;
+    for file in files {
+        let info = read_log_with(file, |t| t == topic)?;
+        seen_topic |= info.counts.contains_key(topic);
+        for (_, t, v) in info
+            .messages
+            .iter()
+            .filter(|(_, t, _)| *t >= t0 && *t <= t1)
+        {
+            for (s, f) in series.iter_mut().zip(fields) {
+                if let Some(y) = field(v, f) {
+                    s.x.push(*t);
+                    s.y.push(y);
+                }
+            }
+        }
+    }
+    if !seen_topic {
+        bail!("the log has no topic `{topic}` (`advice log info` lists its channels)");
+    }
+    if let Some(s) = series.iter().find(|s| s.x.is_empty()) {
+        bail!(
+            "`{topic}` has no number at `{}` in this window (a field path: `ee_position.2`, `obs.0`)",
+            s.label
+        );
+    }
+    // The episode boundaries: a thin vertical line at each start.
+    let (lo, hi) = series
+        .iter()
+        .flat_map(|s| s.y.iter())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &y| {
+            (a.min(y), b.max(y))
+        });
+    for r in spans.iter().filter(|r| r.start >= t0 && r.start <= t1) {
+        series.push(Series {
+            label: String::new(),
+            x: vec![r.start, r.start],
+            y: vec![lo, hi],
+            spread: None,
+        });
+    }
+    let points = series.iter().map(|s| s.x.len()).sum();
+    let title = match window {
+        Window::All => topic.to_string(),
+        Window::Episode(n) => format!("{topic}, training episode {n}"),
+        Window::Eval => format!("{topic}, evaluation episodes"),
+    };
+    let panel = Panel {
+        title,
+        x_label: "driver time (s)".into(),
+        y_label: fields.join(", "),
+        series,
+        y_range: None,
+    };
+    let name = out
+        .file_name()
+        .context("--out needs a file name")?
+        .to_string_lossy();
+    let part = out.with_file_name(format!("{name}.part"));
+    save_png(&part, &[panel]).with_context(|| format!("writing {}", out.display()))?;
+    std::fs::rename(&part, out).with_context(|| format!("writing {}", out.display()))?;
+    Ok(points)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn field_paths_reach_into_objects_and_arrays() {
+        let v = serde_json::json!({"ee_position": [0.1, 0.2, 0.3], "return": -3.0, "a": {"b": [1, [2, 5]]}});
+        assert_eq!(field(&v, "ee_position.2"), Some(0.3));
+        assert_eq!(field(&v, "return"), Some(-3.0));
+        assert_eq!(field(&v, "a.b.1.1"), Some(5.0));
+        assert_eq!(field(&v, "ee_position.7"), None);
+        assert_eq!(field(&v, "nope"), None);
+    }
+}
