@@ -208,17 +208,35 @@ fn set_aside(dir: &Path, why: &str) -> Result<()> {
 }
 
 /// The first line where two settings files differ, for the log.
-fn first_difference(old: &str, new: &str) -> String {
-    let mut section = "";
-    for (a, b) in old.lines().zip(new.lines()) {
-        if a.starts_with('[') {
-            section = a;
+/// The first setting a finished run recorded (`old`) that the study would now run
+/// differently (`new`), as `key: old -> new`; `None` when every recorded setting is the same.
+/// Settings the run's build did not have yet (keys only in `new`) are not differences: a new
+/// setting comes with a default that does what the build before it did.
+fn first_difference(old: &str, new: &str) -> Option<String> {
+    fn walk(old: &toml::Table, new: &toml::Table, prefix: &str) -> Option<String> {
+        for (key, a) in old {
+            let path = if prefix.is_empty() {
+                key.clone()
+            } else {
+                format!("{prefix}.{key}")
+            };
+            match (a, new.get(key)) {
+                (toml::Value::Table(a), Some(toml::Value::Table(b))) => {
+                    if let Some(d) = walk(a, b, &path) {
+                        return Some(d);
+                    }
+                }
+                (a, Some(b)) if a == b => {}
+                (a, Some(b)) => return Some(format!("`{path}` = {a} is now {b}")),
+                (_, None) => return Some(format!("`{path}` is no longer a setting")),
+            }
         }
-        if a != b {
-            return format!("{section} `{a}` is now `{b}`");
-        }
+        None
     }
-    "a different number of lines".to_string()
+    match (old.parse::<toml::Table>(), new.parse::<toml::Table>()) {
+        (Ok(a), Ok(b)) => walk(&a, &b, ""),
+        _ => (old != new).then(|| "the recorded settings are not TOML".to_string()),
+    }
 }
 
 /// The summary of a complete run in `dir` (an interrupted run's summary does not count).
@@ -251,16 +269,15 @@ pub fn run(
             let settings = resolved.to_toml();
             if read_summary(&dir).is_some() {
                 // Runs finished before settings were recorded count as they are.
-                match std::fs::read_to_string(dir.join(SETTINGS)) {
-                    Ok(old) if old != settings => {
-                        eprintln!(
-                            "advice experiment: {} seed {seed}: {}",
-                            m.key,
-                            first_difference(&old, &settings)
-                        );
+                let changed = std::fs::read_to_string(dir.join(SETTINGS))
+                    .ok()
+                    .and_then(|old| first_difference(&old, &settings));
+                match changed {
+                    Some(why) => {
+                        eprintln!("advice experiment: {} seed {seed}: {why}", m.key);
                         set_aside(&dir, "stale")?;
                     }
-                    _ => continue,
+                    None => continue,
                 }
             }
             pending.push(RunSpec {
@@ -554,4 +571,23 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
         ],
     )?;
     Ok(results)
+}
+
+#[cfg(test)]
+mod settings_tests {
+    use super::first_difference;
+
+    #[test]
+    fn a_setting_added_since_is_no_difference_a_changed_one_is() {
+        let old = "[control]\nseed = 1\n\n[learn.td3]\ngamma = 0.99\n";
+        let grown = "[control]\nseed = 1\nactor = \"\"\n\n[driver]\nkind = \"sim\"\n\n[learn.td3]\ngamma = 0.99\n";
+        assert_eq!(first_difference(old, grown), None);
+        let changed = grown.replace("gamma = 0.99", "gamma = 0.9");
+        assert_eq!(
+            first_difference(old, &changed).as_deref(),
+            Some("`learn.td3.gamma` = 0.99 is now 0.9")
+        );
+        let dropped = "[control]\nseed = 1\n";
+        assert!(first_difference(old, dropped).unwrap().contains("learn"));
+    }
 }
