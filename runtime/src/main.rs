@@ -301,6 +301,21 @@ enum LogCommand {
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
     },
+    /// One CSV row per message of a topic (`time`, then the fields flattened: `q.0` ...
+    /// `q.6`), for pandas or polars.
+    Export {
+        /// An MCAP file (with its rotations) or a folder of logs.
+        file: PathBuf,
+        /// The topic, e.g. `/control/transition`.
+        #[arg(long)]
+        topic: String,
+        /// Output format (csv).
+        #[arg(long, default_value = "csv")]
+        format: String,
+        /// The file to write.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
     /// One row per episode, training and evaluation, in the order they ran: policy version,
     /// return, success, steps, first successful step, start time.
     Episodes {
@@ -635,6 +650,24 @@ fn run(cli: Cli) -> Result<()> {
             };
             let points = plot(&files, &topic, &fields, window, &out)?;
             println!("wrote {} ({points} points)", out.display());
+            Ok(())
+        }
+        Command::Log {
+            what:
+                LogCommand::Export {
+                    file,
+                    topic,
+                    format,
+                    out,
+                },
+        } => {
+            anyhow::ensure!(
+                format == "csv",
+                "--format {format}: this build writes csv (parquet is not built yet)"
+            );
+            let files = advice_runtime::log::log_files(&file)?;
+            let rows = advice_runtime::cli::review::export_csv(&files, &topic, &out)?;
+            println!("wrote {} ({rows} rows)", out.display());
             Ok(())
         }
         Command::Log {

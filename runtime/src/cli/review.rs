@@ -1,5 +1,5 @@
-//! `advice log plot`: time series of logged fields, drawn with plotters, one line per field,
-//! with the episode boundaries marked.
+//! Reviewing a log: `advice log plot` (time series of logged fields, drawn with plotters, one
+//! line per field, episode starts marked) and `advice log export` (one CSV row per message).
 
 use std::path::{Path, PathBuf};
 
@@ -140,6 +140,89 @@ pub fn plot(
     Ok(points)
 }
 
+/// The leaves of `v` as (column, value): `q.0`, `ee_position.2`, `desired.5`, `reason`.
+fn flatten(v: &serde_json::Value, prefix: &str, out: &mut Vec<(String, String)>) {
+    let name = |k: &str| {
+        if prefix.is_empty() {
+            k.to_string()
+        } else {
+            format!("{prefix}.{k}")
+        }
+    };
+    match v {
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, v)| flatten(v, &name(k), out)),
+        serde_json::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .for_each(|(i, v)| flatten(v, &name(&i.to_string()), out)),
+        serde_json::Value::String(s) => out.push((prefix.to_string(), csv_field(s))),
+        serde_json::Value::Null => out.push((prefix.to_string(), String::new())),
+        other => out.push((prefix.to_string(), other.to_string())),
+    }
+}
+
+/// `s` as one CSV field (quoted when it holds a comma, a quote or a line break).
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// Writes every message of `topic` as one CSV row (`time` first, then the message's fields
+/// flattened: `q.0` ... `q.6`), so pandas and polars read it directly. Written beside `out`
+/// and renamed. Returns the rows written.
+pub fn export_csv(files: &[PathBuf], topic: &str, out: &Path) -> Result<usize> {
+    use std::io::Write;
+    let mut columns: Vec<String> = Vec::new();
+    let mut rows: Vec<Vec<(String, String)>> = Vec::new();
+    let mut seen = false;
+    for file in files {
+        let info = read_log_with(file, |t| t == topic)?;
+        seen |= info.counts.contains_key(topic);
+        for (_, t, v) in &info.messages {
+            let mut row = vec![("time".to_string(), format!("{t}"))];
+            flatten(v, "", &mut row);
+            for (c, _) in &row {
+                if !columns.contains(c) {
+                    columns.push(c.clone());
+                }
+            }
+            rows.push(row);
+        }
+    }
+    if !seen {
+        bail!("the log has no topic `{topic}` (`advice log info` lists its channels)");
+    }
+    let name = out
+        .file_name()
+        .context("--out needs a file name")?
+        .to_string_lossy();
+    let part = out.with_file_name(format!("{name}.part"));
+    let write = || -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&part)?);
+        writeln!(w, "{}", columns.join(","))?;
+        for row in &rows {
+            let line: Vec<&str> = columns
+                .iter()
+                .map(|c| {
+                    row.iter()
+                        .find(|(k, _)| k == c)
+                        .map_or("", |(_, v)| v.as_str())
+                })
+                .collect();
+            writeln!(w, "{}", line.join(","))?;
+        }
+        w.flush()
+    };
+    if let Err(e) = write().and_then(|()| std::fs::rename(&part, out)) {
+        let _ = std::fs::remove_file(&part);
+        return Err(e).with_context(|| format!("writing {}", out.display()));
+    }
+    Ok(rows.len())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,5 +235,18 @@ mod tests {
         assert_eq!(field(&v, "a.b.1.1"), Some(5.0));
         assert_eq!(field(&v, "ee_position.7"), None);
         assert_eq!(field(&v, "nope"), None);
+    }
+
+    #[test]
+    fn messages_flatten_to_columns() {
+        let v =
+            serde_json::json!({"q": [1.0, 2.5], "reason": "a, \"b\"", "first": null, "ok": true});
+        let mut out = Vec::new();
+        flatten(&v, "", &mut out);
+        let get = |k: &str| out.iter().find(|(c, _)| c == k).map(|(_, v)| v.clone());
+        assert_eq!(get("q.1").as_deref(), Some("2.5"));
+        assert_eq!(get("reason").as_deref(), Some("\"a, \"\"b\"\"\""));
+        assert_eq!(get("first").as_deref(), Some(""));
+        assert_eq!(get("ok").as_deref(), Some("true"));
     }
 }
