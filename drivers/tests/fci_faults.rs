@@ -407,3 +407,31 @@ fn measured_torques_are_the_models_inverse_dynamics() {
         "tau_J differs from gravity while accelerating: {moved}"
     );
 }
+
+#[test]
+fn a_twist_beyond_the_robots_limit_is_a_reflex_unless_the_driver_limits_it() {
+    let drive_fast = |rate_limit: bool| -> Result<(), DriverError> {
+        let robot = robot(5, Faults::default());
+        let chain = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
+        let config = FciConfig {
+            address: robot.address.to_string(),
+            gripper: false,
+            rate_limit,
+            cutoff_frequency: 1000.0,
+            ..FciConfig::default()
+        };
+        let mut arm = FciArm::connect(config, chain).unwrap();
+        arm.start().unwrap();
+        for _ in 0..50 {
+            arm.read()?;
+            arm.command(&ArmCommand::CartesianVelocity([
+                0.0, 0.0, 2.5, 0.0, 0.0, 0.0,
+            ]))?;
+        }
+        Ok(())
+    };
+    let e = drive_fast(false).unwrap_err().to_string();
+    assert!(e.contains("cartesian_velocity_violation"), "{e}");
+    // The Panda's limits (1.7 m/s, 13 m/s^2) keep 50 ms of the same command far below it.
+    drive_fast(true).expect("the rate limiter keeps the twist within the Panda's limits");
+}

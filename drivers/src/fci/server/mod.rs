@@ -419,18 +419,14 @@ impl SimRobot {
             }
             _ => ArmCommand::Hold, // torques are not simulated: the arm holds, gravity-compensated
         };
-        if let ArmCommand::CartesianVelocity(t) = arm_command
-            && (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt() > 1.7
-        {
-            self.abort(
-                MoveStatus::ReflexAborted,
-                Some(wire::CARTESIAN_VELOCITY_VIOLATION),
-                RobotMode::Reflex,
-            );
-            let _ = self.arm.command(&ArmCommand::Hold);
-            return;
-        }
-        if !arm_command.is_finite() {
+        // A twist above the robot's translational limit (or not a number) is a reflex.
+        let max_speed = match self.version {
+            Version::V5 => super::limits::PANDA.cartesian[0][0],
+            Version::V10 => super::limits::FR3.cartesian[0][0],
+        };
+        let too_fast = matches!(arm_command, ArmCommand::CartesianVelocity(t)
+            if (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt() > max_speed);
+        if too_fast || !arm_command.is_finite() {
             self.abort(
                 MoveStatus::ReflexAborted,
                 Some(wire::CARTESIAN_VELOCITY_VIOLATION),
