@@ -273,7 +273,7 @@ fn a_killed_control_process_leaves_a_log_that_recovers_to_the_last_flush() {
 fn bad_weight_blobs_are_refused_and_the_old_policy_keeps_acting() {
     let run = run_name("bad-blobs");
     let dir = temp("bad-blobs");
-    let client = LearnerClient::attach(&run).unwrap();
+    let mut client = LearnerClient::attach(&run).unwrap();
     let control = spawn_control(
         &run,
         dir.to_str().unwrap(),
@@ -284,6 +284,14 @@ fn bad_weight_blobs_are_refused_and_the_old_policy_keeps_acting() {
             "task.policy_period=10",
         ],
     );
+    // The control process runs (and its policy intake listens) once transitions come.
+    let (mut seen, start) = (Vec::new(), Instant::now());
+    while client.recv_transitions(&mut seen).unwrap() == 0
+        && start.elapsed() < Duration::from_secs(30)
+    {
+        client.wait(Duration::from_millis(20)).unwrap();
+    }
+    assert!(!seen.is_empty(), "the control process never streamed");
     std::thread::sleep(Duration::from_millis(700));
     client
         .publish_blob(&ActorWeights::random(&[4, 32, 2], 1, 1).to_blob())
