@@ -340,7 +340,7 @@ fn experiment_runs_every_method_and_seed_then_resumes() {
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("2 to run"), "{}", text(&o));
     assert!(
-        text(&o).contains("flow seed 1: [potential.flow] `scale = 3.0` is now `scale = 2.0`"),
+        text(&o).contains("flow seed 1: `potential.flow.scale` = 3.0 is now 2.0"),
         "{}",
         text(&o)
     );
