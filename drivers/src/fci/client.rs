@@ -415,7 +415,18 @@ impl FciArm {
         Ok(())
     }
 
-    /// Waits for the next state (keeping the newest if several are queued).
+    /// Once the newest state has been answered, waits for the next one and checks it against
+    /// the running motion: the robot's pace.
+    fn await_state(&mut self) -> Result<(), DriverError> {
+        if self.answered {
+            self.next_state()?;
+            self.check_motion()?;
+        }
+        Ok(())
+    }
+
+    /// Waits for the next state (keeping the newest if several are queued) and updates
+    /// [`RobotState`] from it.
     fn next_state(&mut self) -> Result<(), DriverError> {
         let n = self.version.state_size();
         loop {
@@ -583,7 +594,6 @@ impl FciArm {
                 return Err(DriverError::Lost("the motion did not start".into()));
             }
         }
-        self.update_state();
         self.cartesian.reset();
         self.joint.reset(&self.wire.dq);
         self.motion = Some(Motion { kind, move_id: id });
@@ -610,7 +620,6 @@ impl FciArm {
         }
         self.motion = None;
         let _ = self.response(m.move_id, Duration::from_millis(500));
-        self.update_state();
         Ok(())
     }
 
@@ -718,11 +727,7 @@ impl ArmDriver for FciArm {
     }
 
     fn read(&mut self) -> Result<RobotState, DriverError> {
-        if self.answered {
-            self.next_state()?;
-            self.update_state();
-            self.check_motion()?;
-        }
+        self.await_state()?;
         Ok(self.state)
     }
 
@@ -744,11 +749,7 @@ impl ArmDriver for FciArm {
         if self.motion.is_none() {
             self.begin(kind)?;
         }
-        if self.answered {
-            self.next_state()?;
-            self.update_state();
-            self.check_motion()?;
-        }
+        self.await_state()?;
         let mut c = WireCommand {
             message_id: self.wire.message_id,
             ..WireCommand::default()
