@@ -435,3 +435,44 @@ fn a_twist_beyond_the_robots_limit_is_a_reflex_unless_the_driver_limits_it() {
     // The Panda's limits (1.7 m/s, 13 m/s^2) keep 50 ms of the same command far below it.
     drive_fast(true).expect("the rate limiter keeps the twist within the Panda's limits");
 }
+
+#[test]
+fn the_gripper_answers_a_move_it_cannot_do_with_fail() {
+    use advice_drivers::fci::wire::{GRIPPER_VERSION, GripperHeader, put_f64s};
+    let sim = SimArm::panda(SimConfig::default(), Scene::Empty).unwrap();
+    let config = SimRobotConfig {
+        port: 0,
+        gripper_port: 0,
+        ..SimRobotConfig::default()
+    };
+    let robot =
+        RobotThread::spawn(SimRobot::new(sim, config, PANDA_URDF.to_string()).unwrap()).unwrap();
+    let mut tcp = TcpStream::connect(robot.gripper.unwrap()).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut msg = [0u8; 14];
+    GripperHeader {
+        command: 0,
+        command_id: 1,
+        size: 14,
+    }
+    .encode(&mut msg);
+    msg[10..12].copy_from_slice(&GRIPPER_VERSION.to_le_bytes());
+    tcp.write_all(&msg).unwrap();
+    let mut resp = [0u8; 14];
+    tcp.read_exact(&mut resp).unwrap();
+    assert_eq!(u16::from_le_bytes([resp[10], resp[11]]), 0, "connected");
+    let mut mv = [0u8; 26];
+    GripperHeader {
+        command: 3,
+        command_id: 2,
+        size: 26,
+    }
+    .encode(&mut mv);
+    put_f64s(&mut mv, 10, &[0.5, 0.1]); // wider than the hand opens
+    tcp.write_all(&mv).unwrap();
+    let mut resp = [0u8; 12];
+    tcp.read_exact(&mut resp).unwrap();
+    let h = GripperHeader::decode(&resp);
+    assert_eq!((h.command, h.command_id), (3, 2));
+    assert_eq!(u16::from_le_bytes([resp[10], resp[11]]), 1, "Fail");
+}

@@ -1,7 +1,6 @@
 //! The gripper's service (TCP 1338, UDP state): Connect, Homing, Grasp, Move, Stop, on the
 //! sim arm's fingers.
 
-use std::io::{ErrorKind, Read};
 use std::net::{SocketAddr, TcpListener, UdpSocket};
 use std::time::{Duration, Instant};
 
@@ -15,9 +14,24 @@ use crate::fci::wire::{self, GRIPPER_HEADER, GRIPPER_STATE, GripperHeader, Gripp
 pub(super) struct GripperSide {
     pub(super) listener: Option<TcpListener>,
     client: Option<Client>,
-    /// A Move or Grasp waiting to finish: (command, id, target width, deadline).
-    pending: Option<(u16, u32, f64, Instant, f64, f64)>,
+    /// A Move, Grasp or Homing waiting to finish.
+    pending: Option<PendingMove>,
     message_id: u32,
+}
+
+/// A finger motion whose response is due when it ends.
+#[derive(Debug, Clone, Copy)]
+struct PendingMove {
+    /// Its request's header (command and id are answered).
+    header: GripperHeader,
+    /// The width it goes to (m).
+    target: f64,
+    /// When it counts as failed.
+    deadline: Instant,
+    /// The width seen last cycle (NaN before the first).
+    last_width: f64,
+    /// Cycles the fingers have not moved.
+    still: u32,
 }
 
 impl SimRobot {
@@ -30,33 +44,12 @@ impl SimRobot {
                 tracing::warn!("sim-robot: refused a second gripper client from {peer}");
                 continue;
             }
-            let _ = stream.set_nonblocking(true);
-            self.gripper.client = Some(Client {
-                stream,
-                peer,
-                buf: Vec::new(),
-                udp: None,
-            });
+            self.gripper.client = Some(Client::new(stream, peer));
         }
         let Some(mut c) = self.gripper.client.take() else {
             return;
         };
-        let mut chunk = [0u8; 1024];
-        let mut open = true;
-        loop {
-            match c.stream.read(&mut chunk) {
-                Ok(0) => {
-                    open = false;
-                    break;
-                }
-                Ok(n) => c.buf.extend_from_slice(&chunk[..n]),
-                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                Err(_) => {
-                    open = false;
-                    break;
-                }
-            }
-        }
+        let mut open = c.receive();
         while open && c.buf.len() >= GRIPPER_HEADER {
             let h = GripperHeader::decode(&c.buf);
             if (h.size as usize) < GRIPPER_HEADER || h.size > 4096 || h.command > 4 {
@@ -121,15 +114,15 @@ impl SimRobot {
                 let s = status(u16::from(!ok));
                 Self::gripper_reply(c, h, &[s[0], s[1], v[0], v[1]]);
             }
-            1 => self.gripper_target(h, 0.08, 0.1, 20.0),
+            1 => self.gripper_target(c, h, 0.08, 0.1, 20.0),
             2 if p.len() >= 40 => {
                 let [width, inner, outer, speed, force] = wire::f64s(p, 0);
                 let _ = (inner, outer);
-                self.gripper_target(h, width, speed, force);
+                self.gripper_target(c, h, width, speed, force);
             }
             3 if p.len() >= 16 => {
                 let [width, speed] = wire::f64s(p, 0);
-                self.gripper_target(h, width, speed, 20.0);
+                self.gripper_target(c, h, width, speed, 20.0);
             }
             4 => {
                 if let Ok(s) = self.arm.read() {
@@ -139,16 +132,8 @@ impl SimRobot {
                         force: 20.0,
                     });
                 }
-                if let Some((cmd, id, ..)) = self.gripper.pending.take() {
-                    Self::gripper_reply(
-                        c,
-                        GripperHeader {
-                            command: cmd,
-                            command_id: id,
-                            size: 0,
-                        },
-                        &status(3),
-                    );
+                if let Some(m) = self.gripper.pending.take() {
+                    Self::gripper_reply(c, m.header, &status(3));
                 }
                 Self::gripper_reply(c, h, &status(0));
             }
@@ -163,43 +148,54 @@ impl SimRobot {
         }
     }
 
-    fn gripper_target(&mut self, h: GripperHeader, width: f64, speed: f64, force: f64) {
+    /// Starts the fingers towards `width`; a command the hand cannot do is answered at once
+    /// with Fail.
+    fn gripper_target(
+        &mut self,
+        c: &mut Client,
+        h: GripperHeader,
+        width: f64,
+        speed: f64,
+        force: f64,
+    ) {
         let cmd = GripperCommand {
             width,
             speed: speed.clamp(0.0, 0.2),
             force: force.clamp(0.0, 140.0),
         };
         if self.arm.gripper(&cmd).is_ok() {
-            let deadline = Instant::now() + Duration::from_secs(5);
-            self.gripper.pending = Some((h.command, h.command_id, width, deadline, f64::NAN, 0.0));
-        } else if let Some(c) = self.gripper.client.as_mut() {
+            self.gripper.pending = Some(PendingMove {
+                header: h,
+                target: width,
+                deadline: Instant::now() + Duration::from_secs(5),
+                last_width: f64::NAN,
+                still: 0,
+            });
+        } else {
             Self::gripper_reply(c, h, &1u16.to_le_bytes());
         }
     }
 
     /// Answers a Move or Grasp once the fingers reached their target or stopped moving.
     fn gripper_progress(&mut self, c: &mut Client) {
-        let Some((cmd, id, target, deadline, last, still)) = self.gripper.pending else {
+        let Some(mut m) = self.gripper.pending else {
             return;
         };
         let Ok(s) = self.arm.read() else { return };
         let w = s.gripper_width;
-        let moving = !last.is_finite() || (w - last).abs() > 1e-6;
-        let still = if moving { 0.0 } else { still + 1.0 };
-        let reached = (w - target).abs() < 1e-3;
-        let h = GripperHeader {
-            command: cmd,
-            command_id: id,
-            size: 0,
-        };
-        if reached || (cmd == 2 && still > 50.0) {
-            Self::gripper_reply(c, h, &0u16.to_le_bytes());
+        let moving = !m.last_width.is_finite() || (w - m.last_width).abs() > 1e-6;
+        m.still = if moving { 0 } else { m.still + 1 };
+        m.last_width = w;
+        let reached = (w - m.target).abs() < 1e-3;
+        let grasped = m.header.command == 2 && m.still > 50;
+        if reached || grasped {
+            Self::gripper_reply(c, m.header, &0u16.to_le_bytes());
             self.gripper.pending = None;
-        } else if Instant::now() > deadline || still > 200.0 {
-            Self::gripper_reply(c, h, &2u16.to_le_bytes());
+        } else if Instant::now() > m.deadline || m.still > 200 {
+            Self::gripper_reply(c, m.header, &2u16.to_le_bytes());
             self.gripper.pending = None;
         } else {
-            self.gripper.pending = Some((cmd, id, target, deadline, w, still));
+            self.gripper.pending = Some(m);
         }
     }
 }

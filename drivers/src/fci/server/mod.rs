@@ -12,7 +12,7 @@
 //! Here the robot's cycle; the TCP command service in `services`, the gripper in `gripper`,
 //! the model it serves in `model`.
 
-use std::io::Write;
+use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -140,6 +140,31 @@ struct Client {
 }
 
 impl Client {
+    /// A client on `stream`, read without blocking.
+    fn new(stream: TcpStream, peer: SocketAddr) -> Self {
+        let _ = stream.set_nonblocking(true);
+        let _ = stream.set_nodelay(true);
+        Self {
+            stream,
+            peer,
+            buf: Vec::new(),
+            udp: None,
+        }
+    }
+
+    /// Appends what arrived to `buf` without blocking; false once the connection is closed.
+    fn receive(&mut self) -> bool {
+        let mut chunk = [0u8; 4096];
+        loop {
+            match self.stream.read(&mut chunk) {
+                Ok(0) => return false,
+                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
+                Err(e) if e.kind() == ErrorKind::WouldBlock => return true,
+                Err(_) => return false,
+            }
+        }
+    }
+
     /// Writes a whole message (blocking for it; the stream is read without blocking).
     fn send(&mut self, msg: &[u8]) {
         let _ = self.stream.set_nonblocking(false);
@@ -318,15 +343,8 @@ impl SimRobot {
                 drop(stream);
                 continue;
             }
-            let _ = stream.set_nonblocking(true);
-            let _ = stream.set_nodelay(true);
             self.summary.clients += 1;
-            *client = Some(Client {
-                stream,
-                peer,
-                buf: Vec::new(),
-                udp: None,
-            });
+            *client = Some(Client::new(stream, peer));
         }
     }
 

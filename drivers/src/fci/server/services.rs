@@ -1,8 +1,6 @@
 //! The robot's TCP command service: Connect, Move, StopMove, recovery, the model, Set*.
 
-use std::io::{ErrorKind, Read};
 use std::net::SocketAddr;
-
 use std::time::Instant;
 
 use super::{Client, Motion, SimRobot};
@@ -14,14 +12,8 @@ use crate::fci::wire::{
 impl SimRobot {
     /// Reads and answers what the client sent; false when the connection is over.
     pub(super) fn serve_tcp(&mut self, c: &mut Client) -> bool {
-        let mut chunk = [0u8; 4096];
-        loop {
-            match c.stream.read(&mut chunk) {
-                Ok(0) => return false,
-                Ok(n) => c.buf.extend_from_slice(&chunk[..n]),
-                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                Err(_) => return false,
-            }
+        if !c.receive() {
+            return false;
         }
         while c.buf.len() >= HEADER {
             let h = Header::decode(&c.buf);
