@@ -28,6 +28,16 @@ impl RobotModel {
         Self::from_str(PANDA_URDF, PANDA_SOURCE).expect("the bundled panda.urdf is valid")
     }
 
+    /// The robot of a config's `urdf` setting: the bundled Panda when `path` is empty, else
+    /// the file.
+    pub fn from_setting(path: &str) -> Result<Self, UrdfError> {
+        if path.is_empty() {
+            Ok(Self::panda())
+        } else {
+            Self::from_file(path)
+        }
+    }
+
     /// Reads and validates a URDF file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, UrdfError> {
         let path = path.as_ref();

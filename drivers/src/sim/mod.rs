@@ -122,11 +122,7 @@ impl SimArm {
 
     /// The robot of `config.urdf` (the bundled Panda when empty) in `scene`.
     pub fn from_config(config: SimConfig, scene: Scene) -> Result<Self, SimError> {
-        let model = if config.urdf.is_empty() {
-            RobotModel::panda()
-        } else {
-            RobotModel::from_file(&config.urdf)?
-        };
+        let model = RobotModel::from_setting(&config.urdf)?;
         Self::new(&model, config, scene)
     }
 

@@ -52,11 +52,8 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
             }
         }
         DriverKind::Fci => {
-            let model = if setup.sim.urdf.is_empty() {
-                RobotModel::panda()
-            } else {
-                RobotModel::from_file(&setup.sim.urdf).map_err(advice_drivers::SimError::from)?
-            };
+            let model = RobotModel::from_setting(&setup.sim.urdf)
+                .map_err(advice_drivers::SimError::from)?;
             let chain = model
                 .chain(PANDA_BASE, PANDA_TCP)
                 .map_err(advice_drivers::SimError::from)?;
