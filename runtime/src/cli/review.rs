@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 
 use crate::cli::plot::{Panel, Series, save_png};
-use crate::log::{EpisodeRow, episodes, read_log_with};
+use crate::log::{EpisodeRow, episode_row, is_episode_topic, read_log_with};
 
 /// Which stretch of the log to draw.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,7 +38,20 @@ pub fn plot(
     window: Window,
     out: &Path,
 ) -> Result<usize> {
-    let rows = episodes(files)?;
+    // One pass over the files: the episodes (for the window) and the topic's messages.
+    let (mut rows, mut messages, mut seen_topic) = (Vec::new(), Vec::new(), false);
+    for file in files {
+        let info = read_log_with(file, |t| t == topic || is_episode_topic(t))?;
+        seen_topic |= info.counts.contains_key(topic);
+        for (t, time, v) in info.messages {
+            if t == topic {
+                messages.push((time, v));
+            } else if let Some(r) = episode_row(&t, time, &v) {
+                rows.push(r);
+            }
+        }
+    }
+    rows.sort_by(|a, b| a.end.total_cmp(&b.end));
     let spans: Vec<&EpisodeRow> = match window {
         Window::All => rows.iter().collect(),
         Window::Episode(n) => rows
@@ -76,20 +89,11 @@ pub fn plot(
             ..Series::default()
         })
         .collect();
-    let mut seen_topic = false;
-    for file in files {
-        let info = read_log_with(file, |t| t == topic)?;
-        seen_topic |= info.counts.contains_key(topic);
-        for (_, t, v) in info
-            .messages
-            .iter()
-            .filter(|(_, t, _)| *t >= t0 && *t <= t1)
-        {
-            for (s, f) in series.iter_mut().zip(fields) {
-                if let Some(y) = field(v, f) {
-                    s.x.push(*t);
-                    s.y.push(y);
-                }
+    for (t, v) in messages.iter().filter(|(t, _)| *t >= t0 && *t <= t1) {
+        for (s, f) in series.iter_mut().zip(fields) {
+            if let Some(y) = field(v, f) {
+                s.x.push(*t);
+                s.y.push(y);
             }
         }
     }

@@ -25,7 +25,7 @@ mod writer;
 
 pub use channel::{LogConfig, LogError, LogRecord, LogSender};
 pub use reader::{
-    EpisodeRow, LogInfo, episodes, log_files, merge_info, print_episodes, print_info, read_log,
-    read_log_with,
+    EpisodeRow, LogInfo, episode_row, episodes, is_episode_topic, log_files, merge_info,
+    print_episodes, print_info, read_log, read_log_with,
 };
 pub use writer::{LogWriter, frame_transforms, rotated_path};

@@ -228,29 +228,40 @@ pub struct EpisodeRow {
     pub end: f64,
 }
 
+/// Whether `topic` holds episode records (training or evaluation).
+pub fn is_episode_topic(topic: &str) -> bool {
+    topic == "/control/episode" || topic == "/control/eval_episode"
+}
+
+/// The episode a message of an episode topic records (`None` for other topics).
+pub fn episode_row(topic: &str, time: f64, v: &serde_json::Value) -> Option<EpisodeRow> {
+    is_episode_topic(topic).then(|| EpisodeRow {
+        kind: if topic == "/control/eval_episode" {
+            "eval"
+        } else {
+            "train"
+        },
+        episode: v["episode"].as_u64().unwrap_or(0),
+        policy_version: v["policy_version"].as_u64().unwrap_or(0),
+        ret: v["return"].as_f64().unwrap_or(f64::NAN),
+        success: v["success"].as_bool().unwrap_or(false),
+        steps: v["length"].as_u64().unwrap_or(0),
+        first_success: v["first_success"].as_u64(),
+        start: v["start"].as_f64().unwrap_or(f64::NAN),
+        end: time,
+    })
+}
+
 /// Every episode of the log in `files`, in the order they ran.
 pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
-    let wanted = |t: &str| t == "/control/episode" || t == "/control/eval_episode";
     let mut rows = Vec::new();
     for file in files {
-        let info = read_log_with(file, wanted)?;
-        for (topic, time, v) in info.messages {
-            rows.push(EpisodeRow {
-                kind: if topic == "/control/eval_episode" {
-                    "eval"
-                } else {
-                    "train"
-                },
-                episode: v["episode"].as_u64().unwrap_or(0),
-                policy_version: v["policy_version"].as_u64().unwrap_or(0),
-                ret: v["return"].as_f64().unwrap_or(f64::NAN),
-                success: v["success"].as_bool().unwrap_or(false),
-                steps: v["length"].as_u64().unwrap_or(0),
-                first_success: v["first_success"].as_u64(),
-                start: v["start"].as_f64().unwrap_or(f64::NAN),
-                end: time,
-            });
-        }
+        let info = read_log_with(file, is_episode_topic)?;
+        rows.extend(
+            info.messages
+                .iter()
+                .filter_map(|(t, time, v)| episode_row(t, *time, v)),
+        );
     }
     rows.sort_by(|a, b| a.end.total_cmp(&b.end));
     Ok(rows)
