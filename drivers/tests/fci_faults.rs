@@ -194,9 +194,10 @@ fn a_robot_that_stops_sending_is_lost_within_the_bound() {
     let t0 = std::time::Instant::now();
     let e = drive(&mut arm, 10_000).unwrap_err();
     let waited = t0.elapsed();
+    eprintln!("the lost robot was reported after {waited:?}");
     assert!(matches!(e, DriverError::Lost(_)), "{e:?}");
     assert!(
-        e.to_string().contains("no state from the robot for 100 ms"),
+        e.to_string().contains("no state from the robot for 80 ms"),
         "{e}"
     );
     assert!(waited < Duration::from_secs(2), "noticed after {waited:?}");

@@ -152,7 +152,7 @@ fn a_killed_robot_is_noticed_the_arm_stopped_and_the_log_complete() {
     let s = summary(&String::from_utf8_lossy(&out.stdout));
     let reason = s["stop_reason"].as_str().unwrap();
     assert!(
-        reason.contains("lost the robot: no state from the robot for 100 ms"),
+        reason.contains("lost the robot: no state from the robot for 80 ms"),
         "{reason}"
     );
     let info = advice(&["log", "info", log.join("control.mcap").to_str().unwrap()]);

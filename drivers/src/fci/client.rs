@@ -54,7 +54,7 @@ impl Default for FciConfig {
         Self {
             address: "127.0.0.1".into(),
             version: 0,
-            lost_after: 0.1,
+            lost_after: 0.08,
             cutoff_frequency: 100.0,
             rate_limit: true,
             automatic_recovery: false,
