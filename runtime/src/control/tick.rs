@@ -347,43 +347,30 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         if outcome.success && e.first_success < 0 {
             e.first_success = e.step as i32 + 1;
         }
-        let ended = done.then_some(outcome.success);
-        if self.schedule.evaluating() {
-            // Evaluation trains nothing: no transition, no episode to the learner; the log
-            // keeps the episode.
-            if done {
-                self.eval_logged += 1;
-                let msg = EpisodeMsg {
-                    seq: self.eval_logged,
-                    episode: self.schedule.eval_index(),
-                    policy_version: self.version,
-                    ret: e.ret,
-                    length: (e.step + 1) as u32,
-                    first_success: e.first_success,
-                    success: u8::from(outcome.success),
-                };
-                let (time, start) = (state.time, self.episode_start);
-                let eval = true;
-                self.log.send(LogRecord::Episode {
-                    time,
-                    start,
-                    eval,
-                    msg,
-                });
-            }
-            return ended;
+        // Evaluation trains nothing: no transition, no episode to the learner; the log keeps
+        // the episode.
+        if !self.schedule.evaluating() {
+            self.publish_transition(state.time, done, outcome.reward, outcome.success);
         }
-        let e = *e;
+        if done {
+            self.end_episode(state.time, outcome.success);
+        }
+        done.then_some(outcome.success)
+    }
+
+    /// The step that just ended as a transition: to the learner (iceoryx2) and the log.
+    fn publish_transition(&mut self, time: f64, done: bool, reward: f64, success: bool) {
+        let step = self.episode.step;
         let fill = |m: &mut TransitionMsg| {
             m.episode = self.schedule.trained();
             m.policy_version = self.version;
-            m.time = state.time;
-            m.step = e.step as u32;
+            m.time = time;
+            m.step = step as u32;
             m.obs_dim = self.obs.len() as u32;
             m.act_dim = self.action.len() as u32;
             m.done = u8::from(done);
-            m.success = u8::from(outcome.success);
-            m.reward = outcome.reward;
+            m.success = u8::from(success);
+            m.reward = reward;
             m.obs[..self.obs.len()].copy_from_slice(&self.obs);
             m.action[..self.action.len()].copy_from_slice(&self.action);
             m.next_obs[..self.next_obs.len()].copy_from_slice(&self.next_obs);
@@ -395,34 +382,46 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             None => self.summary.transitions_published + 1,
         };
         self.summary.transitions_published += 1;
-        let time = state.time;
         self.log.send(LogRecord::Transition { time, msg });
-        if done {
-            let record = EpisodeMsg {
-                seq: 0,
-                episode: self.schedule.trained(),
-                policy_version: self.version,
-                ret: e.ret,
-                length: (e.step + 1) as u32,
-                first_success: e.first_success,
-                success: u8::from(outcome.success),
-            };
+    }
+
+    /// The episode that just ended as a record: a training episode to the learner, the log
+    /// and the summary; an evaluation episode to the log only.
+    fn end_episode(&mut self, time: f64, success: bool) {
+        let e = self.episode;
+        let eval = self.schedule.evaluating();
+        let record = EpisodeMsg {
+            seq: 0,
+            episode: if eval {
+                self.schedule.eval_index()
+            } else {
+                self.schedule.trained()
+            },
+            policy_version: self.version,
+            ret: e.ret,
+            length: (e.step + 1) as u32,
+            first_success: e.first_success,
+            success: u8::from(success),
+        };
+        let seq = if eval {
+            self.eval_logged += 1;
+            self.eval_logged
+        } else {
             if let Some(link) = &mut self.link {
                 link.publish_episode(record);
             }
-            let seq = self.summary.episodes + 1;
-            let msg = EpisodeMsg { seq, ..record };
-            let (start, eval) = (self.episode_start, false);
-            self.log.send(LogRecord::Episode {
-                time,
-                start,
-                eval,
-                msg,
-            });
             self.summary.episodes += 1;
-            self.summary.successes += u64::from(outcome.success);
-        }
-        ended
+            self.summary.successes += u64::from(success);
+            self.summary.episodes
+        };
+        let msg = EpisodeMsg { seq, ..record };
+        let start = self.episode_start;
+        self.log.send(LogRecord::Episode {
+            time,
+            start,
+            eval,
+            msg,
+        });
     }
 
     /// Reports a finished evaluation: stdout, files, the log, the summary.
