@@ -49,6 +49,26 @@ impl ReplayBuffer {
             next_obs: vec![0.0; capacity * obs_dim],
             done: vec![0.0; capacity],
         }
+        .prefaulted()
+    }
+
+    /// Touches every page of the buffer now, so its memory is resident from the start (a run
+    /// whose buffer cannot fit fails at once, not hours in, and the resident size stays flat).
+    fn prefaulted(mut self) -> Self {
+        for v in [
+            &mut self.obs,
+            &mut self.action,
+            &mut self.reward,
+            &mut self.next_obs,
+            &mut self.done,
+        ] {
+            for x in v.iter_mut().step_by(512) {
+                // SAFETY: a write of a valid value through a valid &mut; volatile so the
+                // (already zero) store is not elided.
+                unsafe { std::ptr::write_volatile(x, 0.0) };
+            }
+        }
+        self
     }
 
     /// Transitions held.

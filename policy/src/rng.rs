@@ -23,6 +23,16 @@ impl Rng {
         }
     }
 
+    /// The generator's whole state (to continue its stream elsewhere: [`Rng::from_state`]).
+    pub fn state(&self) -> [u64; 4] {
+        self.s
+    }
+
+    /// A generator that continues the stream whose [`Rng::state`] was `s`.
+    pub fn from_state(s: [u64; 4]) -> Self {
+        Self { s }
+    }
+
     /// An independent generator for sub-stream `stream` (e.g. one per episode).
     pub fn fork(&self, stream: u64) -> Self {
         Self::new(self.s[0] ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03))
@@ -69,6 +79,8 @@ mod tests {
         let (mut a, mut b) = (Rng::new(3), Rng::new(3));
         assert!((0..100).all(|_| a.next_u64() == b.next_u64()));
         assert_ne!(Rng::new(3).next_u64(), Rng::new(4).next_u64());
+        let mut c = Rng::from_state(a.state());
+        assert!((0..100).all(|_| a.next_u64() == c.next_u64()));
         let mut r = Rng::new(1);
         let n = 200_000;
         let xs: Vec<f64> = (0..n).map(|_| r.normal()).collect();

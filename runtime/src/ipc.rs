@@ -463,12 +463,17 @@ impl LearnerClient {
         })
     }
 
-    /// Blocks until the control process signals new data or `timeout` passes.
+    /// Blocks until the control process signals new data, `timeout` passes, or a signal
+    /// arrives (the caller looks at `rt::terminate_requested`).
     pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
-        self.wake
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(err("waiting for the control process"))
+        // A control process that attached since the last publication gets the newest actor
+        // (the service's history) only when the publisher looks at its connections.
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.policy.update_connections();
+        match self.wake.timed_wait(|_| {}, timeout) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(err("waiting for the control process")(e)),
+        }
     }
 
     /// Appends every transition received since the last call to `out`; returns how many.

@@ -27,6 +27,16 @@
 //! assert!(summary.success);
 //! ```
 
+/// `println!` for the child processes' output: a stdout that closed (the supervisor reading
+/// it died) is not an error, so the process still stops the arm and closes its files.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 pub mod cli;
 pub mod control;
 pub mod ipc;

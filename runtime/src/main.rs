@@ -89,6 +89,11 @@ enum Command {
         /// and potential (as `advice experiment` seeds its runs) [default: the config's].
         #[arg(long)]
         seed: Option<u64>,
+        /// Go on with the interrupted run in DIR (its control process, learner, supervisor or
+        /// machine died, or it was stopped) on the config it ran, to its episode budget; in
+        /// lockstep simulation it ends exactly as an unbroken run would.
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "hil", "seed", "task", "config", "sets"])]
+        resume: Option<PathBuf>,
     },
     /// Record scripted demonstrations to MCAP and print the demonstrator's success rate.
     Demo {
@@ -119,6 +124,11 @@ enum Command {
         /// Seed of initial states and exploration (`control.seed`) [default: the config's].
         #[arg(long)]
         seed: Option<u64>,
+        /// Go on with the interrupted run whose log is in `control.log_dir`: from its next
+        /// episode (or the evaluation it owes), its noise streams and evaluations continued,
+        /// into a file of its own beside the earlier ones.
+        #[arg(long)]
+        resume: bool,
     },
     /// The learner process: trains TD3 on the transitions `advice control` streams (same
     /// `control.run`) and publishes the actor after every episode.
@@ -131,6 +141,10 @@ enum Command {
         /// Start from the networks in `learn.checkpoint` (after a crash or a stop).
         #[arg(long)]
         resume: bool,
+        /// With `--from-logs`: replay every finished episode of the log through the same
+        /// updates from the same seeds instead of loading a checkpoint (exact for a lockstep run).
+        #[arg(long, requires = "from_logs", conflicts_with = "resume")]
+        replay: bool,
     },
     /// Train a shaping potential offline from a demonstration MCAP (`advice demo --out`).
     Potential {
@@ -200,6 +214,22 @@ enum Command {
         /// Stop after this many seconds (0: at Ctrl-C only).
         #[arg(long, default_value_t = 0.0)]
         seconds: f64,
+    },
+    /// `advice control` at 1 kHz wall clock with `advice learn` for many minutes, watched from
+    /// outside: memory, open files and threads of both, /dev/shm, log size, and the loop's tick
+    /// statistics per minute. Writes `soak.jsonl` (as it goes), `soak.md` and `soak.json`.
+    Soak {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Minutes to run.
+        #[arg(long, default_value_t = 60.0)]
+        minutes: f64,
+        /// Seconds between samples of the processes.
+        #[arg(long, default_value_t = 10.0)]
+        every: f64,
+        /// Output folder [default: runs/soak-<unix time>].
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// MCAP logs.
     Log {
@@ -359,8 +389,8 @@ fn main() -> ExitCode {
 }
 
 fn print_summary(s: &ControlSummary) {
-    println!("stopped: {}", s.stop_reason);
-    println!(
+    advice_runtime::say!("stopped: {}", s.stop_reason);
+    advice_runtime::say!(
         "episodes {} (success rate {:.1}%), ticks {}, driver time {:.3} s",
         s.episodes,
         if s.episodes > 0 {
@@ -371,18 +401,24 @@ fn print_summary(s: &ControlSummary) {
         s.ticks,
         s.driver_time
     );
-    println!(
+    advice_runtime::say!(
         "missed deadlines {} (worst run {}), jitter p50/p99/p99.9/max {:?} us, compute p50/p99/max {:?} us",
-        s.missed_deadlines, s.worst_consecutive_missed, s.jitter_us, s.compute_us
+        s.missed_deadlines,
+        s.worst_consecutive_missed,
+        s.jitter_us,
+        s.compute_us
     );
-    println!(
+    advice_runtime::say!(
         "transitions published {}, log records dropped {}, policy version {} ({} accepted)",
-        s.transitions_published, s.log_dropped, s.policy_version, s.policies_accepted
+        s.transitions_published,
+        s.log_dropped,
+        s.policy_version,
+        s.policies_accepted
     );
     for f in &s.log_files {
-        println!("log: {}", f.display());
+        advice_runtime::say!("log: {}", f.display());
     }
-    println!(
+    advice_runtime::say!(
         "summary: {}",
         serde_json::to_string(s).expect("summary serializes")
     );
@@ -411,10 +447,18 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Train {
+            resume: Some(dir), ..
+        } => {
+            let exe = std::env::current_exe().context("locating the advice binary")?;
+            train::resume(&dir, &exe)?;
+            Ok(())
+        }
+        Command::Train {
             config,
             out,
             hil,
             seed,
+            resume: None,
         } => {
             let mut extra: Vec<String> = seed.map(config::seed_sets).unwrap_or_default();
             if hil {
@@ -532,14 +576,33 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Command::Control { config, seed } => {
+        Command::Control {
+            config,
+            seed,
+            resume,
+        } => {
             let extra: Vec<String> = seed
                 .map(|s| format!("control.seed={s}"))
                 .into_iter()
                 .collect();
             let cfg = config.load(&extra)?;
             advice_runtime::rt::install_signal_handlers();
-            let summary = control::run(&cfg.control_setup()).context("advice control")?;
+            let mut setup = cfg.control_setup();
+            if resume {
+                let dir = std::path::Path::new(&cfg.control.log_dir);
+                let (point, _) =
+                    advice_runtime::log::read_resume(dir, false).with_context(|| {
+                        format!("reading where the run stands in {}", dir.display())
+                    })?;
+                eprintln!(
+                    "advice control: resuming after {} training episodes and {} evaluations ({} earlier processes)",
+                    point.trained,
+                    point.evaluations.len(),
+                    point.segments
+                );
+                setup.resume = Some(point);
+            }
+            let summary = control::run(&setup).context("advice control")?;
             print_summary(&summary);
             Ok(())
         }
@@ -599,10 +662,23 @@ fn run(cli: Cli) -> Result<()> {
             config,
             from_logs,
             resume,
+            replay,
         } => {
             let cfg = config.load(&[])?;
             advice_runtime::rt::install_signal_handlers();
-            learn::run(&cfg.learn_setup(), from_logs.as_deref(), resume)
+            let start = match from_logs.as_deref() {
+                None if resume => learn::Start::Restart {
+                    logs: std::path::Path::new(&cfg.control.log_dir),
+                    checkpoint: true,
+                },
+                None => learn::Start::Fresh,
+                Some(logs) if replay => learn::Start::Replay { logs },
+                Some(logs) => learn::Start::Restart {
+                    logs,
+                    checkpoint: resume,
+                },
+            };
+            learn::run(&cfg.learn_setup(), start)
         }
         Command::Probe {
             run,
@@ -713,6 +789,18 @@ fn run(cli: Cli) -> Result<()> {
             let cfg = config.load(&extra)?;
             advice_runtime::rt::install_signal_handlers();
             sim_robot(&cfg, seconds)
+        }
+        Command::Soak {
+            config,
+            minutes,
+            every,
+            out,
+        } => {
+            let cfg = config.load(&[])?;
+            let out = out.unwrap_or_else(advice_runtime::cli::soak::default_out);
+            let exe = std::env::current_exe().context("locating the advice binary")?;
+            advice_runtime::cli::soak::run(&cfg, minutes, every, &out, &exe)?;
+            Ok(())
         }
         Command::Config {
             what: ConfigCommand::Show { config },

@@ -249,6 +249,176 @@ fn train_finishes_when_the_learner_is_killed_mid_run() {
     let _ = killed;
 }
 
+/// Per training episode, what the learner printed: (return, critic loss, Q mean, updates).
+fn learner_lines(dir: &Path) -> std::collections::BTreeMap<u64, (f64, f64, f64, u64)> {
+    std::fs::read_to_string(dir.join("learn.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| {
+            Some((
+                v["episode"].as_u64()?,
+                (
+                    v["charts/return"].as_f64()?,
+                    v["losses/critic"].as_f64().unwrap_or(f64::NAN),
+                    v["charts/q_mean"].as_f64().unwrap_or(f64::NAN),
+                    v["charts/updates"].as_u64()?,
+                ),
+            ))
+        })
+        .collect()
+}
+
+/// The summary without the fields a resumption changes by design.
+fn comparable(mut s: serde_json::Value) -> serde_json::Value {
+    let o = s.as_object_mut().unwrap();
+    for k in ["wall_seconds", "resumed", "resumed_how"] {
+        o.remove(k);
+    }
+    s
+}
+
+#[test]
+fn a_run_killed_three_ways_resumes_to_the_unbroken_runs_result() {
+    let root = temp("train-resume");
+    std::fs::create_dir_all(&root).unwrap();
+    let args = tiny(
+        "td3",
+        12,
+        &["control.eval_every=4", "learn.updates_per_episode=8"],
+    );
+    let unbroken = root.join("unbroken");
+    let o = train(&args, &unbroken);
+    assert!(o.status.success(), "{}", text(&o));
+    let reference = summary(&unbroken);
+    assert_eq!(reference["episodes"], 12);
+    let reference_lines = learner_lines(&unbroken);
+    assert_eq!(reference_lines.len(), 12);
+    // (name, what is killed, signal, after how many episodes the learner printed)
+    for (name, target, signal, at) in [
+        ("control", "control", 9, 5),
+        ("supervisor", "supervisor", 9, 6),
+        ("interrupt", "supervisor", 2, 7),
+    ] {
+        let dir = root.join(name);
+        let stderr = std::fs::File::create(root.join(format!("{name}.txt"))).unwrap();
+        let mut child = Command::new(binary())
+            .args(&args)
+            .arg("--out")
+            .arg(&dir)
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .unwrap();
+        let config = dir.join("config.toml").display().to_string();
+        let start = Instant::now();
+        loop {
+            let episodes = std::fs::read_to_string(dir.join("learn.jsonl"))
+                .map(|t| t.lines().filter(|l| l.contains("\"episode\"")).count())
+                .unwrap_or(0);
+            if episodes >= at {
+                break;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(180),
+                "{name}: the run did not get to episode {at}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let pid = if target == "control" {
+            let pids = pids_with(&[&format!(" control --config {config}")]);
+            assert_eq!(
+                pids.len(),
+                1,
+                "{name}: one control process expected: {pids:?}"
+            );
+            pids[0]
+        } else {
+            child.id() as i32
+        };
+        // SAFETY: kill(2) on a pid of this test's own processes.
+        assert_eq!(unsafe { libc_kill(pid, signal) }, 0);
+        let status = child.wait().unwrap();
+        // Whatever died, nothing of the run goes on by itself (the children of a killed
+        // supervisor get SIGTERM and stop).
+        let gone = Instant::now();
+        while !pids_with(&["--config", &config]).is_empty() {
+            assert!(
+                gone.elapsed() < Duration::from_secs(60),
+                "{name}: processes of the run outlived it: {:?}",
+                pids_with(&["--config", &config])
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let first = std::fs::read_to_string(root.join(format!("{name}.txt"))).unwrap();
+        assert!(
+            !first.contains("panicked"),
+            "{name}: a process panicked ({status}): {first}"
+        );
+        let o = Command::new(binary())
+            .args(["train", "--resume"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{name}: {}", text(&o));
+        assert!(text(&o).contains("resuming"), "{name}: {}", text(&o));
+        let resumed = summary(&dir);
+        // Lockstep simulation: the learner replayed every finished episode and the control
+        // process continued the noise streams, so only the resumption's own fields differ.
+        assert_eq!(
+            comparable(resumed.clone()),
+            comparable(reference.clone()),
+            "{name}: the resumed run's summary"
+        );
+        assert_eq!(resumed["resumed_how"], "exact", "{name}");
+        let at_episode = resumed["resumed"][0].as_u64().unwrap();
+        assert!(
+            (1..12).contains(&at_episode),
+            "{name}: resumed after {at_episode} episodes"
+        );
+        assert_eq!(
+            std::fs::read_to_string(dir.join("eval.jsonl")).unwrap(),
+            std::fs::read_to_string(unbroken.join("eval.jsonl")).unwrap(),
+            "{name}: evaluations"
+        );
+        // Every learner line both runs printed is the same, bit for bit (a killed supervisor
+        // may not have copied the last lines its learner printed).
+        let lines = learner_lines(&dir);
+        assert!(lines.len() >= 10, "{name}: {} learner lines", lines.len());
+        for (episode, values) in &lines {
+            assert_eq!(
+                Some(values),
+                reference_lines.get(episode),
+                "{name}: the learner after episode {episode}"
+            );
+        }
+        // The log holds every training episode once, across the two processes' files.
+        let o = Command::new(binary())
+            .args(["log", "episodes", "--json"])
+            .arg(dir.join("log"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+        let train: Vec<u64> = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|v| v["kind"] == "train")
+            .filter_map(|v| v["episode"].as_u64())
+            .collect();
+        assert_eq!(train, (0..12).collect::<Vec<u64>>(), "{name}");
+        assert!(dir.join("log/control.r1.mcap").exists(), "{name}");
+    }
+    // A finished run has nothing to resume.
+    let o = Command::new(binary())
+        .args(["train", "--resume"])
+        .arg(&unbroken)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("nothing to resume"), "{}", text(&o));
+    assert_eq!(summary(&unbroken), reference);
+}
+
 unsafe extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, sig: i32) -> i32;

@@ -155,6 +155,7 @@ impl Config {
             realtime: &self.realtime,
             log: &self.log,
             snapshot: self.to_toml(),
+            resume: None,
         }
     }
 
@@ -600,6 +601,7 @@ impl Config {
         range("log.rotate_bytes", l.rotate_bytes, 1 << 16, 1 << 40)?;
         range("log.state_every", l.state_every, 1, 1_000_000)?;
         range("log.tf_every", l.tf_every, 1, 1_000_000)?;
+        range("log.timing_every", l.timing_every, 1, 100_000_000)?;
         let g = &self.learn.gail;
         widths("learn.gail.hidden", &g.hidden)?;
         range("learn.gail.lr", g.lr, 1e-7, 1.0)?;

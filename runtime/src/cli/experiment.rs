@@ -118,6 +118,14 @@ struct RunSpec {
     settings: String,
     /// Its training episodes (the length of its progress bar).
     episodes: u64,
+    /// It goes on with an unfinished run (`advice train --resume`).
+    resume: bool,
+}
+
+/// Beside a run's folder: the settings it was started with (to tell whether an unfinished run
+/// can be resumed as the study now asks).
+fn started_settings(dir: &Path) -> PathBuf {
+    PathBuf::from(format!("{}.settings.toml", dir.display()))
 }
 
 /// Follows a running run's progress from its `learn.jsonl` (one line per episode the learner
@@ -280,10 +288,26 @@ pub fn run(
                     None => continue,
                 }
             }
+            // An unfinished run started with these very settings goes on where it stopped.
+            let resumable = dir.join("config.toml").exists()
+                && std::fs::read_to_string(started_settings(&dir))
+                    .ok()
+                    .as_deref()
+                    == Some(settings.as_str());
+            let args = if resumable {
+                vec![
+                    "train".to_string(),
+                    "--resume".into(),
+                    dir.display().to_string(),
+                ]
+            } else {
+                run_args(study, &sets, &dir)
+            };
             pending.push(RunSpec {
                 method: k,
                 seed: *seed,
-                args: run_args(study, &sets, &dir),
+                args,
+                resume: resumable,
                 dir,
                 settings,
                 episodes: resolved.train.episodes,
@@ -312,11 +336,17 @@ pub fn run(
             && !crate::rt::terminate_requested()
             && let Some(spec) = pending.pop()
         {
-            set_aside(&spec.dir, "incomplete")?;
+            if !spec.resume {
+                set_aside(&spec.dir, "incomplete")?;
+            }
             std::fs::create_dir_all(spec.dir.parent().expect("run dirs have a parent"))?;
+            std::fs::write(started_settings(&spec.dir), &spec.settings)?;
             let log_path = PathBuf::from(format!("{}.log", spec.dir.display()));
-            let log = std::fs::File::create(&log_path)
-                .with_context(|| format!("creating {}", log_path.display()))?;
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&log_path)
+                .with_context(|| format!("opening {}", log_path.display()))?;
             let child = Command::new(exe)
                 .args(&spec.args)
                 .stdout(log.try_clone()?)
@@ -326,7 +356,8 @@ pub fn run(
                 .with_context(|| format!("starting {}", exe.display()))?;
             let key = &study.methods[spec.method].key;
             say(format!(
-                "  start  {key} seed {} ({})",
+                "  {}  {key} seed {} ({})",
+                if spec.resume { "resume" } else { "start " },
                 spec.seed,
                 log_path.display()
             ));

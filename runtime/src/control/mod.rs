@@ -88,7 +88,11 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
             ("run".to_string(), c.run.clone()),
             ("config".to_string(), setup.snapshot.clone()),
         ]);
-        let base = Path::new(&c.log_dir).join("control.mcap");
+        let mut base = Path::new(&c.log_dir).join("control.mcap");
+        if let Some(point) = &setup.resume {
+            // A resumed run adds its own file; the earlier ones stay as they are.
+            base = crate::log::resumed_base(&base, point.segments);
+        }
         let (tx, w) = LogWriter::start(&base, setup.log, meta, chain)?;
         (tx, Some(w))
     } else {

@@ -29,7 +29,7 @@ impl EvalReporter {
     /// file always holds a whole blob.
     pub(super) fn report(&mut self, r: &EvalResult, actor: Option<&Actor>, earlier: &[EvalResult]) {
         if let Ok(line) = serde_json::to_string(&serde_json::json!({ "eval": r })) {
-            println!("{line}");
+            crate::say!("{line}");
         }
         if !self.eval_file.is_empty() {
             let line = serde_json::to_string(r).unwrap_or_default();

@@ -77,6 +77,9 @@ pub struct Schedule {
     stopping: Option<String>,
     /// Ticks spent at rest after the stop ramp.
     settle: u32,
+    /// A resumed run: whether it owes the evaluation after its last episode (taken by
+    /// [`Schedule::first`]).
+    resume_eval: Option<bool>,
 }
 
 impl Schedule {
@@ -90,7 +93,32 @@ impl Schedule {
             lockstep_since: 0,
             stopping: None,
             settle: 0,
+            resume_eval: None,
         }
+    }
+
+    /// A schedule that goes on after `trained` training episodes of an interrupted run;
+    /// `evaluated` if the evaluation due after them (if one is) has finished too.
+    pub fn resumed(config: ScheduleConfig, trained: u64, evaluated: bool) -> Self {
+        let mut s = Self::new(config);
+        s.trained = trained;
+        s.resume_eval = Some(trained > 0 && !evaluated && s.eval_due());
+        s
+    }
+
+    /// What the run starts with: training episode 0; or for a resumed run, in lockstep the
+    /// wait for the learner's weights, then the evaluation it still owes or its next episode.
+    pub fn first(&mut self, version: u64) -> Next {
+        let Some(eval_due) = self.resume_eval.take() else {
+            return Next::Train { episode: 0 };
+        };
+        if self.config.lockstep_episodes > 0 {
+            self.eval_after_wait = eval_due;
+            return Next::WaitForWeights {
+                since: self.lockstep_since,
+            };
+        }
+        self.after_training_episode(eval_due, version)
     }
 
     /// Training episodes finished.
@@ -168,8 +196,7 @@ impl Schedule {
         }
         self.trained += 1;
         let c = &self.config;
-        let eval_due =
-            c.eval_every > 0 && (self.trained.is_multiple_of(c.eval_every) || self.training_done());
+        let eval_due = self.eval_due();
         // After the last episode only an evaluation waits for the last policy.
         let wait = c.lockstep_episodes > 0
             && ((self.trained.is_multiple_of(c.lockstep_episodes) && !self.training_done())
@@ -206,6 +233,12 @@ impl Schedule {
         }
         self.settle += 1;
         speed < 1e-3 || self.settle as f64 * period > 0.5
+    }
+
+    /// Whether an evaluation is due after the training episodes finished so far.
+    fn eval_due(&self) -> bool {
+        let c = &self.config;
+        c.eval_every > 0 && (self.trained.is_multiple_of(c.eval_every) || self.training_done())
     }
 
     fn training_done(&self) -> bool {
@@ -266,6 +299,38 @@ mod tests {
             lockstep_episodes: lockstep,
             episode_steps: 10,
         }
+    }
+
+    #[test]
+    fn a_resumed_run_owes_its_evaluation_and_goes_on_where_it_stopped() {
+        // Lockstep: wait for the learner first, then the evaluation after episode 4.
+        let mut s = Schedule::resumed(config(6, 2, 1), 4, false);
+        assert_eq!(s.first(0), Next::WaitForWeights { since: 0 });
+        assert_eq!(s.waited(true, 9), Next::Eval { index: 0 });
+        s.episode_ended(true, -1.0, 9);
+        let (done, next) = s.episode_ended(true, -1.0, 9);
+        let r = done.expect("two evaluation episodes");
+        assert_eq!((r.train_episodes, r.policy_version), (4, 9));
+        assert_eq!(next, Next::Train { episode: 4 });
+        // Its evaluation finished before the stop: training goes on.
+        assert_eq!(
+            Schedule::resumed(config(6, 2, 0), 4, true).first(1),
+            Next::Train { episode: 4 }
+        );
+        // No evaluation due after episode 3.
+        assert_eq!(
+            Schedule::resumed(config(6, 2, 0), 3, false).first(1),
+            Next::Train { episode: 3 }
+        );
+        // Everything done: nothing to run.
+        let mut done = Schedule::resumed(config(6, 2, 0), 6, true);
+        assert_eq!(done.first(1), Next::Stop);
+        assert_eq!(done.stop_reason(), Some("episode count reached"));
+        // A fresh run starts with episode 0.
+        assert_eq!(
+            Schedule::new(config(6, 2, 1)).first(0),
+            Next::Train { episode: 0 }
+        );
     }
 
     #[test]

@@ -100,6 +100,9 @@ pub struct ControlSetup<'a> {
     pub log: &'a LogConfig,
     /// The resolved config as TOML.
     pub snapshot: String,
+    /// Go on with an interrupted run from where its log in `control.log_dir` stands (read
+    /// with [`crate::log::read_resume`]); `None`: a new run.
+    pub resume: Option<crate::log::ResumePoint>,
 }
 
 /// Which arm the control process drives.

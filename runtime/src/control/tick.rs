@@ -85,6 +85,8 @@ pub struct Loop<D, C> {
     episode_start: f64,
     /// Evaluation episodes logged.
     eval_logged: u64,
+    /// Ticks between timing records.
+    timing_every: u64,
 }
 
 impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
@@ -104,7 +106,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         let (ready, dispose) = intake.map_or((None, None), |(r, d)| (Some(r), Some(d)));
         let (n, m) = (task.obs_dim(), task.act_dim());
         let robot_paced = driver.robot_paced();
-        let schedule = Schedule::new(ScheduleConfig {
+        let schedule_config = ScheduleConfig {
             episodes: c.episodes,
             duration: c.duration,
             eval_every: c.eval_every,
@@ -115,7 +117,22 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
                 c.lockstep_episodes
             },
             episode_steps: task.config.episode_steps as u64,
-        });
+        };
+        let mut summary = ControlSummary::default();
+        let mut explore = Rng::new(c.seed.wrapping_add(1));
+        let mut eval_explore = Rng::new(c.seed ^ 0x00e7_a200_0000_0000);
+        let schedule = match &setup.resume {
+            None => Schedule::new(schedule_config),
+            Some(point) => {
+                // The noise goes on as it would have; evaluations so far judge the next best.
+                if let Some([train, eval]) = point.noise {
+                    explore = Rng::from_state(train);
+                    eval_explore = Rng::from_state(eval);
+                }
+                summary.evaluations = point.evaluations.iter().map(|e| e.result.clone()).collect();
+                Schedule::resumed(schedule_config, point.trained, point.evaluated_at_end())
+            }
+        };
         Ok(Self {
             config: c.clone(),
             safety_config: setup.safety.clone(),
@@ -131,31 +148,47 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             policy,
             version,
             stats: LoopStats::default(),
-            summary: ControlSummary::default(),
+            summary,
             episode: Episode::START,
             tick: 0,
             deadline: 0.0,
             last_start: None,
             rng: Rng::new(c.seed),
-            explore: Rng::new(c.seed.wrapping_add(1)),
+            explore,
             obs: vec![0.0; n],
             next_obs: vec![0.0; n],
             action: vec![0.0; m],
             desired: [0.0; 6],
             shared_time: None,
             eval_rng: Rng::new(c.seed ^ 0x00e7_a100_0000_0000),
-            eval_explore: Rng::new(c.seed ^ 0x00e7_a200_0000_0000),
+            eval_explore,
             reporter: EvalReporter::new(&c.eval_file, &c.eval_best_file),
             robot_paced,
             rate_sum: (0.0, 0),
             episode_start: 0.0,
             eval_logged: 0,
+            timing_every: setup.log.timing_every.max(1),
         })
     }
 
     /// Runs ticks until the schedule ends the run or the driver fails, then stops the driver.
     pub(super) fn run(&mut self) -> ControlSummary {
-        if let Err(e) = self.task.reset(&mut self.driver, &mut self.rng.fork(0)) {
+        let mut next = self.schedule.first(self.version);
+        if let Next::WaitForWeights { since } = next {
+            // A resumed lockstep run: the learner's weights first, as after any episode.
+            let arrived = self.wait_for_weights(since);
+            next = self.schedule.waited(arrived, self.version);
+        }
+        let mut rng = match next {
+            Next::Train { episode } => self.rng.fork(episode),
+            Next::Eval { index } => self.eval_rng.fork(index),
+            Next::WaitForWeights { .. } | Next::Stop => {
+                self.summary.stop_reason = self.schedule.stop_reason().unwrap_or_default().into();
+                let _ = self.driver.stop();
+                return self.finish();
+            }
+        };
+        if let Err(e) = self.task.reset(&mut self.driver, &mut rng) {
             self.summary.stop_reason = format!("reset failed: {e}");
             return self.finish();
         }
@@ -421,6 +454,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             start,
             eval,
             msg,
+            noise: [self.explore.state(), self.eval_explore.state()],
         });
     }
 
@@ -485,7 +519,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         );
         self.last_start = Some(start);
         self.tick += 1;
-        if self.tick.is_multiple_of(1000) {
+        if self.tick.is_multiple_of(self.timing_every) {
             self.log_timing(time);
         }
         let misses = self.stats.consecutive_missed;
@@ -498,10 +532,12 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         }
     }
 
-    fn log_timing(&self, time: f64) {
+    fn log_timing(&mut self, time: f64) {
+        let window = self.stats.take_window();
         let s = &self.stats;
         let us = |x: f64| x * 1e6;
         self.log.send(LogRecord::Timing {
+            window,
             time,
             figures: [
                 s.ticks as f64,

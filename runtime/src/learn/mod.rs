@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod potential;
 
-use crate::ipc::{EpisodeMsg, LearnerClient, TransitionMsg};
+use crate::ipc::{EpisodeMsg, LearnerClient};
 use crate::tasks::{Task, TaskConfig};
 
 /// What the learner runs on: the task (its observation and action sizes), the `[learn]`
@@ -119,83 +119,125 @@ impl MetricsLog {
     }
 }
 
-fn push(buffer: &mut ReplayBuffer, td3: &mut Td3, t: &TransitionMsg) {
-    td3.norm.update(t.obs());
-    buffer.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+/// How the learner starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start<'a> {
+    /// From nothing (a new run).
+    Fresh,
+    /// A learner that died: the networks from `learn.checkpoint` (if `checkpoint`), the replay
+    /// buffer from the control log in the folder.
+    Restart {
+        /// The control log's folder.
+        logs: &'a Path,
+        /// Whether to take the networks from the checkpoint.
+        checkpoint: bool,
+    },
+    /// An interrupted lockstep run: every finished episode in the control log replayed through
+    /// the same updates in the same order from the same seeds, so the learner ends exactly
+    /// where the one that died would have been.
+    Replay {
+        /// The control log's folder.
+        logs: &'a Path,
+    },
+}
+
+/// The learner's state: networks, replay buffer, the sampling stream, the GAIL discriminator.
+struct Learner<'a> {
+    config: &'a LearnConfig,
+    td3: Td3,
+    buffer: ReplayBuffer,
+    rng: Rng,
+    gail: Option<advice_policy::gail::Gail>,
+    potential: Option<potential::LoadedPotential>,
+    demos: Option<advice_policy::td3::Demos>,
+}
+
+/// What one episode's training did.
+#[derive(Debug, Default)]
+struct EpisodeTraining {
+    last: UpdateStats,
+    updates: usize,
+    disc_loss: Option<f32>,
+    gail_reward: Option<f32>,
+}
+
+impl Learner<'_> {
+    fn push(&mut self, obs: &[f64], action: &[f64], reward: f64, next_obs: &[f64], done: bool) {
+        self.td3.norm.update(obs);
+        self.buffer.push(obs, action, reward, next_obs, done);
+    }
+
+    /// The training after an episode: the discriminator (GAIL), then the TD3 updates.
+    fn train_episode(&mut self) -> EpisodeTraining {
+        let l = self.config;
+        let mut out = EpisodeTraining::default();
+        if self.buffer.len() < l.warmup.max(1) {
+            return out;
+        }
+        if let (Some(g), Some(d)) = (self.gail.as_mut(), self.demos.as_ref()) {
+            let policy = self.buffer.sample(
+                l.gail.batch_size * l.gail.steps_per_episode.max(1),
+                &mut self.rng,
+            );
+            out.disc_loss = g.train(d, &policy.obs, &policy.action);
+        }
+        for _ in 0..l.updates_per_episode {
+            let mut batch = self.buffer.sample(l.td3.batch_size, &mut self.rng);
+            if let Some(g) = self.gail.as_ref() {
+                // GAIL: the discriminator's reward instead of the task's.
+                batch.reward = g.rewards(&batch.obs, &batch.action);
+                out.gail_reward = Some(batch.reward.iter().sum::<f32>() / batch.size.max(1) as f32);
+            }
+            out.last = self.td3.update(
+                &batch,
+                self.potential
+                    .as_ref()
+                    .map(|p| p as &dyn advice_policy::td3::Potential),
+                self.demos.as_ref(),
+            );
+            out.updates += 1;
+        }
+        out
+    }
 }
 
 /// Rebuilds the replay buffer from the transitions in the MCAP logs under `dir`; returns the
 /// transitions loaded and the newest policy version the control process accepted, so a
 /// restarted learner publishes versions the control process takes.
-fn load_logs(dir: &Path, buffer: &mut ReplayBuffer, td3: &mut Td3) -> Result<(usize, u64, u64)> {
+fn load_logs(dir: &Path, learner: &mut Learner<'_>) -> Result<(usize, u64, u64)> {
+    let (point, episodes) = crate::log::read_resume(dir, true)?;
     let mut n = 0;
-    let mut newest = 0;
-    let mut episodes = 0;
-    let mut files: Vec<_> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
-    for file in files {
-        let info = crate::log::read_log(&file, true)?;
-        for (_, _, v) in info
-            .messages
-            .iter()
-            .filter(|(t, _, v)| t == "/control/policy" && v["accepted"] == true)
-        {
-            newest = newest.max(v["version"].as_u64().unwrap_or(0));
-        }
-        episodes += info
-            .messages
-            .iter()
-            .filter(|(t, _, _)| t == "/control/episode")
-            .count() as u64;
-        for (_, _, v) in info
-            .messages
-            .iter()
-            .filter(|(t, _, _)| t == "/control/transition")
-        {
-            let f = |k: &str| -> Vec<f64> {
-                v[k].as_array()
-                    .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
-                    .unwrap_or_default()
-            };
-            let (obs, action, next_obs) = (f("obs"), f("action"), f("next_obs"));
-            let reward = v["reward"].as_f64().unwrap_or(f64::NAN);
+    for e in &episodes {
+        for (obs, action, reward, next_obs, done) in &e.transitions {
             if obs
                 .iter()
-                .chain(&action)
-                .chain(&next_obs)
+                .chain(action)
+                .chain(next_obs)
                 .all(|x| x.is_finite())
                 && reward.is_finite()
             {
-                td3.norm.update(&obs);
-                buffer.push(
-                    &obs,
-                    &action,
-                    reward,
-                    &next_obs,
-                    v["done"].as_bool().unwrap_or(false),
-                );
+                learner.push(obs, action, *reward, next_obs, *done);
                 n += 1;
             }
         }
     }
-    Ok((n, newest, episodes))
+    Ok((n, point.newest_version, point.trained))
 }
 
-/// Runs the learner for `config` until its episode count, an idle timeout or a signal;
-/// `resume` starts from the networks in `learn.checkpoint`, `from_logs` refills the replay
-/// buffer from the control logs in that folder.
-pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> Result<()> {
+/// Runs the learner for `config` until its episode count, an idle timeout or a signal, from
+/// `start`.
+pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
     let l = config.learn;
     let task = Task::new(config.task.clone());
     let (n, m) = (task.obs_dim(), task.act_dim());
     let mut td3 = Td3::new(l.td3.clone(), n, m);
-    let mut buffer = ReplayBuffer::new(n, m, l.replay_capacity);
-    let mut version = 0u64;
-    let mut received = 0u64;
+    let resume = matches!(
+        start,
+        Start::Restart {
+            checkpoint: true,
+            ..
+        }
+    );
     if resume {
         anyhow::ensure!(
             !l.checkpoint.is_empty(),
@@ -204,21 +246,6 @@ pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> R
         td3.restore(Path::new(&l.checkpoint))
             .with_context(|| format!("resuming from {}", l.checkpoint))?;
     }
-    if let Some(dir) = from_logs {
-        let saved_norm = td3.norm.clone();
-        let (loaded, newest, logged_episodes) = load_logs(dir, &mut buffer, &mut td3)?;
-        received = logged_episodes;
-        if resume {
-            // The checkpoint's statistics are what its networks were trained through.
-            td3.norm = saved_norm;
-        }
-        version = newest;
-        println!(
-            "{}",
-            serde_json::json!({"charts/replay_loaded": loaded, "charts/episodes_loaded": received, "charts/policy_version": version, "charts/updates": td3.updates})
-        );
-    }
-    let restarted = from_logs.is_some();
     // Subscribe before the slow part (loading, pretraining), so nothing sent meanwhile is missed.
     let mut client = LearnerClient::attach(config.run)?;
     let potential = if l.potential.is_empty() {
@@ -235,51 +262,98 @@ pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> R
         let (obs, actions, _, _) = potential::demo_arrays(Path::new(&l.demos))?;
         Some(advice_policy::td3::Demos { obs, actions })
     };
-    if let Some(d) = demos.as_ref().filter(|_| !resume) {
+    let mut learner = Learner {
+        config: l,
+        td3,
+        buffer: ReplayBuffer::new(n, m, l.replay_capacity),
+        rng: Rng::new(l.td3.seed.wrapping_add(17)),
+        gail: None,
+        potential,
+        demos,
+    };
+    let mut version = 0u64;
+    let mut received = 0u64;
+    if let Start::Restart { logs, .. } = start {
+        let saved_norm = learner.td3.norm.clone();
+        let (loaded, newest, logged_episodes) = load_logs(logs, &mut learner)?;
+        received = logged_episodes;
+        if resume {
+            // The checkpoint's statistics are what its networks were trained through.
+            learner.td3.norm = saved_norm;
+        }
+        version = newest;
+        learner.rng = Rng::new(l.td3.seed.wrapping_add(17 + received));
+        crate::say!(
+            "{}",
+            serde_json::json!({"charts/replay_loaded": loaded, "charts/episodes_loaded": received, "charts/policy_version": version, "charts/updates": learner.td3.updates})
+        );
+    }
+    if let Some(d) = learner.demos.as_ref().filter(|_| !resume) {
         // The demonstrations are observations of the same task: they seed the statistics the
         // networks see through (so a pretrained actor normalises as it will act).
         // (Unless a log already gave them: a restarted learner.)
-        if td3.norm.count() == 0.0 {
+        if learner.td3.norm.count() == 0.0 {
             for row in d.obs.chunks(n) {
-                td3.norm
+                learner
+                    .td3
+                    .norm
                     .update(&row.iter().map(|&v| v as f64).collect::<Vec<_>>());
             }
         }
         if l.td3.pretrain_steps > 0 {
             let start = Instant::now();
-            let loss = td3.pretrain(
-                potential
+            let loss = learner.td3.pretrain(
+                learner
+                    .potential
                     .as_ref()
                     .map(|p| p as &dyn advice_policy::td3::Potential),
                 d,
             );
-            println!(
+            crate::say!(
                 "{}",
                 serde_json::json!({"pretrain/steps": l.td3.pretrain_steps, "pretrain/loss": loss, "pretrain/seconds": start.elapsed().as_secs_f64()})
             );
         }
     }
-    let mut gail = if l.gail.enabled {
-        let d = demos
+    if l.gail.enabled {
+        let d = learner
+            .demos
             .as_ref()
             .context("`learn.gail.enabled` needs demonstrations (`learn.demos`)")?;
-        Some(advice_policy::gail::Gail::new(l.gail.clone(), d, n, m))
-    } else {
-        None
-    };
+        learner.gail = Some(advice_policy::gail::Gail::new(l.gail.clone(), d, n, m));
+    }
+    if let Start::Replay { logs } = start {
+        let started = Instant::now();
+        let (point, episodes) = crate::log::read_resume(logs, true)?;
+        for e in &episodes {
+            for (obs, action, reward, next_obs, done) in &e.transitions {
+                learner.push(obs, action, *reward, next_obs, *done);
+            }
+            learner.train_episode();
+            received += 1;
+            version += 1;
+        }
+        // Versions the control process already took are not taken twice.
+        version = version.max(point.newest_version);
+        crate::say!(
+            "{}",
+            serde_json::json!({"charts/episodes_replayed": received, "charts/replay": learner.buffer.len(), "charts/policy_version": version, "charts/updates": learner.td3.updates, "charts/replay_seconds": started.elapsed().as_secs_f64()})
+        );
+    }
     let mut metrics_log = if l.log_file.is_empty() {
         None
     } else {
         Some(MetricsLog::create(&fresh_path(Path::new(&l.log_file)))?)
     };
     let started = Instant::now();
-    if restarted {
+    if start != Start::Fresh {
         // A control process may be waiting (lockstep) for the episode this learner's
         // predecessor took but never answered: announce the actor at once.
-        version += 1;
-        client.publish_blob(&td3.actor_blob(version))?;
+        if matches!(start, Start::Restart { .. }) {
+            version += 1;
+        }
+        client.publish_blob(&learner.td3.actor_blob(version))?;
     }
-    let mut rng = Rng::new(l.td3.seed.wrapping_add(17 + received));
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
     let mut last_data = Instant::now();
     while !crate::rt::terminate_requested() {
@@ -289,55 +363,26 @@ pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> R
         if client.recv_transitions(&mut transitions)? + client.recv_episodes(&mut episodes)? > 0 {
             last_data = Instant::now();
         } else if last_data.elapsed().as_secs_f64() > l.idle_timeout {
-            println!("{{\"stop\": \"no data for {} s\"}}", l.idle_timeout);
+            crate::say!("{{\"stop\": \"no data for {} s\"}}", l.idle_timeout);
             break;
         }
         for t in &transitions {
-            push(&mut buffer, &mut td3, t);
+            learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
         }
         for e in &episodes {
             // Transitions of this episode may still be in flight: take them first.
             transitions.clear();
             client.recv_transitions(&mut transitions)?;
             for t in &transitions {
-                push(&mut buffer, &mut td3, t);
+                learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
             }
             received += 1;
             let start = Instant::now();
-            let mut last = UpdateStats::default();
-            let mut done = 0;
-            let mut disc_loss = None;
-            if let (Some(g), Some(d)) = (gail.as_mut(), demos.as_ref())
-                && buffer.len() >= l.warmup.max(1)
-            {
-                let policy = buffer.sample(
-                    l.gail.batch_size * l.gail.steps_per_episode.max(1),
-                    &mut rng,
-                );
-                disc_loss = g.train(d, &policy.obs, &policy.action);
-            }
-            let mut gail_reward = 0.0;
-            if buffer.len() >= l.warmup.max(1) {
-                for _ in 0..l.updates_per_episode {
-                    let mut batch = buffer.sample(l.td3.batch_size, &mut rng);
-                    if let Some(g) = gail.as_ref() {
-                        // GAIL: the discriminator's reward instead of the task's.
-                        batch.reward = g.rewards(&batch.obs, &batch.action);
-                        gail_reward = batch.reward.iter().sum::<f32>() / batch.size.max(1) as f32;
-                    }
-                    last = td3.update(
-                        &batch,
-                        potential
-                            .as_ref()
-                            .map(|p| p as &dyn advice_policy::td3::Potential),
-                        demos.as_ref(),
-                    );
-                    done += 1;
-                }
-            }
+            let done = learner.train_episode();
             version += 1;
-            client.publish_blob(&td3.actor_blob(version))?;
+            client.publish_blob(&learner.td3.actor_blob(version))?;
             let secs = start.elapsed().as_secs_f64();
+            let last = &done.last;
             let metrics = serde_json::json!({
                 "episode": e.episode,
                 "charts/return": e.ret,
@@ -347,21 +392,21 @@ pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> R
                 "charts/q_mean": last.q_mean,
                 "charts/phi_mean": last.phi_mean,
                 "charts/shaping_mean": last.shaping_mean,
-                "charts/updates": td3.updates,
-                "charts/updates_skipped": td3.skipped,
-                "losses/discriminator": disc_loss,
-                "charts/gail_reward_mean": gail.as_ref().map(|_| gail_reward),
-                "charts/updates_per_s": done as f64 / secs.max(1e-9),
-                "charts/replay": buffer.len(),
+                "charts/updates": learner.td3.updates,
+                "charts/updates_skipped": learner.td3.skipped,
+                "losses/discriminator": done.disc_loss,
+                "charts/gail_reward_mean": learner.gail.as_ref().map(|_| done.gail_reward.unwrap_or(0.0)),
+                "charts/updates_per_s": done.updates as f64 / secs.max(1e-9),
+                "charts/replay": learner.buffer.len(),
                 "charts/policy_version": version,
                 "charts/transitions_missed": client.transition_seq.missed,
             });
-            println!("{metrics}");
+            crate::say!("{metrics}");
             if let Some(log) = metrics_log.as_mut() {
                 log.write(started.elapsed().as_secs_f64(), &metrics)?;
             }
             if !l.checkpoint.is_empty() && received.is_multiple_of(l.checkpoint_every.max(1)) {
-                save_checkpoint(&td3, &l.checkpoint, version)?;
+                save_checkpoint(&learner.td3, &l.checkpoint, version)?;
             }
         }
         if l.episodes > 0 && received >= l.episodes {
@@ -369,7 +414,7 @@ pub fn run(config: &LearnSetup<'_>, from_logs: Option<&Path>, resume: bool) -> R
         }
     }
     if !l.checkpoint.is_empty() && received > 0 {
-        save_checkpoint(&td3, &l.checkpoint, version)?;
+        save_checkpoint(&learner.td3, &l.checkpoint, version)?;
     }
     if let Some(mut log) = metrics_log {
         log.writer.finish()?;

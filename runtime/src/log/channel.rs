@@ -28,6 +28,9 @@ pub struct LogConfig {
     pub state_every: u64,
     /// Log the arm's frames (`/tf`) every this many ticks.
     pub tf_every: u64,
+    /// Log the loop's timing (`/control/timing`: the run so far and the window since the last
+    /// record) every this many ticks.
+    pub timing_every: u64,
 }
 
 /// A record for the log.
@@ -70,6 +73,9 @@ pub enum LogRecord {
         /// The record as published (an evaluation's: `episode` is its index in the
         /// evaluation, `seq` counts evaluation episodes).
         msg: EpisodeMsg,
+        /// The states of the loop's two noise streams at the episode's end (training, then
+        /// evaluation): a resumed run continues them from here.
+        noise: [[u64; 4]; 2],
     },
     /// New weights accepted or refused.
     Policy {
@@ -93,8 +99,10 @@ pub enum LogRecord {
     Timing {
         /// Driver time.
         time: f64,
-        /// Timing figures (seconds and counts).
+        /// Timing figures of the run so far (seconds and counts).
         figures: [f64; 9],
+        /// The same since the previous timing record.
+        window: crate::rt::WindowFigures,
     },
 }
 

@@ -18,14 +18,19 @@
 //! | `/control/policy` | `advice.PolicyEvent` | weights accepted or refused |
 //! | `/control/timing` | `advice.LoopTiming` | loop jitter, compute, misses, drops; once a second |
 //! | `/control/eval` | `advice.Evaluation` | one per evaluation: success rate and returns |
+//!
+//! A resumed run (`advice train --resume`) adds one file per resumption beside the first
+//! (`control.r1.mcap`, ...); [`read_resume`] reads where the run stands from all of them.
 
 mod channel;
 mod reader;
+mod resume;
 mod writer;
 
 pub use channel::{LogConfig, LogError, LogRecord, LogSender};
 pub use reader::{
-    EpisodeRow, LogInfo, episode_row, episodes, is_episode_topic, log_files, merge_info,
-    print_episodes, print_info, read_log, read_log_with,
+    EpisodeRow, LogInfo, episode_row, episodes, is_episode_topic, log_files, log_segments,
+    merge_info, print_episodes, print_info, read_log, read_log_with, resumed_base,
 };
+pub use resume::{LoggedEpisode, LoggedEval, ResumePoint, read_resume};
 pub use writer::{LogWriter, frame_transforms, rotated_path};

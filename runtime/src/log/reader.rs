@@ -137,8 +137,14 @@ pub fn print_info(path: &Path, info: &LogInfo) {
 
 /// The files of the log at `path`, in order: a file and the rotations written after it
 /// (`control.mcap`, `control.1.mcap`, ...), or for a folder every log in it so (a run folder's
-/// `log/` holds one).
+/// `log/` holds one, and a resumed run one more per resumption: `control.r1.mcap`, ...).
 pub fn log_files(path: &Path) -> Result<Vec<PathBuf>, LogError> {
+    Ok(log_segments(path)?.into_iter().flatten().collect())
+}
+
+/// As [`log_files`], one list per process that wrote the log (a base file and its rotations),
+/// in the order they ran: `control.mcap`, then `control.r1.mcap`, `control.r2.mcap`, ...
+pub fn log_segments(path: &Path) -> Result<Vec<Vec<PathBuf>>, LogError> {
     let io = |e: std::io::Error| LogError::Io {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -153,7 +159,7 @@ pub fn log_files(path: &Path) -> Result<Vec<PathBuf>, LogError> {
         if !path.exists() {
             return Err(io(std::io::Error::from(std::io::ErrorKind::NotFound)));
         }
-        return Ok(rotations(path));
+        return Ok(vec![rotations(path)]);
     }
     let mut bases: Vec<PathBuf> = std::fs::read_dir(path)
         .map_err(io)?
@@ -167,14 +173,31 @@ pub fn log_files(path: &Path) -> Result<Vec<PathBuf>, LogError> {
                 .is_some_and(|(_, n)| n.chars().all(|c| c.is_ascii_digit()))
         })
         .collect();
-    bases.sort();
+    bases.sort_by_key(|b| resumption_key(b));
     if bases.is_empty() {
         return Err(LogError::Io {
             path: path.to_path_buf(),
             message: "no MCAP log in this folder".into(),
         });
     }
-    Ok(bases.iter().flat_map(|b| rotations(b)).collect())
+    Ok(bases.iter().map(|b| rotations(b)).collect())
+}
+
+/// `control.r12.mcap` sorts as ("control", 12), `control.mcap` as ("control", 0).
+fn resumption_key(base: &Path) -> (String, u64) {
+    let stem = base.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+    match stem.rsplit_once(".r") {
+        Some((name, n)) if !n.is_empty() && n.chars().all(|c| c.is_ascii_digit()) => {
+            (name.to_string(), n.parse().unwrap_or(u64::MAX))
+        }
+        _ => (stem.to_string(), 0),
+    }
+}
+
+/// The base file the `k`-th resumption of the log `base` writes (`control.r1.mcap`, ...).
+pub fn resumed_base(base: &Path, k: usize) -> PathBuf {
+    let stem = base.file_stem().unwrap_or_default().to_string_lossy();
+    base.with_file_name(format!("{stem}.r{k}.mcap"))
 }
 
 /// What a set of files holds together (a rotated log is one log).
@@ -252,7 +275,7 @@ pub fn episode_row(topic: &str, time: f64, v: &serde_json::Value) -> Option<Epis
     })
 }
 
-/// Every episode of the log in `files`, in the order they ran.
+/// Every episode of the log in `files` (in order, as [`log_files`] gives them), in the order they ran.
 pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
     let mut rows = Vec::new();
     for file in files {
@@ -263,7 +286,7 @@ pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
                 .filter_map(|(t, time, v)| episode_row(t, *time, v)),
         );
     }
-    rows.sort_by(|a, b| a.end.total_cmp(&b.end));
+    // In write order: a resumed run's files start their clocks anew.
     Ok(rows)
 }
 

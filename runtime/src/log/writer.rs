@@ -40,12 +40,12 @@ const TOPICS: [(&str, &str, &str); 9] = [
     (
         "/control/episode",
         "advice.EpisodeRecord",
-        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"}}}"#,
+        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"},"noise":{"type":"array","items":{"type":"array","items":{"type":"integer","minimum":0},"minItems":4,"maxItems":4},"minItems":2,"maxItems":2}}}"#,
     ),
     (
         "/control/eval_episode",
         "advice.EpisodeRecord",
-        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"}}}"#,
+        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"},"noise":{"type":"array","items":{"type":"array","items":{"type":"integer","minimum":0},"minItems":4,"maxItems":4},"minItems":2,"maxItems":2}}}"#,
     ),
     (
         "/control/policy",
@@ -55,7 +55,7 @@ const TOPICS: [(&str, &str, &str); 9] = [
     (
         "/control/timing",
         "advice.LoopTiming",
-        r#"{"type":"object","required":["ticks","missed","jitter_p50_us","jitter_p99_us","jitter_max_us","compute_p50_us","compute_p99_us","worst_consecutive_missed","log_dropped"],"properties":{"ticks":{"type":"integer"},"missed":{"type":"integer"},"jitter_p50_us":{"type":"number"},"jitter_p99_us":{"type":"number"},"jitter_max_us":{"type":"number"},"compute_p50_us":{"type":"number"},"compute_p99_us":{"type":"number"},"worst_consecutive_missed":{"type":"integer"},"log_dropped":{"type":"integer"}}}"#,
+        r#"{"type":"object","required":["ticks","missed","jitter_p50_us","jitter_p99_us","jitter_max_us","compute_p50_us","compute_p99_us","worst_consecutive_missed","log_dropped","window"],"properties":{"ticks":{"type":"integer"},"missed":{"type":"integer"},"jitter_p50_us":{"type":"number"},"jitter_p99_us":{"type":"number"},"jitter_max_us":{"type":"number"},"compute_p50_us":{"type":"number"},"compute_p99_us":{"type":"number"},"worst_consecutive_missed":{"type":"integer"},"log_dropped":{"type":"integer"},"window":{"type":"object","required":["ticks","missed","jitter_p99_us","jitter_p999_us","jitter_max_us","compute_p99_us"],"properties":{"ticks":{"type":"integer"},"missed":{"type":"integer"},"jitter_p99_us":{"type":"number"},"jitter_p999_us":{"type":"number"},"jitter_max_us":{"type":"number"},"compute_p99_us":{"type":"number"}}}}}"#,
     ),
     (
         "/control/eval",
@@ -215,6 +215,7 @@ fn encode(record: &LogRecord) -> (&'static str, f64, serde_json::Value) {
             start,
             eval,
             msg: m,
+            noise,
         } => (
             if *eval {
                 "/control/eval_episode"
@@ -222,7 +223,7 @@ fn encode(record: &LogRecord) -> (&'static str, f64, serde_json::Value) {
                 "/control/episode"
             },
             *time,
-            json!({"seq": m.seq, "episode": m.episode, "return": m.ret, "success": m.success == 1, "length": m.length, "first_success": (m.first_success >= 0).then_some(m.first_success), "policy_version": m.policy_version, "start": start}),
+            json!({"seq": m.seq, "episode": m.episode, "return": m.ret, "success": m.success == 1, "length": m.length, "first_success": (m.first_success >= 0).then_some(m.first_success), "policy_version": m.policy_version, "start": start, "noise": noise}),
         ),
         LogRecord::Policy {
             time,
@@ -239,10 +240,15 @@ fn encode(record: &LogRecord) -> (&'static str, f64, serde_json::Value) {
             *time,
             serde_json::to_value(result).unwrap_or_default(),
         ),
-        LogRecord::Timing { time, figures: f } => (
+        LogRecord::Timing {
+            time,
+            figures: f,
+            window: w,
+        } => (
             "/control/timing",
             *time,
-            json!({"ticks": f[0] as u64, "missed": f[1] as u64, "jitter_p50_us": f[2], "jitter_p99_us": f[3], "jitter_max_us": f[4], "compute_p50_us": f[5], "compute_p99_us": f[6], "worst_consecutive_missed": f[7] as u64, "log_dropped": f[8] as u64}),
+            json!({"ticks": f[0] as u64, "missed": f[1] as u64, "jitter_p50_us": f[2], "jitter_p99_us": f[3], "jitter_max_us": f[4], "compute_p50_us": f[5], "compute_p99_us": f[6], "worst_consecutive_missed": f[7] as u64, "log_dropped": f[8] as u64,
+                "window": {"ticks": w.ticks, "missed": w.missed, "jitter_p99_us": w.jitter_p99 * 1e6, "jitter_p999_us": w.jitter_p999 * 1e6, "jitter_max_us": w.jitter_max * 1e6, "compute_p99_us": w.compute_p99 * 1e6}}),
         ),
     }
 }

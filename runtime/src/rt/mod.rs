@@ -8,4 +8,4 @@ pub mod timing;
 pub use clock::{Clock, RealtimeConfig, RobotClock, SimClock, WallClock, apply_realtime};
 pub use safety::{Phase, SafetyConfig, SafetyFilter};
 pub use signal::{install_signal_handlers, terminate_requested};
-pub use timing::{Histogram, LoopStats};
+pub use timing::{Histogram, LoopStats, WindowFigures};

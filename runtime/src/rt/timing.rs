@@ -45,6 +45,14 @@ impl Histogram {
         self.max
     }
 
+    /// Forgets every sample (no allocation).
+    pub fn clear(&mut self) {
+        self.buckets.fill(0);
+        self.overflow = 0;
+        self.count = 0;
+        self.max = 0.0;
+    }
+
     /// The `p` quantile (0..1) in seconds, to 1 us.
     pub fn quantile(&self, p: f64) -> f64 {
         if self.count == 0 {
@@ -79,6 +87,39 @@ pub struct LoopStats {
     pub consecutive_missed: u32,
     /// Longest run of consecutive misses.
     pub worst_consecutive: u32,
+    /// The same figures since the last [`LoopStats::take_window`] (per-minute statistics).
+    pub window: Window,
+}
+
+/// Tick statistics over a window of the run.
+#[derive(Debug, Clone, Default)]
+pub struct Window {
+    /// Ticks in the window.
+    pub ticks: u64,
+    /// Missed deadlines in the window.
+    pub missed: u64,
+    /// Tick-start jitter in the window.
+    pub jitter: Histogram,
+    /// Compute time in the window.
+    pub compute: Histogram,
+}
+
+/// What [`LoopStats::take_window`] reports of a window: ticks, misses, jitter p99, p99.9 and
+/// max, compute p99 (seconds).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WindowFigures {
+    /// Ticks.
+    pub ticks: u64,
+    /// Missed deadlines.
+    pub missed: u64,
+    /// Jitter p99 (s).
+    pub jitter_p99: f64,
+    /// Jitter p99.9 (s).
+    pub jitter_p999: f64,
+    /// Largest jitter (s).
+    pub jitter_max: f64,
+    /// Compute p99 (s).
+    pub compute_p99: f64,
 }
 
 impl LoopStats {
@@ -88,16 +129,38 @@ impl LoopStats {
         self.ticks += 1;
         self.jitter.record(jitter.abs());
         self.compute.record(compute);
+        self.window.ticks += 1;
+        self.window.jitter.record(jitter.abs());
+        self.window.compute.record(compute);
         if let Some(i) = interval {
             self.interval.record(i);
         }
         if late > 0.0 {
             self.missed += 1;
+            self.window.missed += 1;
             self.consecutive_missed += 1;
             self.worst_consecutive = self.worst_consecutive.max(self.consecutive_missed);
         } else {
             self.consecutive_missed = 0;
         }
+    }
+
+    /// The window's figures; starts a new window.
+    pub fn take_window(&mut self) -> WindowFigures {
+        let w = &mut self.window;
+        let figures = WindowFigures {
+            ticks: w.ticks,
+            missed: w.missed,
+            jitter_p99: w.jitter.quantile(0.99),
+            jitter_p999: w.jitter.quantile(0.999),
+            jitter_max: w.jitter.max(),
+            compute_p99: w.compute.quantile(0.99),
+        };
+        w.ticks = 0;
+        w.missed = 0;
+        w.jitter.clear();
+        w.compute.clear();
+        figures
     }
 }
 
@@ -124,5 +187,15 @@ mod tests {
             (s.missed, s.worst_consecutive, s.consecutive_missed),
             (5, 3, 0)
         );
+        // The window holds the same ticks until it is taken, then starts empty.
+        s.tick(300e-6, 10e-6, None, -1.0);
+        let w = s.take_window();
+        assert_eq!((w.ticks, w.missed), (8, 5));
+        assert!((w.jitter_max - 300e-6).abs() < 1e-12);
+        s.tick(2e-6, 1e-6, None, 1.0);
+        let w = s.take_window();
+        assert_eq!((w.ticks, w.missed), (1, 1));
+        assert!((w.jitter_max - 2e-6).abs() < 1e-12 && (w.jitter_p99 - 2e-6).abs() < 1e-12);
+        assert_eq!((s.ticks, s.missed), (9, 6));
     }
 }

@@ -63,11 +63,9 @@ fn quoted(p: &Path) -> String {
     p.display().to_string()
 }
 
-/// The config both child processes run, with every path inside `out`.
-fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option<&Path>) -> Config {
-    let mut c = config.clone();
-    let t = &config.train;
-    c.control.run = format!(
+/// The iceoryx2 run name of this supervisor's processes for the run in `out`.
+fn run_name(out: &Path) -> String {
+    format!(
         "train-{}-{}",
         std::process::id(),
         out.file_name()
@@ -77,7 +75,14 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
             .filter(|ch| ch.is_ascii_alphanumeric() || *ch == '-' || *ch == '_')
             .take(40)
             .collect::<String>()
-    );
+    )
+}
+
+/// The config both child processes run, with every path inside `out`.
+fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option<&Path>) -> Config {
+    let mut c = config.clone();
+    let t = &config.train;
+    c.control.run = run_name(out);
     c.control.episodes = t.episodes;
     c.control.log_dir = quoted(&out.join("log"));
     c.control.eval_file = quoted(&out.join("eval.jsonl"));
@@ -124,11 +129,28 @@ fn write_config(config: &Config, path: &Path) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-fn spawn(exe: &Path, args: &[&str], stdout: Stdio) -> Result<Child> {
-    Command::new(exe)
-        .args(args)
-        .stdout(stdout)
-        .stderr(Stdio::inherit())
+/// Starts `exe args`; the child is sent SIGTERM if this process dies (even by SIGKILL), so a
+/// killed supervisor leaves no control process driving the arm on its own: it stops the arm,
+/// closes its log, and the run can be resumed.
+pub(crate) fn spawn(exe: &Path, args: &[&str], stdout: Stdio) -> Result<Child> {
+    use std::os::unix::process::CommandExt;
+    let parent = std::process::id() as libc::pid_t;
+    let mut command = Command::new(exe);
+    command.args(args).stdout(stdout).stderr(Stdio::inherit());
+    // SAFETY: prctl and getppid are async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The parent may have died before prctl took effect.
+            if libc::getppid() != parent {
+                libc::raise(libc::SIGTERM);
+            }
+            Ok(())
+        });
+    }
+    command
         .spawn()
         .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
 }
@@ -182,6 +204,11 @@ fn follow_learner(
                 if let Some(u) = v["charts/updates"].as_u64() {
                     progress.updates.fetch_max(u, Ordering::Relaxed);
                 }
+                if v.get("charts/episodes_replayed").is_some()
+                    || v.get("charts/episodes_loaded").is_some()
+                {
+                    progress.learner_ready.store(true, Ordering::Relaxed);
+                }
                 if let Some(r) = v["charts/updates_per_s"].as_f64() {
                     progress
                         .rate_milli
@@ -205,8 +232,12 @@ fn follow_control(
     progress: Arc<Progress>,
 ) -> Result<std::thread::JoinHandle<Option<serde_json::Value>>> {
     let stdout = child.stdout.take().context("control stdout")?;
-    let mut out =
-        std::fs::File::create(file).with_context(|| format!("creating {}", file.display()))?;
+    // A resumed run's control process adds to what the earlier ones printed.
+    let mut out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(file)
+        .with_context(|| format!("opening {}", file.display()))?;
     Ok(std::thread::spawn(move || {
         let mut summary = None;
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
@@ -224,14 +255,14 @@ fn follow_control(
     }))
 }
 
-fn interrupt(child: &Child) {
+pub(crate) fn interrupt(child: &Child) {
     // SAFETY: kill(2) on our own child's pid, no memory involved.
     unsafe {
         libc::kill(child.id() as libc::pid_t, libc::SIGINT);
     }
 }
 
-fn wait_timeout(child: &mut Child, timeout: Duration) -> Result<Option<ExitStatus>> {
+pub(crate) fn wait_timeout(child: &mut Child, timeout: Duration) -> Result<Option<ExitStatus>> {
     let start = Instant::now();
     loop {
         if let Some(s) = child.try_wait()? {
@@ -308,11 +339,132 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         }
     };
 
-    let mut snap = snapshot(config, &out, demos.as_deref(), potential.as_deref());
+    let snap = snapshot(config, &out, demos.as_deref(), potential.as_deref());
+    write_config(&snap, &out.join("config.toml"))?;
+    supervise(snap, &out, exe, started, None)
+}
+
+/// How a resumed run goes on.
+struct Resumption {
+    /// Where the log says the run stands.
+    point: crate::log::ResumePoint,
+    /// Training episodes at each earlier resumption, and this one's last.
+    resumed: Vec<u64>,
+    /// "exact" or "checkpoint".
+    how: &'static str,
+}
+
+/// Goes on with the interrupted run in `out` (its control process, learner, supervisor or
+/// machine died, or it was stopped): the learner rebuilt from the control log, the control
+/// process from its next episode, with the episode budget, the evaluations and the best actor
+/// kept. In lockstep simulation the learner replays every finished episode, so the run ends
+/// exactly as an unbroken one would; on a wall clock it starts from its checkpoint.
+pub fn resume(out: &Path, exe: &Path) -> Result<Summary> {
+    let started = Instant::now();
+    let out = absolute(out)?;
     let config_path = out.join("config.toml");
+    if !config_path.exists() {
+        bail!(
+            "{} holds no run to resume (no config.toml): start one with `advice train --out`",
+            out.display()
+        );
+    }
+    if let Ok(text) = std::fs::read_to_string(out.join("summary.json"))
+        && let Ok(done) = serde_json::from_str::<Summary>(&text)
+        && done.finished()
+    {
+        eprintln!(
+            "advice train: {} finished already ({} episodes); nothing to resume",
+            out.display(),
+            done.episodes
+        );
+        return Ok(done);
+    }
+    let mut snap = crate::cli::config::load(None, Some(&config_path), &[])
+        .with_context(|| format!("reading the run's config {}", config_path.display()))?;
+    snap.control.run = run_name(&out);
+    let log_dir = out.join("log");
+    let (point, _) = crate::log::read_resume(&log_dir, false)
+        .with_context(|| format!("reading where the run stands in {}", log_dir.display()))?;
+    // The log is the record: evaluations it does not hold (their writer outlived the log's)
+    // are dropped from eval.jsonl, so the resumed run repeats them.
+    let eval_file = out.join("eval.jsonl");
+    let mut lines = String::new();
+    for e in &point.evaluations {
+        lines += &serde_json::to_string(&e.result)?;
+        lines.push('\n');
+    }
+    let before = read_evals(&eval_file).map(|e| e.len()).unwrap_or(0);
+    std::fs::write(&eval_file, lines)
+        .with_context(|| format!("writing {}", eval_file.display()))?;
+    if before > point.evaluations.len() {
+        eprintln!(
+            "advice train: eval.jsonl held {before} evaluations, the log {}: kept the log's",
+            point.evaluations.len()
+        );
+    }
+    let lockstep = snap.control.clock == ClockKind::Sim && snap.control.lockstep_episodes == 1;
+    let how = if lockstep { "exact" } else { "checkpoint" };
+    if !lockstep {
+        // The control process starts with the checkpoint's actor, not random actions.
+        let ckpt = out.join("learn.safetensors");
+        let task = Task::new(snap.task.clone());
+        let mut td3 =
+            advice_policy::td3::Td3::new(snap.learn.td3.clone(), task.obs_dim(), task.act_dim());
+        if ckpt.exists() && td3.restore(&ckpt).is_ok() {
+            let actor = out.join("resume_actor.advw");
+            std::fs::write(&actor, td3.actor_blob(0))?;
+            snap.control.actor = quoted(&actor);
+        }
+    }
+    let resumes_file = out.join("resumes.json");
+    let mut resumed: Vec<u64> = std::fs::read_to_string(&resumes_file)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    resumed.push(point.trained);
+    std::fs::write(&resumes_file, serde_json::to_string(&resumed)?)?;
     write_config(&snap, &config_path)?;
+    eprintln!(
+        "advice train: resuming {} after {} of {} training episodes and {} evaluations ({})",
+        out.display(),
+        point.trained,
+        snap.train.episodes,
+        point.evaluations.len(),
+        if lockstep {
+            "lockstep: the learner replays every finished episode"
+        } else {
+            "wall clock: the learner from its checkpoint"
+        }
+    );
+    supervise(
+        snap,
+        &out,
+        exe,
+        started,
+        Some(Resumption {
+            point,
+            resumed,
+            how,
+        }),
+    )
+}
+
+/// Runs the child processes of the run in `out` on `snap` (written to `config.toml`) to the
+/// end, then writes the summary.
+fn supervise(
+    mut snap: Config,
+    out: &Path,
+    exe: &Path,
+    started: Instant,
+    resumption: Option<Resumption>,
+) -> Result<Summary> {
+    let t = snap.train.clone();
+    let task = Task::new(snap.task.clone());
+    let config_path = out.join("config.toml");
     let cfg_arg = config_path.display().to_string();
     let log_dir = out.join("log");
+    let logs = log_dir.display().to_string();
 
     crate::rt::install_signal_handlers();
     // Hardware in the loop: the robot first; the others are pointed at where it listens.
@@ -330,15 +482,45 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         None
     };
     let progress = Arc::new(Progress::default());
+    let mut learn_args = vec!["learn", "--config", &cfg_arg];
+    let mut control_args = vec!["control", "--config", &cfg_arg];
+    if let Some(r) = &resumption {
+        progress.episodes.store(r.point.trained, Ordering::Relaxed);
+        progress
+            .successes
+            .store(r.point.successes, Ordering::Relaxed);
+        learn_args.extend(["--from-logs", &logs]);
+        if r.how == "exact" {
+            learn_args.push("--replay");
+        } else if out.join("learn.safetensors").exists() {
+            learn_args.push("--resume");
+        }
+        control_args.push("--resume");
+    }
     let bar = progress::bar(t.episodes);
-    let mut learner = spawn(exe, &["learn", "--config", &cfg_arg], Stdio::piped())?;
+    let mut learner = spawn(exe, &learn_args, Stdio::piped())?;
     let mut followers = vec![follow_learner(
         &mut learner,
         &out.join("learn.jsonl"),
         progress.clone(),
     )?];
-    std::thread::sleep(Duration::from_millis(300));
-    let mut control = spawn(exe, &["control", "--config", &cfg_arg], Stdio::piped())?;
+    if resumption.is_some() {
+        // The learner rebuilds itself from the log first (a replay can outlast the control
+        // process's lockstep timeout).
+        while !progress.learner_ready.load(Ordering::Relaxed) {
+            if let Some(status) = learner.try_wait()? {
+                bail!("the learner ended ({status}) before it had rebuilt the run from its log");
+            }
+            if crate::rt::terminate_requested() {
+                interrupt(&learner);
+                bail!("stopped by a signal while the learner rebuilt the run");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    } else {
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    let mut control = spawn(exe, &control_args, Stdio::piped())?;
     let control_out = follow_control(&mut control, &out.join("control.txt"), progress.clone())?;
 
     let mut restarts = 0u32;
@@ -380,9 +562,8 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
                 )
             });
             // Let the control log's writer flush what the learner missed.
-            std::thread::sleep(Duration::from_secs_f64(config.log.flush_seconds + 0.5));
+            std::thread::sleep(Duration::from_secs_f64(snap.log.flush_seconds + 0.5));
             let mut args = vec!["learn", "--config", &cfg_arg];
-            let logs = log_dir.display().to_string();
             args.extend(["--from-logs", &logs]);
             if out.join("learn.safetensors").exists() {
                 args.push("--resume");
@@ -425,16 +606,19 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
 
     let evals = read_evals(&out.join("eval.jsonl"))?;
     let last = evals.last().cloned().unwrap_or_default();
-    let episodes = control_summary["episodes"].as_u64().unwrap_or(0);
+    let (before, successes_before) = resumption
+        .as_ref()
+        .map_or((0, 0), |r| (r.point.trained, r.point.successes));
+    let episodes = before + control_summary["episodes"].as_u64().unwrap_or(0);
     let updates = progress.updates.load(Ordering::Relaxed);
     let summary = Summary {
         task: task.name().to_string(),
         method: t.method.name().to_string(),
-        seed: config.control.seed,
+        seed: snap.control.seed,
         episodes,
-        env_steps: episodes * config.task.episode_steps as u64,
+        env_steps: episodes * snap.task.episode_steps as u64,
         updates,
-        train_successes: control_summary["successes"].as_u64().unwrap_or(0),
+        train_successes: successes_before + control_summary["successes"].as_u64().unwrap_or(0),
         success_rate: last.success_rate,
         return_mean: last.return_mean,
         episodes_to_90: evals
@@ -457,6 +641,14 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
         complete: !interrupted
             && episodes >= t.episodes
             && evals.last().is_some_and(|e| e.train_episodes >= t.episodes),
+        resumed: resumption
+            .as_ref()
+            .map(|r| r.resumed.clone())
+            .unwrap_or_default(),
+        resumed_how: resumption
+            .as_ref()
+            .map(|r| r.how.to_string())
+            .unwrap_or_default(),
         wall_seconds: (started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
     };
     if let Ok(ckpt) = advice_policy::checkpoint::Checkpoint::open(&out.join("learn.safetensors"))
@@ -472,7 +664,7 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     std::fs::write(out.join("summary.json"), format!("{json}\n"))?;
     draw_curve(
         &summary,
-        config.task.episode_steps as u64,
+        snap.task.episode_steps as u64,
         &out.join("curve.png"),
     )?;
     eprintln!(

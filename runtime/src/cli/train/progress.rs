@@ -19,6 +19,8 @@ pub struct Progress {
     pub rate_milli: AtomicU64,
     /// The last evaluation: (training episodes, success rate).
     pub last_eval: Mutex<Option<(u64, f64)>>,
+    /// The learner has rebuilt its state from the log (a resumed run) and published its actor.
+    pub learner_ready: std::sync::atomic::AtomicBool,
 }
 
 /// A bar over `total` episodes.

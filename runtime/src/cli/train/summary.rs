@@ -44,7 +44,18 @@ pub struct Summary {
     /// Ctrl-C or a lost learner: the summary of what ran; `advice experiment` reruns it).
     #[serde(default)]
     pub complete: bool,
-    /// Wall time of the whole run, s (the only field that differs between identical runs).
+    /// Training episodes finished before each `advice train --resume` of this run (empty: it
+    /// ran unbroken).
+    #[serde(default)]
+    pub resumed: Vec<u64>,
+    /// How the resumptions went on: "" (none), "exact" (lockstep: every finished episode
+    /// replayed through the learner, the noise streams continued; the summary equals an
+    /// unbroken run's), or "checkpoint" (wall clock: the learner from its last checkpoint;
+    /// the run differs from an unbroken one).
+    #[serde(default)]
+    pub resumed_how: String,
+    /// Wall time of the whole run, s (the only field that differs between identical runs;
+    /// a resumed run's counts the time of its last part only).
     pub wall_seconds: f64,
 }
 
