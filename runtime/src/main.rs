@@ -418,6 +418,13 @@ fn print_summary(s: &ControlSummary) {
     for f in &s.log_files {
         advice_runtime::say!("log: {}", f.display());
     }
+    if !s.log_error.is_empty() {
+        advice_runtime::say!(
+            "log: {} ({} records after it not written)",
+            s.log_error,
+            s.log_lost
+        );
+    }
     advice_runtime::say!(
         "summary: {}",
         serde_json::to_string(s).expect("summary serializes")

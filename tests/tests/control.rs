@@ -511,3 +511,106 @@ fn twenty_missed_deadlines_in_a_row_stop_the_arm() {
         s["driver_time"]
     );
 }
+
+/// `advice control` at 1 kHz wall clock whose files may not grow past `limit` bytes (the
+/// kernel answers EFBIG, as a full disk answers ENOSPC).
+fn spawn_control_with_file_limit(run: &str, log_dir: &str, sets: &[&str], limit: u64) -> Child {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = Command::new(binary());
+    cmd.args(["control", "--task", "peg2d"]);
+    for s in [
+        format!("control.run=\"{run}\""),
+        format!("control.log_dir=\"{log_dir}\""),
+        "control.max_consecutive_misses=1000".into(),
+        "control.clock=\"wall\"".into(),
+        "control.episodes=0".into(),
+        "control.duration=8".into(),
+        "control.ipc=false".into(),
+        "log.flush_seconds=0.25".into(),
+    ]
+    .iter()
+    .map(String::as_str)
+    .chain(sets.iter().copied())
+    {
+        cmd.args(["--set", s]);
+    }
+    // SAFETY: setrlimit and signal are async-signal-safe; nothing else runs before exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            let rl = libc::rlimit {
+                rlim_cur: limit,
+                rlim_max: limit,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &rl) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // A write past the limit fails with EFBIG instead of killing the process.
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn advice control")
+}
+
+#[test]
+fn a_log_that_cannot_be_written_stops_the_arm_or_is_left_behind_as_configured() {
+    for on_error in ["stop", "continue"] {
+        let run = run_name(&format!("full-{on_error}"));
+        let dir = temp(&format!("full-disk-{on_error}"));
+        let control = spawn_control_with_file_limit(
+            &run,
+            dir.to_str().unwrap(),
+            &[&format!("log.on_error=\"{on_error}\"")],
+            1_500_000,
+        );
+        let (s, out) = finish(control);
+        let error = s["log_error"].as_str().unwrap();
+        assert!(
+            error.contains("File too large") && error.contains("control.mcap"),
+            "{on_error}: {out}"
+        );
+        assert!(s["log_lost"].as_u64().unwrap() > 0, "{out}");
+        // Where it stopped, from the summary: "logging stopped at T s".
+        let at: f64 = error
+            .strip_prefix("logging stopped at ")
+            .and_then(|r| r.split(' ').next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("no time in {error:?}"));
+        let driver_time = s["driver_time"].as_f64().unwrap();
+        if on_error == "stop" {
+            // The arm ramped to rest (the stop ramp) and the run ended soon after.
+            assert!(
+                s["stop_reason"]
+                    .as_str()
+                    .unwrap()
+                    .contains("log could not be written"),
+                "{out}"
+            );
+            assert!(driver_time < at + 2.0 && driver_time < 8.0, "{out}");
+        } else {
+            // The loop kept going at its rate to the end of the run, without a log.
+            assert_eq!(s["stop_reason"], "duration reached", "{out}");
+            assert!(s["ticks"].as_u64().unwrap() >= 8000, "{out}");
+        }
+        // The log reads back to its last complete chunk, which ends at most a flush before
+        // the failure.
+        let o = advice(&["log", "info", dir.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", text(&o));
+        let info = advice_runtime::log::merge_info(
+            advice_runtime::log::log_files(&dir)
+                .unwrap()
+                .iter()
+                .map(|f| advice_runtime::log::read_log(f, false).unwrap())
+                .collect(),
+        );
+        let (_, last) = info.span.expect("some messages were written");
+        assert!(
+            last <= at + 1e-9 && last > at - 1.0,
+            "{on_error}: the log ends at {last} s, the failure was at {at} s"
+        );
+        assert!(info.counts["/robot/state"] > 1000, "{:?}", info.counts);
+    }
+}

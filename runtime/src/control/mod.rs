@@ -126,7 +126,12 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
     summary.log_dropped = log.dropped();
     drop(log);
     if let Some(w) = writer {
-        summary.log_files = w.finish()?;
+        let written = w.finish();
+        summary.log_files = written.files;
+        summary.log_lost = written.lost;
+        if let Some(f) = written.failure {
+            summary.log_error = f.to_string();
+        }
     }
     Ok(summary)
 }

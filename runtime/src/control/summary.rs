@@ -75,6 +75,11 @@ pub struct ControlSummary {
     pub stop_reason: String,
     /// Log files written.
     pub log_files: Vec<PathBuf>,
+    /// Why and where the log stopped before the run ended ("" if it did not): the file, the
+    /// log time of the first record lost, the error.
+    pub log_error: String,
+    /// Records lost after the log stopped.
+    pub log_lost: u64,
     /// Driver time at the end (s).
     pub driver_time: f64,
     /// Evaluations run.

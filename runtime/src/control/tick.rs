@@ -22,7 +22,7 @@ use super::schedule::{Next, Schedule, ScheduleConfig};
 use super::setup::{ControlConfig, ControlSetup, InitialPolicy};
 use super::summary::{ControlError, ControlSummary};
 use crate::ipc::{ControlLink, EpisodeMsg, TransitionMsg};
-use crate::log::{LogRecord, LogSender};
+use crate::log::{LogRecord, LogSender, OnLogError};
 use crate::rt::{Clock, LoopStats, Phase, SafetyConfig, SafetyFilter};
 use crate::tasks::{EvalResult, Expert, Scenario, Task};
 
@@ -87,6 +87,8 @@ pub struct Loop<D, C> {
     eval_logged: u64,
     /// Ticks between timing records.
     timing_every: u64,
+    /// What a log that cannot be written does to the run.
+    log_policy: OnLogError,
 }
 
 impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
@@ -168,6 +170,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             episode_start: 0.0,
             eval_logged: 0,
             timing_every: setup.log.timing_every.max(1),
+            log_policy: setup.log.on_error,
         })
     }
 
@@ -221,6 +224,14 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         if self
             .schedule
             .check(crate::rt::terminate_requested(), state.time)
+        {
+            self.safety.stop();
+        }
+        if self.log_policy == OnLogError::Stop
+            && self.log.failed()
+            && self
+                .schedule
+                .request_stop("the log could not be written (log.on_error = \"stop\")")
         {
             self.safety.stop();
         }

@@ -31,6 +31,19 @@ pub struct LogConfig {
     /// Log the loop's timing (`/control/timing`: the run so far and the window since the last
     /// record) every this many ticks.
     pub timing_every: u64,
+    /// When the log cannot be written (a full disk, a folder gone read-only): "stop" ramps the
+    /// arm to rest and ends the run (its data would be lost), "continue" runs on without a log.
+    pub on_error: OnLogError,
+}
+
+/// What the run does when its log cannot be written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnLogError {
+    /// Ramp the arm to rest and end the run.
+    Stop,
+    /// Go on without a log.
+    Continue,
 }
 
 /// A record for the log.
@@ -111,6 +124,8 @@ pub enum LogRecord {
 pub struct LogSender {
     pub(crate) tx: Option<Sender<LogRecord>>,
     pub(crate) dropped: Arc<AtomicU64>,
+    /// Set by the writer when it could not write and stopped.
+    pub(crate) failed: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl LogSender {
@@ -119,7 +134,14 @@ impl LogSender {
         Self {
             tx: None,
             dropped: Arc::new(AtomicU64::new(0)),
+            failed: Arc::default(),
         }
+    }
+
+    /// Whether the writer has stopped because the log could not be written (an atomic load:
+    /// the loop asks every tick).
+    pub fn failed(&self) -> bool {
+        self.failed.load(Ordering::Relaxed)
     }
 
     /// Hands `record` to the writer; never blocks, counts a drop when the channel is full.

@@ -27,10 +27,10 @@ mod reader;
 mod resume;
 mod writer;
 
-pub use channel::{LogConfig, LogError, LogRecord, LogSender};
+pub use channel::{LogConfig, LogError, LogRecord, LogSender, OnLogError};
 pub use reader::{
     EpisodeRow, LogInfo, episode_row, episodes, is_episode_topic, log_files, log_segments,
     merge_info, print_episodes, print_info, read_log, read_log_with, resumed_base,
 };
 pub use resume::{LoggedEpisode, LoggedEval, ResumePoint, read_resume};
-pub use writer::{LogWriter, frame_transforms, rotated_path};
+pub use writer::{LogFailure, LogWriter, Written, frame_transforms, rotated_path};

@@ -124,14 +124,63 @@ impl FileWriter {
             .write_to_known_channel(&header, data)
             .map_err(|e| LogError::Io {
                 path: self.path.clone(),
-                message: e.to_string(),
+                message: with_causes(&e),
             })
     }
 }
 
+/// An error and its causes, as one line ("I/O error ...: No space left on device (os error 28)").
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.contains(&more) {
+            text = format!("{text}: {more}");
+        }
+        cause = c.source();
+    }
+    text
+}
+
 /// The writer thread's handle.
 pub struct LogWriter {
-    thread: Option<std::thread::JoinHandle<Result<Vec<PathBuf>, LogError>>>,
+    thread: Option<std::thread::JoinHandle<Written>>,
+}
+
+/// What the writer thread wrote, and why it stopped writing early if it did.
+#[derive(Debug, Clone, Default)]
+pub struct Written {
+    /// The files, in order.
+    pub files: Vec<PathBuf>,
+    /// Why the log stopped before the run ended: the file, the time (s, the log's clock) of
+    /// the first record it could not write, and the error.
+    pub failure: Option<LogFailure>,
+    /// Records that came after the failure (not written).
+    pub lost: u64,
+}
+
+/// The log could not be written.
+#[derive(Debug, Clone)]
+pub struct LogFailure {
+    /// The file being written.
+    pub path: PathBuf,
+    /// Log time of the first record that was not written (s).
+    pub time: f64,
+    /// What failed.
+    pub message: String,
+}
+
+impl std::fmt::Display for LogFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "logging stopped at {:.3} s: {}: {}",
+            self.time,
+            self.path.display(),
+            self.message
+        )
+    }
 }
 
 /// The `index`-th file of a log whose first file is `base` (`run.mcap`, `run.1.mcap`, ...).
@@ -155,9 +204,11 @@ impl LogWriter {
         let (tx, rx) = crossbeam_channel::bounded(config.channel_capacity);
         let config = config.clone();
         let base = base.to_path_buf();
+        let failed = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = failed.clone();
         let thread = std::thread::Builder::new()
             .name("advice-log".into())
-            .spawn(move || writer_thread(first, rx, &base, &config, &meta, &chain))
+            .spawn(move || writer_thread(first, rx, &base, &config, &meta, &chain, &flag))
             .map_err(|e| LogError::Io {
                 path: PathBuf::from("<thread>"),
                 message: e.to_string(),
@@ -166,6 +217,7 @@ impl LogWriter {
             LogSender {
                 tx: Some(tx),
                 dropped: Arc::new(AtomicU64::new(0)),
+                failed,
             },
             Self {
                 thread: Some(thread),
@@ -174,17 +226,19 @@ impl LogWriter {
     }
 
     /// Waits for the writer to drain the channel and close its file (all senders must be
-    /// dropped first). Returns the files written.
-    pub fn finish(mut self) -> Result<Vec<PathBuf>, LogError> {
+    /// dropped first). Returns what it wrote, and why it stopped early if it did.
+    pub fn finish(mut self) -> Written {
         self.thread
             .take()
             .expect("joined once")
             .join()
-            .unwrap_or_else(|_| {
-                Err(LogError::Io {
+            .unwrap_or_else(|_| Written {
+                failure: Some(LogFailure {
                     path: PathBuf::from("<thread>"),
+                    time: 0.0,
                     message: "log writer panicked".into(),
-                })
+                }),
+                ..Written::default()
             })
     }
 }
@@ -277,56 +331,145 @@ pub fn frame_transforms(chain: &Chain, time: f64, q: &[f64]) -> serde_json::Valu
 }
 
 fn writer_thread(
-    mut file: FileWriter,
+    first: FileWriter,
     rx: Receiver<LogRecord>,
     base: &Path,
     config: &LogConfig,
     meta: &BTreeMap<String, String>,
     chain: &Chain,
-) -> Result<Vec<PathBuf>, LogError> {
-    let mut written = vec![file.path.clone()];
+    failed: &std::sync::atomic::AtomicBool,
+) -> Written {
+    let mut written = Written {
+        files: vec![first.path.clone()],
+        ..Written::default()
+    };
+    let mut file = Some(first);
     let flush_every = Duration::from_secs_f64(config.flush_seconds);
     let mut last_flush = Instant::now();
     let mut buf = Vec::with_capacity(4096);
-    let io = |path: &Path, e: &dyn std::fmt::Display| LogError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
+    let mut last_time = 0.0;
     loop {
         let record = match rx.recv_timeout(flush_every.saturating_sub(last_flush.elapsed())) {
             Ok(r) => Some(r),
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => None,
             Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
         };
-        if let Some(record) = record {
-            if let LogRecord::State { tick, state } = &record {
-                if tick % config.tf_every == 0 {
-                    buf.clear();
-                    serde_json::to_writer(&mut buf, &frame_transforms(chain, state.time, &state.q))
-                        .expect("json");
-                    file.write("/tf", state.time, &buf)?;
-                }
-                if tick % config.state_every != 0 {
-                    continue;
-                }
-            }
-            let (topic, time, value) = encode(&record);
-            buf.clear();
-            serde_json::to_writer(&mut buf, &value).expect("json");
-            file.write(topic, time, &buf)?;
+        let Some(f) = file.as_mut() else {
+            // The log failed: what still comes is counted, not written.
+            written.lost += u64::from(record.is_some());
+            continue;
+        };
+        // A failed flush loses what came since the last one: name the newest record's time.
+        if let Some(r) = &record {
+            last_time = record_time(r);
         }
-        if last_flush.elapsed() >= flush_every {
-            file.writer.flush().map_err(|e| io(&file.path, &e))?;
-            last_flush = Instant::now();
-            let size = std::fs::metadata(&file.path).map(|m| m.len()).unwrap_or(0);
-            if size >= config.rotate_bytes {
-                file.writer.finish().map_err(|e| io(&file.path, &e))?;
-                let next = rotated_path(base, written.len() as u32);
-                file = FileWriter::create(&next, meta)?;
-                written.push(next);
+        let time = last_time;
+        let step = write_record(f, record, config, chain, &mut buf).and_then(|()| {
+            if last_flush.elapsed() < flush_every {
+                return Ok(());
             }
+            last_flush = Instant::now();
+            flush_and_rotate(&mut file, base, config, meta, &mut written.files)
+        });
+        if let Err(e) = step {
+            let (path, message) = match &e {
+                LogError::Io { path, message } => (path.clone(), message.clone()),
+            };
+            let failure = LogFailure {
+                path,
+                time,
+                message,
+            };
+            tracing::error!("{failure}; the chunks written before it are complete");
+            // Close what can be closed; on a full disk the summary may not fit either, and a
+            // reader recovers every complete chunk without it.
+            if let Some(mut f) = file.take() {
+                let _ = f.writer.finish();
+            }
+            written.failure = Some(failure);
+            written.lost += 1;
+            failed.store(true, std::sync::atomic::Ordering::Relaxed);
         }
     }
-    file.writer.finish().map_err(|e| io(&file.path, &e))?;
-    Ok(written)
+    if let Some(mut f) = file.take()
+        && let Err(e) = f.writer.finish()
+    {
+        written.failure = Some(LogFailure {
+            path: f.path.clone(),
+            time: f64::NAN,
+            message: format!("closing the file: {e}"),
+        });
+        failed.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    written
+}
+
+/// The log time of `record` (s).
+fn record_time(record: &LogRecord) -> f64 {
+    match record {
+        LogRecord::State { state, .. } => state.time,
+        LogRecord::Command { time, .. }
+        | LogRecord::Transition { time, .. }
+        | LogRecord::Episode { time, .. }
+        | LogRecord::Policy { time, .. }
+        | LogRecord::Eval { time, .. }
+        | LogRecord::Timing { time, .. } => *time,
+    }
+}
+
+/// Writes one record (a state also as `/tf` every `tf_every` ticks, and only every
+/// `state_every`-th one).
+fn write_record(
+    file: &mut FileWriter,
+    record: Option<LogRecord>,
+    config: &LogConfig,
+    chain: &Chain,
+    buf: &mut Vec<u8>,
+) -> Result<(), LogError> {
+    let Some(record) = record else {
+        return Ok(());
+    };
+    if let LogRecord::State { tick, state } = &record {
+        if tick % config.tf_every == 0 {
+            buf.clear();
+            serde_json::to_writer(&mut *buf, &frame_transforms(chain, state.time, &state.q))
+                .expect("json");
+            file.write("/tf", state.time, buf)?;
+        }
+        if tick % config.state_every != 0 {
+            return Ok(());
+        }
+    }
+    let (topic, time, value) = encode(&record);
+    buf.clear();
+    serde_json::to_writer(&mut *buf, &value).expect("json");
+    file.write(topic, time, buf)
+}
+
+/// Closes the chunk (a killed process loses nothing before it) and starts the next file once
+/// this one passed `rotate_bytes`.
+fn flush_and_rotate(
+    file: &mut Option<FileWriter>,
+    base: &Path,
+    config: &LogConfig,
+    meta: &BTreeMap<String, String>,
+    files: &mut Vec<PathBuf>,
+) -> Result<(), LogError> {
+    let Some(f) = file.as_mut() else {
+        return Ok(());
+    };
+    let io = |path: &Path, e: &dyn std::error::Error| LogError::Io {
+        path: path.to_path_buf(),
+        message: with_causes(e),
+    };
+    f.writer.flush().map_err(|e| io(&f.path, &e))?;
+    let size = std::fs::metadata(&f.path).map(|m| m.len()).unwrap_or(0);
+    if size >= config.rotate_bytes {
+        let mut done = file.take().expect("checked above");
+        done.writer.finish().map_err(|e| io(&done.path, &e))?;
+        let next = rotated_path(base, files.len() as u32);
+        *file = Some(FileWriter::create(&next, meta)?);
+        files.push(next);
+    }
+    Ok(())
 }

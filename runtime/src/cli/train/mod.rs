@@ -641,6 +641,10 @@ fn supervise(
         complete: !interrupted
             && episodes >= t.episodes
             && evals.last().is_some_and(|e| e.train_episodes >= t.episodes),
+        log_error: control_summary["log_error"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string(),
         resumed: resumption
             .as_ref()
             .map(|r| r.resumed.clone())

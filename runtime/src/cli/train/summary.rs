@@ -44,6 +44,9 @@ pub struct Summary {
     /// Ctrl-C or a lost learner: the summary of what ran; `advice experiment` reruns it).
     #[serde(default)]
     pub complete: bool,
+    /// Why and where the control log stopped before the run ended ("" if it did not).
+    #[serde(default)]
+    pub log_error: String,
     /// Training episodes finished before each `advice train --resume` of this run (empty: it
     /// ran unbroken).
     #[serde(default)]
