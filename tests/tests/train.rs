@@ -66,7 +66,8 @@ fn losses(dir: &Path) -> Vec<f64> {
 #[test]
 fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary() {
     let (a, b, c) = (temp("train-a"), temp("train-b"), temp("train-c"));
-    let args = tiny("gan", 4, &[]);
+    let mut args = tiny("gan", 4, &[]);
+    args.extend(["--seed".to_string(), "7".into()]);
     for dir in [&a, &b] {
         let o = train(&args, dir);
         assert!(o.status.success(), "{}", text(&o));
@@ -127,15 +128,19 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
         v.as_object_mut().unwrap().remove("wall_seconds");
         v
     };
-    assert_eq!(strip(sa), strip(sb), "same seed, different summary");
+    assert_eq!(strip(sa.clone()), strip(sb), "same seed, different summary");
     // Not only the summary: every loss the learner logged is the same.
     let la = losses(&a);
     assert!(!la.is_empty());
     assert_eq!(la, losses(&b));
-    // And the comparison can tell runs apart: another seed trains differently.
-    let o = train(&tiny("gan", 4, &["control.seed=2", "learn.td3.seed=2"]), &c);
+    assert_eq!(sa["seed"], 7);
+    // And the comparison can tell runs apart: `--seed 8` trains differently.
+    let mut other = tiny("gan", 4, &[]);
+    other.extend(["--seed".to_string(), "8".into()]);
+    let o = train(&other, &c);
     assert!(o.status.success(), "{}", text(&o));
     assert_ne!(la, losses(&c));
+    assert_ne!(strip(summary(&c)), strip(summary(&a)));
     // The potential of the run drives the greedy-Phi rollout, on its own task only.
     let phi = a.join("potential");
     let o = common::advice(&[
@@ -521,6 +526,17 @@ fn experiment_runs_every_method_and_seed_then_resumes() {
         assert!(settings.unwrap().contains("scale = 2.0"));
     }
     assert!(!out.join("td3/seed1.stale-1").exists());
+    // An unfinished run that started with the study's settings is resumed, not run again.
+    let before = summary(&out.join("td3/seed1"));
+    std::fs::remove_file(out.join("td3/seed1/summary.json")).unwrap();
+    let o = run();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("1 to run"), "{}", text(&o));
+    assert!(text(&o).contains("resume  td3 seed 1"), "{}", text(&o));
+    assert!(!out.join("td3/seed1.incomplete-1").exists());
+    let after = summary(&out.join("td3/seed1"));
+    assert_eq!(after["resumed"], serde_json::json!([2]), "{after}");
+    assert_eq!(comparable(after), comparable(before));
 }
 
 #[test]

@@ -112,6 +112,10 @@ impl Schedule {
         let Some(eval_due) = self.resume_eval.take() else {
             return Next::Train { episode: 0 };
         };
+        if !eval_due && self.training_done() {
+            self.request_stop("episode count reached");
+            return Next::Stop;
+        }
         if self.config.lockstep_episodes > 0 {
             self.eval_after_wait = eval_due;
             return Next::WaitForWeights {
@@ -317,13 +321,17 @@ mod tests {
             Schedule::resumed(config(6, 2, 0), 4, true).first(1),
             Next::Train { episode: 4 }
         );
+        // The last evaluation is owed: wait for the learner, evaluate, stop.
+        let mut last = Schedule::resumed(config(6, 2, 1), 6, false);
+        assert_eq!(last.first(0), Next::WaitForWeights { since: 0 });
+        assert_eq!(last.waited(true, 6), Next::Eval { index: 0 });
         // No evaluation due after episode 3.
         assert_eq!(
             Schedule::resumed(config(6, 2, 0), 3, false).first(1),
             Next::Train { episode: 3 }
         );
-        // Everything done: nothing to run.
-        let mut done = Schedule::resumed(config(6, 2, 0), 6, true);
+        // Everything done: nothing to run, not even a wait for the learner.
+        let mut done = Schedule::resumed(config(6, 2, 1), 6, true);
         assert_eq!(done.first(1), Next::Stop);
         assert_eq!(done.stop_reason(), Some("episode count reached"));
         // A fresh run starts with episode 0.

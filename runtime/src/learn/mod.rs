@@ -322,6 +322,8 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
             .context("`learn.gail.enabled` needs demonstrations (`learn.demos`)")?;
         learner.gail = Some(advice_policy::gail::Gail::new(l.gail.clone(), d, n, m));
     }
+    // Episodes that came from the log, not from a control process.
+    let mut replayed = 0;
     if let Start::Replay { logs } = start {
         let started = Instant::now();
         let (point, episodes) = crate::log::read_resume(logs, true)?;
@@ -333,6 +335,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
             received += 1;
             version += 1;
         }
+        replayed = received;
         // Versions the control process already took are not taken twice.
         version = version.max(point.newest_version);
         crate::say!(
@@ -409,7 +412,9 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 save_checkpoint(&learner.td3, &l.checkpoint, version)?;
             }
         }
-        if l.episodes > 0 && received >= l.episodes {
+        // (A replay that reached the count still owes the control process its actor: it stays
+        // until stopped, so the resumed control process can take it for the last evaluation.)
+        if l.episodes > 0 && received >= l.episodes && received > replayed {
             break;
         }
     }

@@ -585,6 +585,13 @@ fn supervise(
         }
         let _ = robot.wait();
     }
+    // A learner that replayed the whole budget waits to be stopped.
+    let replayed_all = resumption
+        .as_ref()
+        .is_some_and(|r| r.how == "exact" && r.point.trained >= t.episodes);
+    if !learner_done && replayed_all {
+        interrupt(&learner);
+    }
     if !learner_done && wait_timeout(&mut learner, Duration::from_secs(30))?.is_none() {
         interrupt(&learner);
         if wait_timeout(&mut learner, Duration::from_secs(10))?.is_none() {
