@@ -125,10 +125,50 @@ fn conformance_hold_keeps_pose() {
 fn conformance_refuses_non_finite() {
     advice_drivers::conformance::refuses_non_finite(franka_sim("127.0.0.44"))
 }
-// `tracks_cartesian_velocity` is not run here: franka-sim, driving the Panda model compiled
-// from the bundled URDF, follows a (0, 0.1, 0.05) m/s twist at (0, 0.050, 0.047) m/s while
-// turning about z at -0.086 rad/s (its Cartesian controller is tuned for its own FR3 model);
-// see docs/fci.md. The same check passes against `SimRobot` (conformance_fci.rs).
+// `tracks_cartesian_velocity` is not run here: franka-sim's Cartesian velocity controller does
+// not track a twist with the bundled Panda's arm (see docs/fci.md: the twist arrives intact and
+// its own reported pose moves as ours does, but its resolved-rate servo drifts in the null space
+// of joints 1 and 3, aligned at the ready pose). What the driver owes it is checked instead:
+/// The twist `FciArm` streams is what franka-sim says it received and desires, and the pose it
+/// reports for its end effector (link 7, its `O_T_EE` with the default `F_T_EE`) is the one the
+/// driver's kinematics compute from the same joint positions.
+#[test]
+fn franka_sim_receives_the_twist_and_reports_the_pose_our_model_computes() {
+    let mut arm = franka_sim("127.0.0.45");
+    arm.start().unwrap();
+    let twist = [0.0, 0.1, 0.05, 0.0, 0.0, 0.0];
+    let link7 = RobotModel::panda().chain(PANDA_BASE, "panda_link7").unwrap();
+    let mut worst_pose = 0.0f64;
+    for _ in 0..500 {
+        arm.command(&ArmCommand::CartesianVelocity(twist)).unwrap();
+        arm.read().unwrap();
+        let w = arm.arm.as_ref().unwrap().wire_state();
+        let p = link7.forward_kinematics(&w.q).translation.vector;
+        let reported = [w.o_t_ee[12], w.o_t_ee[13], w.o_t_ee[14]];
+        worst_pose = worst_pose.max(
+            (0..3)
+                .map(|k| (p[k] - reported[k]).powi(2))
+                .sum::<f64>()
+                .sqrt(),
+        );
+    }
+    let w = arm.arm.as_ref().unwrap().wire_state();
+    // After the driver's acceleration ramp the twist goes out unchanged (franka-sim keeps
+    // it in single precision).
+    for k in 0..6 {
+        assert!(
+            (w.o_dp_ee_c[k] - twist[k]).abs() < 1e-7 && (w.o_dp_ee_d[k] - twist[k]).abs() < 1e-7,
+            "received {:?}, desired {:?}, sent {twist:?}",
+            w.o_dp_ee_c,
+            w.o_dp_ee_d
+        );
+    }
+    eprintln!("largest distance between franka-sim's O_T_EE and our link 7: {worst_pose:e} m");
+    // franka-sim's pose is one physics step (1 ms) apart from its joint positions: 7e-5 m at
+    // the 0.07 m/s this motion reaches; a wrong frame or joint order is centimetres off.
+    assert!(worst_pose < 2e-4, "{worst_pose} m");
+    arm.stop().unwrap();
+}
 #[test]
 fn conformance_respects_joint_limits() {
     advice_drivers::conformance::respects_joint_limits(franka_sim("127.0.0.46"))
@@ -137,3 +177,4 @@ fn conformance_respects_joint_limits() {
 fn conformance_gripper_moves() {
     advice_drivers::conformance::gripper_moves(franka_sim("127.0.0.47"))
 }
+

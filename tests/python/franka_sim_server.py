@@ -29,6 +29,16 @@ def arm_mjcf(urdf_path):
     text = re.sub(r'(<joint name="[a-z_]*joint\d")', r'\1 damping="DAMPING" armature="ARMATURE"', text)
     text = text.replace("DAMPING", os.environ.get("ADVICE_FS_DAMPING", "1")).replace(
         "ARMATURE", os.environ.get("ADVICE_FS_ARMATURE", "0.1"))
+    # The base and link 1 collision meshes touch, and the contact's dry friction holds joint 1
+    # (franka-sim's own notes call such a contact a brake the real arm does not have; Menagerie
+    # excludes the pair). ADVICE_FS_EXCLUDE_BASE_CONTACT=1 excludes it too: joint 1 then moves,
+    # but franka-sim's velocity-only servo drifts in the null space of joints 1 and 3 (see
+    # docs/fci.md), so the conformance tests run with the contact, as franka-sim builds it.
+    if os.environ.get("ADVICE_FS_EXCLUDE_BASE_CONTACT") == "1":
+        text = text.replace(
+            "</mujoco>",
+            '  <contact>\n    <exclude body1="world" body2="panda_link1"/>\n  </contact>\n</mujoco>',
+        )
     open(mjcf, "w").write(text)
     return mjcf
 
