@@ -137,7 +137,9 @@ fn franka_sim_receives_the_twist_and_reports_the_pose_our_model_computes() {
     let mut arm = franka_sim("127.0.0.45");
     arm.start().unwrap();
     let twist = [0.0, 0.1, 0.05, 0.0, 0.0, 0.0];
-    let link7 = RobotModel::panda().chain(PANDA_BASE, "panda_link7").unwrap();
+    let link7 = RobotModel::panda()
+        .chain(PANDA_BASE, "panda_link7")
+        .unwrap();
     let mut worst_pose = 0.0f64;
     for _ in 0..500 {
         arm.command(&ArmCommand::CartesianVelocity(twist)).unwrap();
@@ -177,4 +179,3 @@ fn conformance_respects_joint_limits() {
 fn conformance_gripper_moves() {
     advice_drivers::conformance::gripper_moves(franka_sim("127.0.0.47"))
 }
-

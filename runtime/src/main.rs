@@ -851,12 +851,16 @@ fn sim_robot(cfg: &Config, seconds: f64) -> Result<()> {
         );
     })?;
     println!(
-        "sim-robot: served {} states, {} commands received, {} clients; reflexes: [{}]; refused: {}",
+        "sim-robot: served {} states, {} commands received, {} clients; reflexes: [{}]; settings taken: [{}]; refused: {}",
         summary.states,
         summary.commands,
         summary.clients,
         summary.reflexes.join(", "),
+        summary.settings.join(", "),
         summary.refused.len()
     );
+    for r in &summary.refused {
+        println!("sim-robot: refused: {r}");
+    }
     Ok(())
 }

@@ -2,9 +2,8 @@
 
 `pylibfranka` (libfranka 0.21.3, FCI 10) or `panda_py.libfranka` (libfranka 0.9.2, FCI 5)
 connects to the robot at argv[2] (port 1337, as libfranka always uses), reads its state,
-loads the model where the version serves one, runs a joint velocity motion (pylibfranka; the
-panda-python bindings expose torque control only) and a zero-torque control loop of at least
-1 s each, and prints one JSON line of what it saw.
+loads the model where the version serves one, runs a joint velocity motion and a zero-torque
+control loop of at least 1 s each, and prints one JSON line of what it saw.
 """
 import json
 import math
@@ -21,6 +20,9 @@ def run_pylibfranka(ip):
     out["robot_mode_start"] = str(s.robot_mode)
     model = robot.load_model()
     out["gravity"] = list(model.gravity(s))
+    # Two settings, as a program sets them before its first motion.
+    robot.set_collision_behavior([20.0] * 7, [20.0] * 7, [10.0] * 6, [10.0] * 6)
+    robot.set_joint_impedance([3000.0, 3000.0, 3000.0, 2500.0, 2500.0, 2000.0, 2000.0])
     out["velocity_cycles"] = motion(
         robot.start_joint_velocity_control(f.ControllerMode.JointImpedance),
         lambda t: f.JointVelocities([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2 * math.sin(math.pi * t)]),
@@ -63,8 +65,20 @@ def run_panda_py(ip):
     except Exception as e:  # the robot refuses LoadModelLibrary
         out["model"] = "refused: " + str(e)
 
-    # panda-python's libfranka bindings expose torque control only (Robot.control with a
-    # torque callback): the zero-torque loop, 1 s of robot time.
+    # libfranka 0.9.2's callback interface: a joint velocity motion (joint 7, as above), then
+    # the zero-torque loop, 1 s of robot time each.
+    vel = {"t": 0.0, "cycles": 0}
+
+    def velocity_loop(state, period):
+        vel["t"] += period.to_sec()
+        vel["cycles"] += 1
+        v = f.JointVelocities([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2 * math.sin(math.pi * vel["t"])])
+        return f.motion_finished(v) if vel["t"] >= 1.0 else v
+
+    q7 = s.q[6]
+    robot.control_joint_velocity(velocity_loop, f.ControllerMode.kJointImpedance)
+    out["velocity_cycles"] = vel["cycles"]
+    out["q7_moved"] = robot.read_once().q[6] - q7
     box = {"t": 0.0, "cycles": 0}
 
     def torque_loop(state, period):

@@ -163,8 +163,9 @@ fn a_killed_robot_is_noticed_the_arm_stopped_and_the_log_complete() {
     );
 }
 
-/// Franka's own libfranka (`tests/python/libfranka_client.py`) against `advice sim-robot`.
-fn libfranka_against(client: &str, ip: &str, version: &str) -> serde_json::Value {
+/// Franka's own libfranka (`tests/python/libfranka_client.py`) against `advice sim-robot`:
+/// what the client saw, and what the robot printed when stopped after it.
+fn libfranka_against(client: &str, ip: &str, version: &str) -> (serde_json::Value, String) {
     let mut cmd = Command::new(binary());
     cmd.args([
         "sim-robot",
@@ -192,16 +193,23 @@ fn libfranka_against(client: &str, ip: &str, version: &str) -> serde_json::Value
         .args([client, ip])
         .output()
         .unwrap();
-    let _ = robot.kill();
-    let _ = robot.wait();
+    // SAFETY: kill(2) on the robot process this test started.
+    unsafe { libc::kill(robot.id() as i32, libc::SIGINT) };
+    let served = robot.wait_with_output().unwrap();
     let line = String::from_utf8_lossy(&out.stdout).to_string();
-    serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("{e}: {}", text(&out)))
+    let seen = serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("{e}: {}", text(&out)));
+    (seen, String::from_utf8_lossy(&served.stdout).to_string())
 }
 
 #[test]
 fn official_libfranka_for_the_fr3_drives_the_sim_robot() {
-    let r = libfranka_against("pylibfranka", "127.0.0.21", "10");
+    let (r, robot) = libfranka_against("pylibfranka", "127.0.0.21", "10");
     assert!(r.get("error").is_none(), "{r}");
+    // The settings it sent were taken and reported.
+    assert!(
+        robot.contains("settings taken: [SetCollisionBehavior, SetJointImpedance]"),
+        "{robot}"
+    );
     assert_eq!(r["robot_mode_start"], "RobotMode.Idle");
     // The model came from GetRobotModel: libfranka computed gravity torques from it.
     let g: Vec<f64> = serde_json::from_value(r["gravity"].clone()).unwrap();
@@ -217,7 +225,7 @@ fn official_libfranka_for_the_fr3_drives_the_sim_robot() {
 
 #[test]
 fn libfranka_0_9_for_the_panda_drives_the_sim_robot() {
-    let r = libfranka_against("panda_py", "127.0.0.22", "5");
+    let (r, _) = libfranka_against("panda_py", "127.0.0.22", "5");
     assert!(r.get("error").is_none(), "{r}");
     assert_eq!(r["robot_mode_start"], "RobotMode.kIdle");
     let model = r["model"].as_str().unwrap();
@@ -225,6 +233,11 @@ fn libfranka_0_9_for_the_panda_drives_the_sim_robot() {
         model.starts_with("refused"),
         "a v5 robot refuses LoadModelLibrary: {model}"
     );
+    // 1 s of joint velocity control (FCI 5's motion generator) moved joint 7 by
+    // 0.2 sin(pi t) rad/s integrated (0.127 rad), then 1 s of zero torques.
+    assert!(r["velocity_cycles"].as_u64().unwrap() >= 1000, "{r}");
+    let moved = r["q7_moved"].as_f64().unwrap();
+    assert!((moved - 0.127).abs() < 0.03, "joint 7 moved {moved}");
     assert!(r["torque_cycles"].as_u64().unwrap() >= 1000, "{r}");
     assert_eq!(r["robot_mode_end"], "RobotMode.kIdle");
 }

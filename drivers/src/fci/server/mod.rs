@@ -118,6 +118,8 @@ pub struct ServeSummary {
     pub reflexes: Vec<String>,
     /// Messages refused, with the reason.
     pub refused: Vec<String>,
+    /// Set* commands taken (stored: [`SimRobot::settings`]), in order.
+    pub settings: Vec<String>,
 }
 
 /// A motion in progress.

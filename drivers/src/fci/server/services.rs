@@ -129,8 +129,12 @@ impl SimRobot {
                 let status = if payload_finite(command, payload) {
                     self.settings
                         .push((command, payload[..command.request_size(v)].to_vec()));
+                    self.summary.settings.push(format!("{command:?}"));
                     0
                 } else {
+                    self.summary
+                        .refused
+                        .push(format!("{command:?}: a value is not finite"));
                     wire::INVALID_ARGUMENT
                 };
                 self.respond(c, h, &[status]);
