@@ -346,6 +346,23 @@ enum LogCommand {
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
     },
+    /// Re-run a logged episode's commands on the simulated arm from its start state and print
+    /// the TCP distance between the log and the replay per policy step (a simulated run: 0; a
+    /// HIL or robot run: the gap to the simulator).
+    Replay {
+        /// An MCAP file (with its rotations) or a folder of logs (a run's `log/`).
+        file: PathBuf,
+        /// The episode: a training episode's index, or with `--eval` an evaluation episode's
+        /// index in the first evaluation.
+        #[arg(long)]
+        episode: u64,
+        /// An evaluation episode.
+        #[arg(long)]
+        eval: bool,
+        /// JSON lines instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// One row per episode, training and evaluation, in the order they ran: policy version,
     /// return, success, steps, first successful step, start time.
     Episodes {
@@ -733,6 +750,38 @@ fn run(cli: Cli) -> Result<()> {
             };
             let points = plot(&files, &topic, &fields, window, &out)?;
             println!("wrote {} ({points} points)", out.display());
+            Ok(())
+        }
+        Command::Log {
+            what:
+                LogCommand::Replay {
+                    file,
+                    episode,
+                    eval,
+                    json,
+                },
+        } => {
+            let files = advice_runtime::log::log_files(&file)?;
+            let steps = advice_runtime::cli::review::replay(&files, episode, eval)?;
+            let worst = steps.iter().map(|s| s.max_distance).fold(0.0, f64::max);
+            if json {
+                for s in &steps {
+                    println!("{}", serde_json::to_string(s)?);
+                }
+            } else {
+                println!("{:>5} {:>14} {:>14}", "step", "distance (m)", "max in step");
+                for s in &steps {
+                    println!(
+                        "{:>5} {:>14.3e} {:>14.3e}",
+                        s.step, s.distance, s.max_distance
+                    );
+                }
+            }
+            eprintln!(
+                "replayed {} steps of {} episode {episode}: largest TCP distance {worst:.3e} m",
+                steps.len(),
+                if eval { "evaluation" } else { "training" }
+            );
             Ok(())
         }
         Command::Log {

@@ -267,6 +267,79 @@ fn a_killed_control_process_leaves_a_log_that_recovers_to_the_last_flush() {
     let o = advice(&["log", "info", file.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("recovered") && text(&o).contains("/control/transition"));
+    // A finished episode of the killed log replays on the simulated arm exactly.
+    let o = advice(&[
+        "log",
+        "replay",
+        file.to_str().unwrap(),
+        "--episode",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let worst = replay_worst(&o);
+    assert!(worst < 1e-9, "replay of a killed log's episode: {worst} m");
+}
+
+/// The largest TCP distance in `advice log replay --json` output, and its step count.
+fn replay_worst(o: &std::process::Output) -> f64 {
+    let steps: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(!steps.is_empty(), "{}", text(o));
+    steps
+        .iter()
+        .map(|s| s["max_distance"].as_f64().unwrap())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_logged_episode_replays_on_the_sim_arm_to_the_same_tcp_at_every_tick() {
+    // The scripted expert inserting the peg (contact with the hole), two episodes and an
+    // evaluation, in simulated time.
+    let run = run_name("replay");
+    let dir = temp("replay");
+    let mut cmd = Command::new(binary());
+    cmd.args(["control", "--task", "peg_insertion"]);
+    for s in [
+        format!("control.run=\"{run}\""),
+        format!("control.log_dir=\"{}\"", dir.display()),
+        "control.initial_policy=\"expert\"".into(),
+        "control.episodes=2".into(),
+        "control.eval_every=2".into(),
+        "control.eval_episodes=2".into(),
+        "control.ipc=false".into(),
+    ] {
+        cmd.args(["--set", &s]);
+    }
+    let control = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (s, out) = finish(control);
+    assert_eq!(s["episodes"], 2, "{out}");
+    let log = dir.display().to_string();
+    for args in [
+        ["--episode", "1", ""],
+        ["--episode", "0", "--eval"],
+        ["--episode", "1", "--eval"],
+    ] {
+        let mut a = vec!["log", "replay", &log, "--json"];
+        a.extend(args.iter().filter(|x| !x.is_empty()));
+        let o = advice(&a);
+        assert!(o.status.success(), "{args:?}: {}", text(&o));
+        let worst = replay_worst(&o);
+        assert!(
+            worst < 1e-9,
+            "{args:?}: the replay is {worst} m from the log"
+        );
+    }
+    // An episode the log does not hold is named.
+    let o = advice(&["log", "replay", &log, "--episode", "7"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("no training episode 7"), "{}", text(&o));
 }
 
 #[test]

@@ -97,6 +97,8 @@ pub struct SimArm {
     qdot: [f64; DOF],
     time: f64,
     started: bool,
+    /// The robot it was built from, to build it anew ([`SimArm::renew`]).
+    model: std::sync::Arc<RobotModel>,
 }
 
 fn to_iso(p: &Pose) -> Isometry3<f64> {
@@ -250,6 +252,7 @@ impl SimArm {
             qdot: [0.0; DOF],
             time: 0.0,
             started: false,
+            model: std::sync::Arc::new(model.clone()),
         };
         arm.ik = DiffIk {
             damping: arm.config.ik_damping,
@@ -388,6 +391,18 @@ impl SimArm {
                 self.object = Some(body);
             }
         }
+    }
+
+    /// The same arm and scene built anew (a fresh physics world: no contact, warm-start or
+    /// solver state carried over), at the same driver time and started or not as before, so
+    /// an episode that starts from it depends on its own start state alone.
+    pub fn renew(&mut self) -> Result<(), SimError> {
+        let mut fresh = Self::new(&self.model, self.config.clone(), self.scene.clone())?;
+        fresh.model = self.model.clone();
+        fresh.time = self.time;
+        fresh.started = self.started;
+        *self = fresh;
+        Ok(())
     }
 
     /// Teleports the arm to joint positions `q` at rest with the fingers `gripper_width` apart,

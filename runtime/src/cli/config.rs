@@ -214,6 +214,24 @@ pub fn seed_sets(seed: u64) -> Vec<String> {
 
 /// Resolves a config: the embedded one of `task` (or of the file's `preset`, default
 /// `peg_insertion`), the file merged over it, then each `key.path=value` of `sets`.
+/// A config written by an earlier build (a log's or a run folder's snapshot, as text) over
+/// `task`'s embedded config: settings added since take their defaults.
+pub fn from_snapshot(task: &str, text: &str, origin: &str) -> Result<Config, ConfigError> {
+    let mut table = text.parse::<Table>().map_err(|e| ConfigError::Toml {
+        origin: origin.to_string(),
+        message: e.to_string(),
+    })?;
+    table.remove("preset");
+    let mut merged = embedded_table(task)?;
+    merge(&mut merged, table, "", origin)?;
+    let text = toml::to_string(&merged).expect("a TOML table serializes");
+    let config: Config = toml::from_str(&text).map_err(|e: toml::de::Error| {
+        ConfigError::Invalid(format!("in the config of {origin}: {e}"))
+    })?;
+    config.validate()?;
+    Ok(config)
+}
+
 pub fn load(
     task: Option<&str>,
     file: Option<&Path>,

@@ -254,3 +254,188 @@ mod tests {
         assert_eq!(get("ok").as_deref(), Some("true"));
     }
 }
+
+/// One policy step of a replayed episode.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ReplayStep {
+    /// Policy step within the episode.
+    pub step: u64,
+    /// TCP distance between the log and the replay at the last logged tick of the step (m).
+    pub distance: f64,
+    /// Largest TCP distance over the logged ticks of the step (m).
+    pub max_distance: f64,
+}
+
+/// `advice log replay`: re-runs the commands of training episode `episode` (or evaluation
+/// episode `episode` of the first evaluation with `eval`) of the log in `files` on the
+/// simulated arm, from the same start state (the episode's reset, from the run's own config
+/// in the log), and compares the TCP with the logged one at every logged tick.
+///
+/// The actions of a training episode come from its transitions and go through the task's
+/// command map and the safety filter as in the loop; an evaluation episode has no
+/// transitions, so its logged desired twists are used (no gripper: pick and place evaluations
+/// are not replayed exactly).
+pub fn replay(files: &[PathBuf], episode: u64, eval: bool) -> Result<Vec<ReplayStep>> {
+    use advice_drivers::{ArmCommand, ArmDriver, SimArm};
+    use advice_policy::Rng;
+
+    let topic = if eval {
+        "/control/eval_episode"
+    } else {
+        "/control/episode"
+    };
+    // The file set (one process's) that holds the episode's record.
+    let mut found = None;
+    for file in files {
+        let info = read_log_with(file, |t| t == topic)?;
+        if let Some((_, end, v)) = info
+            .messages
+            .iter()
+            .find(|(_, _, v)| v["episode"].as_u64() == Some(episode))
+        {
+            found = Some((file.clone(), info.meta.clone(), v.clone(), *end));
+            break;
+        }
+    }
+    let Some((file, meta, record, end)) = found else {
+        bail!(
+            "no {} episode {episode} in {}",
+            if eval { "evaluation" } else { "training" },
+            files
+                .first()
+                .map_or(String::new(), |f| f.display().to_string())
+        );
+    };
+    let start = record["start"]
+        .as_f64()
+        .with_context(|| format!("{}: episode {episode} has no start time", file.display()))?;
+    let text = meta
+        .get("config")
+        .with_context(|| format!("{}: the log carries no config", file.display()))?;
+    let preset = meta.get("task").map_or("peg_insertion", String::as_str);
+    let config =
+        crate::cli::config::from_snapshot(preset, text, &format!("the log {}", file.display()))?;
+    // That process's files: the base and its rotations (the record's file and its neighbours).
+    let segment: Vec<PathBuf> = crate::log::log_segments(file.parent().unwrap_or(Path::new(".")))
+        .ok()
+        .and_then(|segments| segments.into_iter().find(|s| s.contains(&file)))
+        .unwrap_or_else(|| vec![file.clone()]);
+    let mut states = Vec::new();
+    let mut actions = Vec::new();
+    let mut desired = Vec::new();
+    for f in &segment {
+        let info = read_log_with(f, |t| {
+            matches!(
+                t,
+                "/robot/state" | "/control/transition" | "/control/command"
+            )
+        })?;
+        for (t, log_time, v) in info.messages {
+            // The records' own times (the log time is truncated to nanoseconds); ticks are a
+            // millisecond apart.
+            let time = v["time"].as_f64().unwrap_or(log_time);
+            let in_episode = time >= start - 1e-6 && time <= end + 1e-6;
+            match t.as_str() {
+                "/robot/state" if in_episode => {
+                    let p = field_array(&v, "ee_position");
+                    states.push((v["tick"].as_u64().unwrap_or(0), time, p));
+                }
+                "/control/transition" if !eval && v["episode"].as_u64() == Some(episode) => {
+                    actions.push(field_vec(&v, "action"));
+                }
+                "/control/command" if eval && time >= start - 1e-6 && time < end - 1e-6 => {
+                    desired.push(field_vec(&v, "desired"));
+                }
+                _ => {}
+            }
+        }
+    }
+    let task = crate::tasks::Task::new(config.task.clone());
+    let steps = config.task.episode_steps as usize;
+    let n = if eval { desired.len() } else { actions.len() };
+    anyhow::ensure!(
+        n == steps,
+        "{}: episode {episode} has {n} logged steps, the task {steps} (a log whose writer died within the episode?)",
+        file.display()
+    );
+    // The episode's first logged tick is the one its reset happened in (the state logged
+    // there is the previous episode's last); replay tick k is logged tick first + k.
+    let (first, _, reset_position) = *states
+        .iter()
+        .find(|(_, t, _)| (t - start).abs() < 1e-6)
+        .with_context(|| {
+            format!(
+                "{}: no state at the start of episode {episode}",
+                file.display()
+            )
+        })?;
+    let logged: std::collections::BTreeMap<u64, [f64; 3]> =
+        states.iter().map(|(k, _, p)| (k - first, *p)).collect();
+    let mut arm = SimArm::from_config(config.sim.clone(), task.scene())?;
+    let mut rng = if eval {
+        Rng::new(config.control.seed ^ 0x00e7_a100_0000_0000).fork(episode)
+    } else {
+        Rng::new(config.control.seed).fork(episode)
+    };
+    arm.start()?;
+    task.reset(&mut arm, &mut rng)?;
+    let mut safety = crate::rt::SafetyFilter::new(config.safety.clone(), arm.period());
+    let period = config.task.policy_period as usize;
+    let mut out = Vec::with_capacity(steps);
+    let mut twist = [0.0; 6];
+    let mut tick = 0u64;
+    for step in 0..steps {
+        let mut max_distance = 0.0f64;
+        let mut last = None;
+        for k in 0..period {
+            let state = arm.read()?;
+            if k == 0 {
+                if eval {
+                    let d = &desired[step];
+                    twist = std::array::from_fn(|i| d.get(i).copied().unwrap_or(0.0));
+                } else {
+                    let (command, gripper) = task.command(&actions[step], &state);
+                    if let ArmCommand::CartesianVelocity(t) = command {
+                        twist = t;
+                    }
+                    if let Some(g) = gripper {
+                        let _ = arm.gripper(&g);
+                    }
+                }
+            }
+            // In the reset tick the loop filters with the position it read before the reset.
+            let position = if tick == 0 {
+                reset_position
+            } else {
+                state.ee_position
+            };
+            let (filtered, _) = safety.filter(&twist, &position);
+            arm.command(&ArmCommand::CartesianVelocity(filtered))?;
+            tick += 1;
+            if let Some(p) = logged.get(&tick) {
+                let now = arm.read()?.ee_position;
+                let d = (0..3).map(|i| (now[i] - p[i]).powi(2)).sum::<f64>().sqrt();
+                max_distance = max_distance.max(d);
+                last = Some(d);
+            }
+        }
+        out.push(ReplayStep {
+            step: step as u64,
+            distance: last.unwrap_or(f64::NAN),
+            max_distance,
+        });
+    }
+    Ok(out)
+}
+
+fn field_vec(v: &serde_json::Value, key: &str) -> Vec<f64> {
+    v[key]
+        .as_array()
+        .map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
+        .unwrap_or_default()
+}
+
+fn field_array(v: &serde_json::Value, key: &str) -> [f64; 3] {
+    let x = field_vec(v, key);
+    std::array::from_fn(|i| x.get(i).copied().unwrap_or(f64::NAN))
+}

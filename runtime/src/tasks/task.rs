@@ -101,8 +101,13 @@ pub trait Scenario {
     fn object(&self) -> Option<([f64; 3], [f64; 3])>;
 }
 
+/// Every episode on the simulated arm starts in a fresh physics world: what happened in the
+/// episodes before it (contacts, the solver's warm start) cannot change it, so an episode is
+/// a function of its start state and its actions (`advice log replay` reproduces it, and a
+/// run's episodes do not depend on its evaluation schedule or on where it was resumed).
 impl Scenario for SimArm {
     fn reset_tcp(&mut self, tcp: [f64; 3], gripper_width: f64) -> Result<(), SimError> {
+        self.renew()?;
         let q = self.ik_down(tcp)?;
         self.reset(&q, gripper_width);
         Ok(())
