@@ -727,7 +727,26 @@ fn run(cli: Cli) -> Result<()> {
                     last.display()
                 );
             }
-            advice_runtime::log::print_info(&file, &advice_runtime::log::merge_info(infos));
+            let info = advice_runtime::log::merge_info(infos);
+            advice_runtime::log::print_info(&file, &info);
+            let bytes: u64 = files
+                .iter()
+                .filter_map(|f| std::fs::metadata(f).ok())
+                .map(|m| m.len())
+                .sum();
+            let states = info.counts.get("/robot/state").copied().unwrap_or(0);
+            println!(
+                "  size: {:.1} MB{}",
+                bytes as f64 / 1e6,
+                if states > 0 {
+                    format!(
+                        ", {:.0} bytes per /robot/state message (the whole file over them)",
+                        bytes as f64 / states as f64
+                    )
+                } else {
+                    String::new()
+                }
+            );
             Ok(())
         }
         Command::Log {
