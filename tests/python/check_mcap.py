@@ -22,7 +22,9 @@ def main(path):
             validators[schema.id].validate(json.loads(message.data))
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    print(json.dumps({"messages": sum(counts.values()), "topics": counts, "metadata": sorted(meta)}))
+        attachments = {a.name: a.media_type for a in reader.iter_attachments()}
+    print(json.dumps({"messages": sum(counts.values()), "topics": counts, "metadata": sorted(meta),
+                      "attachments": attachments}))
 
 
 if __name__ == "__main__":

@@ -468,13 +468,45 @@ fn the_log_decodes_with_the_python_mcap_reader_and_lockstep_runs_repeat() {
             "/control/policy",
             "/control/timing",
             "/control/command",
+            "/robot_description",
+            "/scene",
         ] {
             assert!(
                 report["topics"][topic].as_u64().unwrap_or(0) > 0,
                 "no {topic} in {report}"
             );
         }
+        assert_eq!(
+            report["attachments"]["robot_description.urdf"], "application/xml",
+            "{report}"
+        );
         let info = advice_runtime::log::read_log(&file, true).unwrap();
+        // The arm travels in the file: its URDF (the same in the attachment, read by Python
+        // above) parses to the Panda's chain, and the scene holds the peg fixture.
+        let urdf = info
+            .messages
+            .iter()
+            .find(|(t, _, _)| t == "/robot_description")
+            .map(|(_, _, v)| v["data"].as_str().unwrap().to_string())
+            .unwrap();
+        let model = advice_urdf::RobotModel::from_str(&urdf, "/robot_description").unwrap();
+        let chain = model
+            .chain(advice_urdf::PANDA_BASE, advice_urdf::PANDA_TCP)
+            .unwrap();
+        assert_eq!(chain.joints.len(), 7);
+        let scene = &info
+            .messages
+            .iter()
+            .find(|(t, _, _)| t == "/scene")
+            .unwrap()
+            .2;
+        let ids: Vec<&str> = scene["entities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["id"].as_str().unwrap())
+            .collect();
+        assert_eq!(ids, ["table", "fixture", "peg"], "{scene}");
         info.messages
             .into_iter()
             .filter(|(t, _, _)| t == "/control/transition")

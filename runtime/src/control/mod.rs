@@ -88,12 +88,24 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
             ("run".to_string(), c.run.clone()),
             ("config".to_string(), setup.snapshot.clone()),
         ]);
+        let urdf = if setup.sim.urdf.is_empty() {
+            advice_urdf::PANDA_URDF.to_string()
+        } else {
+            std::fs::read_to_string(&setup.sim.urdf).unwrap_or_default()
+        };
+        let goal = (task.config.kind == crate::tasks::TaskKind::PickAndPlace)
+            .then_some(task.config.pick.goal);
+        let header = crate::log::FileHeader {
+            meta,
+            urdf,
+            scene: crate::log::scene_update(&task.scene(), goal, &chain.base, &chain.tip),
+        };
         let mut base = Path::new(&c.log_dir).join("control.mcap");
         if let Some(point) = &setup.resume {
             // A resumed run adds its own file; the earlier ones stay as they are.
             base = crate::log::resumed_base(&base, point.segments);
         }
-        let (tx, w) = LogWriter::start(&base, setup.log, meta, chain)?;
+        let (tx, w) = LogWriter::start(&base, setup.log, header, chain)?;
         (tx, Some(w))
     } else {
         (LogSender::disabled(), None)

@@ -10,6 +10,8 @@
 //! | topic | schema | content |
 //! |---|---|---|
 //! | `/robot/state` | `advice.RobotState` | joint and TCP state, every `state_every` ticks |
+//! | `/robot_description` | `std_msgs/String` | the robot's URDF (also an attachment), once per file |
+//! | `/scene` | `foxglove.SceneUpdate` | the task's objects (table, fixture, peg, goal), once per file |
 //! | `/tf` | `foxglove.FrameTransforms` | link frames of the arm (Foxglove draws it in 3-D) |
 //! | `/control/command` | `advice.Command` | desired and filtered twist, every policy step |
 //! | `/control/transition` | `advice.Transition` | every transition published |
@@ -33,4 +35,6 @@ pub use reader::{
     merge_info, print_episodes, print_info, read_log, read_log_with, resumed_base,
 };
 pub use resume::{LoggedEpisode, LoggedEval, ResumePoint, read_resume};
-pub use writer::{LogFailure, LogWriter, Written, frame_transforms, rotated_path};
+pub use writer::{
+    FileHeader, LogFailure, LogWriter, Written, frame_transforms, rotated_path, scene_update,
+};

@@ -16,7 +16,17 @@ use serde_json::json;
 use super::channel::{LogConfig, LogError, LogRecord, LogSender};
 
 /// Schemas by topic: (topic, schema name, JSON Schema).
-const TOPICS: [(&str, &str, &str); 9] = [
+const TOPICS: [(&str, &str, &str); 11] = [
+    (
+        "/robot_description",
+        "std_msgs/String",
+        r#"{"type":"object","required":["data"],"properties":{"data":{"type":"string"}}}"#,
+    ),
+    (
+        "/scene",
+        "foxglove.SceneUpdate",
+        r#"{"title":"foxglove.SceneUpdate","type":"object","required":["deletions","entities"],"properties":{"deletions":{"type":"array"},"entities":{"type":"array","items":{"type":"object","required":["timestamp","frame_id","id","lifetime","frame_locked","cubes"],"properties":{"timestamp":{"type":"object","required":["sec","nsec"],"properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0}}},"frame_id":{"type":"string"},"id":{"type":"string"},"lifetime":{"type":"object"},"frame_locked":{"type":"boolean"},"metadata":{"type":"array"},"arrows":{"type":"array"},"cubes":{"type":"array","items":{"type":"object","required":["pose","size","color"],"properties":{"pose":{"type":"object"},"size":{"type":"object"},"color":{"type":"object"}}}},"spheres":{"type":"array"},"cylinders":{"type":"array"},"lines":{"type":"array"},"triangles":{"type":"array"},"texts":{"type":"array"},"models":{"type":"array"}}}}}}"#,
+    ),
     (
         "/robot/state",
         "advice.RobotState",
@@ -71,8 +81,22 @@ struct FileWriter {
     sequence: u32,
 }
 
+/// What every file of a log starts with: the run's metadata, the robot's URDF (an attachment
+/// and a `/robot_description` message, so Foxglove's 3-D panel draws the arm from the file
+/// alone) and the task's objects (`/scene`, a `foxglove.SceneUpdate`).
+#[derive(Debug, Clone, Default)]
+pub struct FileHeader {
+    /// The `advice.run` metadata.
+    pub meta: BTreeMap<String, String>,
+    /// The robot's URDF text.
+    pub urdf: String,
+    /// The scene's `foxglove.SceneUpdate` ([`scene_update`]).
+    pub scene: serde_json::Value,
+}
+
 impl FileWriter {
-    fn create(path: &Path, meta: &BTreeMap<String, String>) -> Result<Self, LogError> {
+    fn create(path: &Path, header: &FileHeader, time: f64) -> Result<Self, LogError> {
+        let meta = &header.meta;
         let io = |e: &dyn std::fmt::Display| LogError::Io {
             path: path.to_path_buf(),
             message: e.to_string(),
@@ -102,13 +126,35 @@ impl FileWriter {
                 metadata: meta.clone(),
             })
             .map_err(|e| io(&e))?;
-        writer.flush().map_err(|e| io(&e))?;
-        Ok(Self {
+        let t = (time.max(0.0) * 1e9) as u64;
+        if !header.urdf.is_empty() {
+            writer
+                .attach(&mcap::Attachment {
+                    log_time: t,
+                    create_time: t,
+                    name: "robot_description.urdf".into(),
+                    media_type: "application/xml".into(),
+                    data: std::borrow::Cow::Borrowed(header.urdf.as_bytes()),
+                })
+                .map_err(|e| io(&e))?;
+        }
+        let mut file = Self {
             writer,
             path: path.to_path_buf(),
             channels,
             sequence: 0,
-        })
+        };
+        if !header.urdf.is_empty() {
+            let text = serde_json::to_vec(&json!({ "data": header.urdf })).expect("json");
+            file.write("/robot_description", time, &text)?;
+        }
+        if !header.scene.is_null() {
+            let mut scene = header.scene.clone();
+            stamp(&mut scene, time);
+            file.write("/scene", time, &serde_json::to_vec(&scene).expect("json"))?;
+        }
+        file.writer.flush().map_err(|e| io(&e))?;
+        Ok(file)
     }
 
     fn write(&mut self, topic: &str, time: f64, data: &[u8]) -> Result<(), LogError> {
@@ -197,10 +243,10 @@ impl LogWriter {
     pub fn start(
         base: &Path,
         config: &LogConfig,
-        meta: BTreeMap<String, String>,
+        header: FileHeader,
         chain: Chain,
     ) -> Result<(LogSender, Self), LogError> {
-        let first = FileWriter::create(base, &meta)?;
+        let first = FileWriter::create(base, &header, 0.0)?;
         let (tx, rx) = crossbeam_channel::bounded(config.channel_capacity);
         let config = config.clone();
         let base = base.to_path_buf();
@@ -208,7 +254,7 @@ impl LogWriter {
         let flag = failed.clone();
         let thread = std::thread::Builder::new()
             .name("advice-log".into())
-            .spawn(move || writer_thread(first, rx, &base, &config, &meta, &chain, &flag))
+            .spawn(move || writer_thread(first, rx, &base, &config, &header, &chain, &flag))
             .map_err(|e| LogError::Io {
                 path: PathBuf::from("<thread>"),
                 message: e.to_string(),
@@ -335,7 +381,7 @@ fn writer_thread(
     rx: Receiver<LogRecord>,
     base: &Path,
     config: &LogConfig,
-    meta: &BTreeMap<String, String>,
+    header: &FileHeader,
     chain: &Chain,
     failed: &std::sync::atomic::AtomicBool,
 ) -> Written {
@@ -369,7 +415,7 @@ fn writer_thread(
                 return Ok(());
             }
             last_flush = Instant::now();
-            flush_and_rotate(&mut file, base, config, meta, &mut written.files)
+            flush_and_rotate(&mut file, base, config, header, time, &mut written.files)
         });
         if let Err(e) = step {
             let (path, message) = match &e {
@@ -452,7 +498,8 @@ fn flush_and_rotate(
     file: &mut Option<FileWriter>,
     base: &Path,
     config: &LogConfig,
-    meta: &BTreeMap<String, String>,
+    header: &FileHeader,
+    time: f64,
     files: &mut Vec<PathBuf>,
 ) -> Result<(), LogError> {
     let Some(f) = file.as_mut() else {
@@ -468,8 +515,101 @@ fn flush_and_rotate(
         let mut done = file.take().expect("checked above");
         done.writer.finish().map_err(|e| io(&done.path, &e))?;
         let next = rotated_path(base, files.len() as u32);
-        *file = Some(FileWriter::create(&next, meta)?);
+        *file = Some(FileWriter::create(&next, header, time)?);
         files.push(next);
     }
     Ok(())
+}
+
+/// Sets every entity's timestamp of a `foxglove.SceneUpdate` to `time`.
+fn stamp(scene: &mut serde_json::Value, time: f64) {
+    let t =
+        json!({"sec": time.max(0.0).floor() as u64, "nsec": (time.max(0.0).fract() * 1e9) as u64});
+    if let Some(entities) = scene["entities"].as_array_mut() {
+        for e in entities {
+            e["timestamp"] = t.clone();
+        }
+    }
+}
+
+/// The task's objects as a `foxglove.SceneUpdate` in the arm's frames: the table, the peg
+/// fixture (four walls and the floor of its hole) and the peg in the hand (locked to the TCP
+/// frame of `/tf`), or the pick-and-place goal. The object to pick moves and is not drawn.
+pub fn scene_update(
+    scene: &advice_drivers::Scene,
+    goal: Option<[f64; 3]>,
+    base: &str,
+    tcp: &str,
+) -> serde_json::Value {
+    let cube = |c: [f64; 3], size: [f64; 3], rgba: [f64; 4]| {
+        json!({"pose": {"position": {"x": c[0], "y": c[1], "z": c[2]}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+               "size": {"x": size[0], "y": size[1], "z": size[2]},
+               "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
+    };
+    let entity = |id: &str, frame: &str, locked: bool, cubes: Vec<serde_json::Value>| {
+        json!({"timestamp": {"sec": 0, "nsec": 0}, "frame_id": frame, "id": id,
+               "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": locked, "metadata": [],
+               "arrows": [], "cubes": cubes, "spheres": [], "cylinders": [], "lines": [],
+               "triangles": [], "texts": [], "models": []})
+    };
+    let grey = [0.55, 0.55, 0.6, 1.0];
+    let mut entities = vec![entity(
+        "table",
+        base,
+        false,
+        vec![cube(
+            [0.5, 0.0, -0.01],
+            [1.2, 1.2, 0.02],
+            [0.8, 0.78, 0.72, 1.0],
+        )],
+    )];
+    match scene {
+        advice_drivers::Scene::Empty => {}
+        advice_drivers::Scene::PegInHole(p) => {
+            let [x, y, top] = p.hole_top;
+            let (h, f) = (p.hole_half(), p.fixture_side / 2.0);
+            let wall = f - h;
+            let (bottom, floor) = (0.0_f64.min(top), top - p.hole_depth);
+            let height = top - bottom;
+            let mid = (top + bottom) / 2.0;
+            entities.push(entity(
+                "fixture",
+                base,
+                false,
+                vec![
+                    cube([x + h + wall / 2.0, y, mid], [wall, 2.0 * f, height], grey),
+                    cube([x - h - wall / 2.0, y, mid], [wall, 2.0 * f, height], grey),
+                    cube([x, y + h + wall / 2.0, mid], [2.0 * h, wall, height], grey),
+                    cube([x, y - h - wall / 2.0, mid], [2.0 * h, wall, height], grey),
+                    cube(
+                        [x, y, (floor + bottom) / 2.0],
+                        [2.0 * h, 2.0 * h, (floor - bottom).max(1e-3)],
+                        grey,
+                    ),
+                ],
+            ));
+            // The TCP frame's z points out of the hand; the peg sticks out `protrusion` past it.
+            entities.push(entity(
+                "peg",
+                tcp,
+                true,
+                vec![cube(
+                    [0.0, 0.0, p.peg_protrusion - p.peg_length / 2.0],
+                    [p.peg_side, p.peg_side, p.peg_length],
+                    [0.85, 0.45, 0.15, 1.0],
+                )],
+            ));
+        }
+        advice_drivers::Scene::PickPlace(p) => {
+            if let Some(g) = goal {
+                entities.push(entity(
+                    "goal",
+                    base,
+                    false,
+                    vec![cube(g, [p.object_side; 3], [0.2, 0.7, 0.3, 0.4])],
+                ));
+            }
+        }
+    }
+    json!({ "deletions": [], "entities": entities })
 }
