@@ -224,10 +224,15 @@ pub fn from_snapshot(task: &str, text: &str, origin: &str) -> Result<Config, Con
     table.remove("preset");
     let mut merged = embedded_table(task)?;
     merge(&mut merged, table, "", origin)?;
-    let text = toml::to_string(&merged).expect("a TOML table serializes");
-    let config: Config = toml::from_str(&text).map_err(|e: toml::de::Error| {
-        ConfigError::Invalid(format!("in the config of {origin}: {e}"))
-    })?;
+    resolve(&merged, &format!("the config of {origin}"))
+}
+
+/// The config a merged table holds, validated. Deserialised from the table's text so that an
+/// error shows the offending line; `what` names it in the error.
+fn resolve(merged: &Table, what: &str) -> Result<Config, ConfigError> {
+    let text = toml::to_string(merged).expect("a TOML table serializes");
+    let config: Config = toml::from_str(&text)
+        .map_err(|e: toml::de::Error| ConfigError::Invalid(format!("in {what}: {e}")))?;
     config.validate()?;
     Ok(config)
 }
@@ -278,13 +283,7 @@ pub fn load(
     for set in sets {
         apply_set(&mut merged, set)?;
     }
-    // Deserialise from the merged text so that an error shows the offending line.
-    let text = toml::to_string(&merged).expect("a TOML table serializes");
-    let config: Config = toml::from_str(&text).map_err(|e: toml::de::Error| {
-        ConfigError::Invalid(format!("in the resolved config: {e}"))
-    })?;
-    config.validate()?;
-    Ok(config)
+    resolve(&merged, "the resolved config")
 }
 
 fn type_name(v: &Value) -> &'static str {

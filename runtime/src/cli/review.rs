@@ -373,7 +373,7 @@ pub fn replay(files: &[PathBuf], episode: u64, eval: bool) -> Result<Vec<ReplayS
         states.iter().map(|(k, _, p)| (k - first, *p)).collect();
     let mut arm = SimArm::from_config(config.sim.clone(), task.scene())?;
     let mut rng = if eval {
-        Rng::new(config.control.seed ^ 0x00e7_a100_0000_0000).fork(episode)
+        Rng::new(config.control.seed ^ crate::control::tick::EVAL_STARTS_STREAM).fork(episode)
     } else {
         Rng::new(config.control.seed).fork(episode)
     };

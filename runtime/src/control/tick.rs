@@ -19,6 +19,12 @@ use crossbeam_channel::{Receiver, Sender};
 use super::intake::ActivePolicy;
 use super::report::EvalReporter;
 use super::schedule::{Next, Schedule, ScheduleConfig};
+
+/// Mixed into `control.seed` for the evaluation episodes' initial states (held out from
+/// training; `advice log replay` draws them the same way).
+pub const EVAL_STARTS_STREAM: u64 = 0x00e7_a100_0000_0000;
+/// Mixed into `control.seed` for the evaluation action noise.
+const EVAL_NOISE_STREAM: u64 = 0x00e7_a200_0000_0000;
 use super::setup::{ControlConfig, ControlSetup, InitialPolicy};
 use super::summary::{ControlError, ControlSummary};
 use crate::ipc::{ControlLink, EpisodeMsg, TransitionMsg};
@@ -122,7 +128,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         };
         let mut summary = ControlSummary::default();
         let mut explore = Rng::new(c.seed.wrapping_add(1));
-        let mut eval_explore = Rng::new(c.seed ^ 0x00e7_a200_0000_0000);
+        let mut eval_explore = Rng::new(c.seed ^ EVAL_NOISE_STREAM);
         let schedule = match &setup.resume {
             None => Schedule::new(schedule_config),
             Some(point) => {
@@ -162,7 +168,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             action: vec![0.0; m],
             desired: [0.0; 6],
             shared_time: None,
-            eval_rng: Rng::new(c.seed ^ 0x00e7_a100_0000_0000),
+            eval_rng: Rng::new(c.seed ^ EVAL_STARTS_STREAM),
             eval_explore,
             reporter: EvalReporter::new(&c.eval_file, &c.eval_best_file),
             robot_paced,
