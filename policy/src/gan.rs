@@ -124,6 +124,8 @@ pub struct GanPotential {
     /// Soft floor in units of `d_std` below `d_mean` (0: none); see [`GanConfig::floor`].
     pub floor: f64,
     obs_dim: usize,
+    /// The critic as a hand-written network, built on first use (the learner's fast path).
+    dense: std::sync::OnceLock<crate::dense::Dense>,
 }
 
 /// Loss curves of training.
@@ -259,6 +261,7 @@ impl GanPotential {
             d_std: 1.0,
             floor: config.floor,
             obs_dim,
+            dense: Default::default(),
         };
         if config.standardize {
             let d = crate::nets::values(
@@ -304,6 +307,112 @@ impl Potential for GanPotential {
     /// `eta * z`: the floored potential's maximisers, with a gradient far from the data too.
     fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         self.standardized(obs, action).mul_scalar(self.eta)
+    }
+
+    fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
+        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, false, false)
+            .0
+    }
+
+    /// The same values and action gradients as burn's autodiff through `phi`, by the
+    /// critic's hand-written backward pass.
+    fn phi_and_grad(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        ascent: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, ascent, true)
+    }
+}
+
+impl GanPotential {
+    /// `Phi` (or `eta * z`) and, if `grad`, its action gradient: each half of the rows on a
+    /// thread of its own.
+    fn phi_and_grad_halves(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        n: usize,
+        m: usize,
+        ascent: bool,
+        grad: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let rows = obs.len() / n;
+        let mid = rows / 2;
+        let half = |o: &[f32], a: &[f32]| self.phi_and_grad_rows(o, a, n, m, ascent, grad);
+        let ((mut v0, mut g0), (v1, g1)) = rayon::join(
+            || half(&obs[..mid * n], &actions[..mid * m]),
+            || half(&obs[mid * n..], &actions[mid * m..]),
+        );
+        v0.extend(v1);
+        g0.extend(g1);
+        (v0, g0)
+    }
+
+    fn phi_and_grad_rows(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        ascent: bool,
+        grad: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let x = self.critic_input(obs, actions, obs_dim, act_dim);
+        let rows = obs.len() / obs_dim;
+        let net = self.dense();
+        let mut tape = crate::dense::Tape::default();
+        let d = net.forward(&x, rows, &mut tape, 1).to_vec();
+        let (phi, dd): (Vec<f32>, Vec<f32>) = d.iter().map(|&d| self.of_critic(d, ascent)).unzip();
+        if !grad {
+            return (phi, Vec::new());
+        }
+        let mut gx = Vec::new();
+        net.backward(&mut tape, &dd, None, Some(&mut gx), 1);
+        let width = obs_dim + act_dim;
+        let grad = (0..rows)
+            .flat_map(|r| gx[r * width + obs_dim..(r + 1) * width].iter().copied())
+            .collect();
+        (phi, grad)
+    }
+}
+
+impl GanPotential {
+    fn dense(&self) -> &crate::dense::Dense {
+        self.dense.get_or_init(|| self.critic.to_dense())
+    }
+
+    /// The critic's input rows `[normalise(s) | a]`.
+    fn critic_input(&self, obs: &[f32], actions: &[f32], n: usize, m: usize) -> Vec<f32> {
+        let s = self.norm.normalize(obs);
+        let rows = obs.len() / n;
+        let mut x = Vec::with_capacity(rows * (n + m));
+        for r in 0..rows {
+            x.extend_from_slice(&s[r * n..(r + 1) * n]);
+            x.extend_from_slice(&actions[r * m..(r + 1) * m]);
+        }
+        x
+    }
+
+    /// `Phi` (or `eta * z` if `ascent`) at critic output `d`, and its derivative in `d`.
+    fn of_critic(&self, d: f32, ascent: bool) -> (f32, f32) {
+        let z = (d as f64 - self.d_mean) / self.d_std;
+        if self.floor > 0.0 && !ascent {
+            // eta * (logaddexp(z, -k) + k); its slope in z is sigmoid(z + k).
+            let k = self.floor;
+            let m = z.max(-k);
+            let value = m + ((z - m).exp() + (-k - m).exp()).ln() + k;
+            let slope = 1.0 / (1.0 + (-(z + k)).exp());
+            (
+                (self.eta * value) as f32,
+                (self.eta * slope / self.d_std) as f32,
+            )
+        } else {
+            ((self.eta * z) as f32, (self.eta / self.d_std) as f32)
+        }
     }
 }
 
@@ -376,6 +485,7 @@ impl GanPotential {
             d_std,
             floor,
             obs_dim,
+            dense: Default::default(),
         })
     }
 }
@@ -402,6 +512,7 @@ impl GanPotential {
             d_std: 1.0,
             floor: 0.0,
             obs_dim,
+            dense: Default::default(),
         }
     }
 }

@@ -5,6 +5,7 @@
 
 pub mod actor;
 pub mod checkpoint;
+pub mod dense;
 pub mod flow;
 pub mod gail;
 pub mod gan;
@@ -12,6 +13,7 @@ pub mod nets;
 pub mod replay;
 mod rng;
 pub mod td3;
+pub mod td3_burn;
 
 pub use actor::{Actor, ActorWeights, BlobError};
 pub use rng::Rng;

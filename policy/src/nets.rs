@@ -91,6 +91,38 @@ impl Mlp {
         Self { layers }
     }
 
+    /// The same network with burn tensors (for autodiff through it, and checkpoints).
+    pub fn from_dense(net: &crate::dense::Dense, device: &Device) -> Self {
+        let layers = (0..net.depth())
+            .map(|l| {
+                let (w, b) = net.layer(l);
+                let weight = tensor2(w.to_vec(), net.sizes[l], net.sizes[l + 1], device);
+                let bias = Tensor::<1>::from_data(TensorData::new(b.to_vec(), [b.len()]), device);
+                Linear {
+                    weight: Param::from_tensor(weight),
+                    bias: Some(Param::from_tensor(bias)),
+                }
+            })
+            .collect();
+        Self { layers }
+    }
+
+    /// The same network as a [`crate::dense::Dense`] (a missing bias is zero).
+    pub fn to_dense(&self) -> crate::dense::Dense {
+        let sizes = self.sizes();
+        let layers: Vec<_> = self
+            .layers
+            .iter()
+            .map(|l| {
+                let w = values(&l.weight.val());
+                let out = l.weight.val().dims()[1];
+                let b = l.bias.as_ref().map_or(vec![0.0; out], |b| values(&b.val()));
+                (w, b)
+            })
+            .collect();
+        crate::dense::Dense::from_layers(&sizes, &layers)
+    }
+
     /// Layer widths, input first.
     pub fn sizes(&self) -> Vec<usize> {
         let mut s = vec![self.layers[0].weight.val().dims()[0]];

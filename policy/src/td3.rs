@@ -10,12 +10,15 @@
 //! - every `policy_delay` updates the actor maximises `Q1(s, pi(s)) + Phi(s, pi(s))` over the
 //!   batch's states and a batch of demonstration states, minus `action_l2 * pi(s)^2`; then the
 //!   targets move by polyak averaging.
+//!
+//! The networks are [`crate::dense`] MLPs with hand-written backward passes; the twin critics
+//! train side by side on two threads. [`crate::td3_burn::BurnTd3`] is the same update in burn,
+//! the reference this one is tested against.
 
-use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 
 use crate::Rng;
+use crate::dense::{Adam, Dense, Tape};
 use crate::nets::{Mlp, RunningNorm, tensor2, values};
 use crate::replay::Batch;
 
@@ -38,6 +41,34 @@ pub trait Potential {
         let o = tensor2(obs.to_vec(), rows, obs_dim, &device);
         let a = tensor2(actions.to_vec(), rows, act_dim, &device);
         values(&self.phi(o, a).detach())
+    }
+
+    /// `Phi` (or, if `ascent`, [`Potential::ascent`]) of raw observation and action rows, and
+    /// its gradient with respect to the actions (`[rows, act_dim]`). Default: burn's autodiff
+    /// through `phi`.
+    fn phi_and_grad(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        ascent: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let rows = obs.len() / obs_dim;
+        let device = Device::flex().autodiff();
+        let o = tensor2(obs.to_vec(), rows, obs_dim, &device);
+        let a = tensor2(actions.to_vec(), rows, act_dim, &device).require_grad();
+        let out = if ascent {
+            self.ascent(o, a.clone())
+        } else {
+            self.phi(o, a.clone())
+        };
+        let value = values(&out.clone().detach());
+        let grads = out.sum().backward();
+        let grad = a
+            .grad(&grads)
+            .map_or_else(|| vec![0.0; rows * act_dim], |g| values(&g));
+        (value, grad)
     }
 }
 
@@ -159,15 +190,6 @@ pub struct Demos {
     pub actions: Vec<f32>,
 }
 
-/// The twin critics, one module so one optimizer steps both.
-#[derive(Module, Debug)]
-pub struct Critics {
-    /// Q1.
-    pub q1: Mlp,
-    /// Q2.
-    pub q2: Mlp,
-}
-
 /// What one update measured.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct UpdateStats {
@@ -183,21 +205,57 @@ pub struct UpdateStats {
     pub phi_mean: f32,
 }
 
+/// Buffers of one update, allocated once and reused.
+#[derive(Debug, Default)]
+struct Scratch {
+    /// Normalised observations, next observations.
+    obs: Vec<f32>,
+    next: Vec<f32>,
+    /// Critic inputs `[s | a]` and `[s' | a']`.
+    x: Vec<f32>,
+    x_next: Vec<f32>,
+    next_action: Vec<f32>,
+    /// Per critic: target tape, online tape, output gradient, parameter gradients, backup.
+    target_tapes: [Tape; 2],
+    tapes: [Tape; 2],
+    dq: [Vec<f32>; 2],
+    grads: [Vec<f32>; 2],
+    backup: [Vec<f32>; 2],
+    /// Work on each half of the rows, on two threads.
+    halves: [Half; 2],
+    /// The actor's step.
+    actor_tape: Tape,
+    actor_grads: Vec<f32>,
+    actor_backup: Vec<f32>,
+    input_grad: Vec<f32>,
+}
+
+/// One half of the rows of an actor pass: tapes and buffers of its own thread.
+#[derive(Debug, Default)]
+struct Half {
+    actor: Tape,
+    critic: Tape,
+    pi: Vec<f32>,
+    x: Vec<f32>,
+    input_grad: Vec<f32>,
+    dpi: Vec<f32>,
+    grads: Vec<f32>,
+}
+
 /// The learner's state.
 pub struct Td3 {
     /// Settings.
     pub config: Td3Config,
-    device: Device,
     obs_dim: usize,
     act_dim: usize,
-    /// The policy `pi`.
-    pub actor: Mlp,
-    actor_target: Mlp,
-    /// The twin critics.
-    pub critics: Critics,
-    critics_target: Critics,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
+    /// The policy `pi` (pre-`tanh` outputs).
+    pub actor: Dense,
+    actor_target: Dense,
+    /// The twin critics `Q1`, `Q2`.
+    pub critics: [Dense; 2],
+    critics_target: [Dense; 2],
+    actor_opt: Adam,
+    critic_opt: [Adam; 2],
     /// Observation statistics the networks see through.
     pub norm: RunningNorm,
     rng: Rng,
@@ -205,22 +263,58 @@ pub struct Td3 {
     pub updates: u64,
     /// Network steps undone because they made a loss or a weight non-finite.
     pub skipped: u64,
+    /// Threads a single matrix product may use (the twin critics run on two threads of their
+    /// own, each product on one).
+    threads: usize,
+    scratch: Scratch,
 }
 
-/// Whether every weight of `mlp` is finite.
-fn finite(mlp: &Mlp) -> bool {
-    mlp.layers.iter().all(|l| {
-        values(&l.weight.val()).iter().all(|v| v.is_finite())
-            && l.bias
-                .as_ref()
-                .is_none_or(|b| values(&b.val()).iter().all(|v| v.is_finite()))
-    })
+/// Copies `rows` rows of `a` (`wa` wide) and `b` (`wb` wide) side by side into `out`.
+fn concat_cols(a: &[f32], wa: usize, b: &[f32], wb: usize, rows: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.reserve(rows * (wa + wb));
+    for r in 0..rows {
+        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
+        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
+    }
+}
+
+/// One critic's step towards `y`: forward on `x`, the loss `mean((q - y)^2)` (returned with
+/// the batch's mean `q`), backward, Adam. The parameters before the step are kept in `backup`.
+#[allow(clippy::too_many_arguments)]
+fn critic_step(
+    net: &mut Dense,
+    opt: &mut Adam,
+    tape: &mut Tape,
+    dq: &mut Vec<f32>,
+    grads: &mut Vec<f32>,
+    backup: &mut Vec<f32>,
+    x: &[f32],
+    y: &[f32],
+    lr: f32,
+) -> (f32, f32) {
+    let rows = y.len();
+    let q = net.forward(x, rows, tape, 1);
+    dq.clear();
+    let (mut loss, mut q_sum) = (0.0f32, 0.0f32);
+    for (&q, &y) in q.iter().zip(y) {
+        let e = q - y;
+        loss += e * e;
+        q_sum += q;
+        dq.push(2.0 * e / rows as f32);
+    }
+    grads.clear();
+    grads.resize(net.params.len(), 0.0);
+    net.backward(tape, dq, Some(grads), None, 1);
+    backup.clear();
+    backup.extend_from_slice(&net.params);
+    opt.step(&mut net.params, grads, lr);
+    (loss / rows as f32, q_sum / rows as f32)
 }
 
 impl Td3 {
     /// A fresh learner for `obs_dim` observations and `act_dim` actions.
     pub fn new(config: Td3Config, obs_dim: usize, act_dim: usize) -> Self {
-        let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);
         let sizes = |i: usize, o: usize| {
             let mut s = vec![i];
@@ -228,41 +322,96 @@ impl Td3 {
             s.push(o);
             s
         };
-        let actor = Mlp::new(&sizes(obs_dim, act_dim), &device, &mut rng);
-        let critics = Critics {
-            q1: Mlp::new(&sizes(obs_dim + act_dim, 1), &device, &mut rng),
-            q2: Mlp::new(&sizes(obs_dim + act_dim, 1), &device, &mut rng),
-        };
-        let adam = AdamConfig::new().with_epsilon(1e-8);
+        let actor = Dense::new(&sizes(obs_dim, act_dim), &mut rng);
+        let q1 = Dense::new(&sizes(obs_dim + act_dim, 1), &mut rng);
+        let q2 = Dense::new(&sizes(obs_dim + act_dim, 1), &mut rng);
+        let eps = 1e-8;
         Self {
-            actor_target: actor.clone().no_grad(),
-            critics_target: critics.clone().no_grad(),
+            actor_opt: Adam::new(actor.params.len(), eps),
+            critic_opt: [
+                Adam::new(q1.params.len(), eps),
+                Adam::new(q2.params.len(), eps),
+            ],
+            actor_target: actor.clone(),
+            critics_target: [q1.clone(), q2.clone()],
             actor,
-            critics,
-            actor_opt: adam.init(),
-            critic_opt: adam.init(),
+            critics: [q1, q2],
             norm: RunningNorm::new(obs_dim),
             rng,
             updates: 0,
             skipped: 0,
-            device,
             obs_dim,
             act_dim,
             config,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get().min(8)),
+            scratch: Scratch::default(),
         }
     }
 
-    /// The device tensors live on.
-    pub fn device(&self) -> &Device {
-        &self.device
+    /// `tanh` of the actor's forward pass on normalised states `s` (`rows` rows), kept in
+    /// `tape`, written to `pi`.
+    fn pi(
+        actor: &Dense,
+        s: &[f32],
+        rows: usize,
+        tape: &mut Tape,
+        threads: usize,
+        pi: &mut Vec<f32>,
+    ) {
+        let out = actor.forward(s, rows, tape, threads);
+        pi.clear();
+        pi.extend(out.iter().map(|v| v.tanh()));
     }
 
-    fn pi(actor: &Mlp, obs: Tensor<2>) -> Tensor<2> {
-        actor.forward(obs).tanh()
+    /// Backward through `tanh` and the actor from `dpi` (the loss's gradient with respect to
+    /// the actions `pi`), adding to `grads`.
+    fn actor_backward(
+        actor: &Dense,
+        tape: &mut Tape,
+        pi: &[f32],
+        dpi: &mut [f32],
+        grads: &mut [f32],
+        threads: usize,
+    ) {
+        for (d, &p) in dpi.iter_mut().zip(pi) {
+            *d *= 1.0 - p * p;
+        }
+        actor.backward(tape, dpi, Some(grads), None, threads);
     }
 
-    fn q(critic: &Mlp, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        critic.forward(Tensor::cat(vec![obs, action], 1))
+    /// `Q1(s, a)` at normalised states `s` and actions `a` (`rows` rows), and, if `weights`
+    /// is given, the gradient of `sum_r weights[r] * Q1(s_r, a_r)` with respect to `a`,
+    /// added to `da`.
+    #[allow(clippy::too_many_arguments)]
+    fn q1_and_action_grad(
+        &mut self,
+        s: &[f32],
+        a: &[f32],
+        rows: usize,
+        weights: Option<&[f32]>,
+        da: &mut [f32],
+    ) -> Vec<f32> {
+        let (n, m) = (self.obs_dim, self.act_dim);
+        let sc = &mut self.scratch;
+        concat_cols(s, n, a, m, rows, &mut sc.x);
+        let q = self.critics[0]
+            .forward(&sc.x, rows, &mut sc.tapes[0], self.threads)
+            .to_vec();
+        if let Some(w) = weights {
+            self.critics[0].backward(
+                &mut sc.tapes[0],
+                w,
+                None,
+                Some(&mut sc.input_grad),
+                self.threads,
+            );
+            for r in 0..rows {
+                for j in 0..m {
+                    da[r * m + j] += sc.input_grad[r * (n + m) + n + j];
+                }
+            }
+        }
+        q
     }
 
     /// One TD3 update on `batch`, shaped by `potential` if given, with `demos` (raw,
@@ -275,142 +424,289 @@ impl Td3 {
     ) -> UpdateStats {
         let (n, m, b) = (self.obs_dim, self.act_dim, batch.size);
         let c = self.config.clone();
-        let dev = self.device.clone();
-        let raw_obs = tensor2(batch.obs.clone(), b, n, &dev);
-        let raw_next = tensor2(batch.next_obs.clone(), b, n, &dev);
-        let obs = tensor2(self.norm.normalize(&batch.obs), b, n, &dev);
-        let next_obs = tensor2(self.norm.normalize(&batch.next_obs), b, n, &dev);
-        let action = tensor2(batch.action.clone(), b, m, &dev);
-        let reward = tensor2(batch.reward.clone(), b, 1, &dev);
-        let done = tensor2(batch.done.clone(), b, 1, &dev);
-        let not_done = done.clone().neg().add_scalar(1.0);
+        let mut stats = UpdateStats::default();
 
-        // Target policy smoothing.
+        // Target policy smoothing (the same draws, in the same order, as the burn learner).
         let noise: Vec<f32> = (0..b * m)
             .map(|_| (c.target_noise * self.rng.normal()).clamp(-c.noise_clip, c.noise_clip) as f32)
             .collect();
-        let next_action = (Self::pi(&self.actor_target, next_obs.clone())
-            + tensor2(noise, b, m, &dev))
-        .clamp(-1.0, 1.0)
-        .detach();
+        {
+            let sc = &mut self.scratch;
+            sc.obs = self.norm.normalize(&batch.obs);
+            sc.next = self.norm.normalize(&batch.next_obs);
+            // The target actor on both halves of the rows at once.
+            let mid = b / 2;
+            let target = &self.actor_target;
+            let [h0, h1] = &mut sc.halves;
+            let next = &sc.next;
+            rayon::join(
+                || {
+                    target
+                        .forward(&next[..mid * n], mid, &mut h0.actor, 1)
+                        .len()
+                },
+                || {
+                    target
+                        .forward(&next[mid * n..], b - mid, &mut h1.actor, 1)
+                        .len()
+                },
+            );
+            let mut next_action = std::mem::take(&mut sc.next_action);
+            next_action.clear();
+            next_action.extend(
+                h0.actor
+                    .output()
+                    .iter()
+                    .chain(h1.actor.output())
+                    .map(|v| v.tanh()),
+            );
+            for (a, e) in next_action.iter_mut().zip(&noise) {
+                *a = (*a + e).clamp(-1.0, 1.0);
+            }
+            sc.next_action = next_action;
+            concat_cols(&sc.next, n, &sc.next_action, m, b, &mut sc.x_next);
+            concat_cols(&sc.obs, n, &batch.action, m, b, &mut sc.x);
+        }
 
         // Shaped reward.
-        let mut stats = UpdateStats::default();
-        let mut shaped = reward;
+        let mut shaped = batch.reward.clone();
         if let Some(p) = potential {
-            let phi_now = p.phi(raw_obs.clone(), action.clone()).detach();
-            let phi_next = p.phi(raw_next, next_action.clone()).detach();
-            let shaping = (phi_next.mul_scalar(c.gamma) - phi_now.clone()) * not_done.clone();
-            stats.shaping_mean = shaping.clone().mean().into_scalar::<f32>();
-            stats.phi_mean = phi_now.mean().into_scalar::<f32>();
-            shaped = shaped + shaping;
+            let phi_now = p.values(&batch.obs, &batch.action, n, m);
+            let phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
+            let (mut shaping_sum, mut phi_sum) = (0.0f32, 0.0f32);
+            for r in 0..b {
+                let shaping = (phi_next[r] * c.gamma as f32 - phi_now[r]) * (1.0 - batch.done[r]);
+                shaping_sum += shaping;
+                phi_sum += phi_now[r];
+                shaped[r] += shaping;
+            }
+            stats.shaping_mean = shaping_sum / b.max(1) as f32;
+            stats.phi_mean = phi_sum / b.max(1) as f32;
         }
-        let q_next = Self::q(
-            &self.critics_target.q1,
-            next_obs.clone(),
-            next_action.clone(),
-        )
-        .min_pair(Self::q(&self.critics_target.q2, next_obs, next_action));
-        let continuing = if c.bootstrap_on_timeout {
-            not_done.ones_like()
-        } else {
-            not_done
-        };
-        let y = (shaped + q_next * continuing.mul_scalar(c.gamma)).detach();
 
-        // Critics.
-        let q1 = Self::q(&self.critics.q1, obs.clone(), action.clone());
-        let q2 = Self::q(&self.critics.q2, obs.clone(), action);
-        stats.q_mean = q1.clone().detach().mean().into_scalar::<f32>();
-        let critic_loss = (q1 - y.clone()).powi_scalar(2).mean() + (q2 - y).powi_scalar(2).mean();
-        stats.critic_loss = critic_loss.clone().detach().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
-        let before = self.critics.clone();
-        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
-        self.critics = self.critic_opt.step(c.critic_lr, critics, grads);
-        if !(stats.critic_loss.is_finite() && finite(&self.critics.q1) && finite(&self.critics.q2))
-        {
+        // Targets: both target critics at once.
+        let [t1, t2] = &self.critics_target;
+        let [tape1, tape2] = &mut self.scratch.target_tapes;
+        let x_next = &self.scratch.x_next;
+        let (q1_next, q2_next) = rayon::join(
+            || t1.forward(x_next, b, tape1, 1),
+            || t2.forward(x_next, b, tape2, 1),
+        );
+        let gamma = c.gamma as f32;
+        let y: Vec<f32> = (0..b)
+            .map(|r| {
+                let continuing = if c.bootstrap_on_timeout {
+                    1.0
+                } else {
+                    1.0 - batch.done[r]
+                };
+                shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * gamma)
+            })
+            .collect();
+
+        // Both critics at once.
+        let lr = c.critic_lr as f32;
+        let [c1, c2] = &mut self.critics;
+        let [o1, o2] = &mut self.critic_opt;
+        let sc = &mut self.scratch;
+        let [tape1, tape2] = &mut sc.tapes;
+        let [dq1, dq2] = &mut sc.dq;
+        let [g1, g2] = &mut sc.grads;
+        let [b1, b2] = &mut sc.backup;
+        let x = &sc.x;
+        let ((loss1, q_mean), (loss2, _)) = rayon::join(
+            || critic_step(c1, o1, tape1, dq1, g1, b1, x, &y, lr),
+            || critic_step(c2, o2, tape2, dq2, g2, b2, x, &y, lr),
+        );
+        stats.critic_loss = loss1 + loss2;
+        stats.q_mean = q_mean;
+        if !(stats.critic_loss.is_finite() && c1.finite() && c2.finite()) {
             // A non-finite step (a potential overflowing far from its data, say) is undone.
-            self.critics = before;
+            c1.params.copy_from_slice(b1);
+            c2.params.copy_from_slice(b2);
             self.skipped += 1;
         }
         self.updates += 1;
 
         // Delayed actor and targets.
         if self.updates.is_multiple_of(c.policy_delay as u64) {
-            // A demonstration batch, if there are demonstrations.
             let demo = demos
                 .filter(|d| c.demo_batch_size > 0 && !d.obs.is_empty())
                 .map(|d| sample_rows(&d.obs, &d.actions, n, m, c.demo_batch_size, &mut self.rng));
-            let bc = |this: &Self, (o, a): &(Vec<f32>, Vec<f32>)| -> Tensor<1> {
-                let rows = o.len() / n;
-                let s = tensor2(this.norm.normalize(o), rows, n, &dev);
-                let target = tensor2(a.clone(), rows, m, &dev);
-                let pi = Self::pi(&this.actor, s.clone());
-                let error = (pi.clone() - target.clone()).powi_scalar(2).sum_dim(1);
-                if c.q_filter && c.objective == Objective::Td3Bc {
-                    let q_demo = Self::q(&this.critics.q1, s.clone(), target).detach();
-                    let q_pi = Self::q(&this.critics.q1, s, pi.detach()).detach();
-                    let keep = q_demo.greater(q_pi).float();
-                    (error * keep).mean()
-                } else {
-                    error.mean()
-                }
-            };
-            let mut actor_loss = match (c.objective, &demo) {
-                (Objective::Bc, Some(d)) => bc(self, d),
+            let mut grads = std::mem::take(&mut self.scratch.actor_grads);
+            grads.clear();
+            grads.resize(self.actor.params.len(), 0.0);
+            let mut loss = match (c.objective, &demo) {
+                (Objective::Bc, Some(d)) => self.bc_term(d, &mut grads),
                 (Objective::Td3Bc, Some(d)) => {
-                    let pi = Self::pi(&self.actor, obs.clone());
-                    Self::q(&self.critics.q1, obs.clone(), pi)
-                        .mean()
-                        .mul_scalar(-c.bc_lambda)
-                        + bc(self, d)
+                    let s = self.scratch.obs.clone();
+                    let q = self.q_term(&s, &batch.obs, b, None, c.bc_lambda as f32, &mut grads);
+                    q + self.bc_term(d, &mut grads)
                 }
                 _ => {
                     // The method: Q1 + Phi over replay and demonstration states.
-                    let (actor_obs, actor_raw) = match &demo {
-                        Some((o, _)) => {
-                            let mut raw = batch.obs.clone();
-                            raw.extend_from_slice(o);
-                            let rows = b + o.len() / n;
-                            (
-                                tensor2(self.norm.normalize(&raw), rows, n, &dev),
-                                tensor2(raw, rows, n, &dev),
-                            )
-                        }
-                        None => (obs.clone(), raw_obs.clone()),
-                    };
-                    let pi = Self::pi(&self.actor, actor_obs.clone());
-                    let mut objective = Self::q(&self.critics.q1, actor_obs, pi.clone());
-                    if let Some(p) = potential {
-                        objective = objective + p.phi(actor_raw, pi);
+                    let mut raw = batch.obs.clone();
+                    if let Some((o, _)) = &demo {
+                        raw.extend_from_slice(o);
                     }
-                    objective.mean().neg()
+                    let rows = raw.len() / n;
+                    let s = self.norm.normalize(&raw);
+                    self.q_term(&s, &raw, rows, potential, 1.0, &mut grads)
                 }
             };
             if c.action_l2 > 0.0 {
-                let pi = Self::pi(&self.actor, obs.clone());
-                actor_loss = actor_loss + pi.powi_scalar(2).mean().mul_scalar(c.action_l2);
+                loss += self.l2_term(c.action_l2 as f32, &mut grads);
             }
-            stats.actor_loss = Some(actor_loss.clone().detach().into_scalar::<f32>());
-            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-            let before = self.actor.clone();
-            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
-            self.actor = self.actor_opt.step(c.actor_lr, actor, grads);
-            if !(stats.actor_loss.is_some_and(f32::is_finite) && finite(&self.actor)) {
-                self.actor = before;
+            stats.actor_loss = Some(loss);
+            let sc = &mut self.scratch;
+            sc.actor_backup.clear();
+            sc.actor_backup.extend_from_slice(&self.actor.params);
+            self.actor_opt
+                .step(&mut self.actor.params, &grads, c.actor_lr as f32);
+            if !(loss.is_finite() && self.actor.finite()) {
+                self.actor.params.copy_from_slice(&sc.actor_backup);
                 self.skipped += 1;
             }
+            sc.actor_grads = grads;
             let tau = c.tau as f32;
-            self.actor_target = std::mem::replace(&mut self.actor_target, self.actor.clone())
-                .polyak(&self.actor, tau);
-            let target = std::mem::replace(&mut self.critics_target, self.critics.clone());
-            self.critics_target = Critics {
-                q1: target.q1.polyak(&self.critics.q1, tau),
-                q2: target.q2.polyak(&self.critics.q2, tau),
-            };
+            self.actor_target.polyak(&self.actor, tau);
+            for (t, s) in self.critics_target.iter_mut().zip(&self.critics) {
+                t.polyak(s, tau);
+            }
         }
         stats
+    }
+
+    /// The actor objective `-weight * mean_r (Q1(s_r, pi(s_r)) + Phi(raw_r, pi(s_r)))` over
+    /// normalised states `s` (raw `raw`), `Phi` only if `potential` is given: its value, with
+    /// its gradient added to `grads`. Each half of the rows runs on a thread of its own (the
+    /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
+    fn q_term(
+        &mut self,
+        s: &[f32],
+        raw: &[f32],
+        rows: usize,
+        potential: Option<&dyn Potential>,
+        weight: f32,
+        grads: &mut [f32],
+    ) -> f32 {
+        let (n, m) = (self.obs_dim, self.act_dim);
+        let mid = rows / 2;
+        let (actor, critic) = (&self.actor, &self.critics[0]);
+        let [h0, h1] = &mut self.scratch.halves;
+        let forward = |h: &mut Half, s: &[f32], r: usize| {
+            let out = actor.forward(s, r, &mut h.actor, 1);
+            h.pi.clear();
+            h.pi.extend(out.iter().map(|v| v.tanh()));
+        };
+        rayon::join(
+            || forward(h0, &s[..mid * n], mid),
+            || forward(h1, &s[mid * n..], rows - mid),
+        );
+        let mut total = 0.0f32;
+        let phi_grad = potential.map(|p| {
+            let mut pi = h0.pi.clone();
+            pi.extend_from_slice(&h1.pi);
+            let (phi, grad) = p.phi_and_grad(raw, &pi, n, m, false);
+            total += phi.iter().sum::<f32>();
+            grad
+        });
+        let (g0, g1) = match &phi_grad {
+            Some(g) => (Some(&g[..mid * m]), Some(&g[mid * m..])),
+            None => (None, None),
+        };
+        let scale = weight / rows as f32;
+        let backward = |h: &mut Half, s: &[f32], r: usize, gphi: Option<&[f32]>| -> f32 {
+            concat_cols(s, n, &h.pi, m, r, &mut h.x);
+            let q_sum: f32 = critic.forward(&h.x, r, &mut h.critic, 1).iter().sum();
+            let coefficient = vec![-scale; r];
+            critic.backward(
+                &mut h.critic,
+                &coefficient,
+                None,
+                Some(&mut h.input_grad),
+                1,
+            );
+            h.dpi.clear();
+            for row in 0..r {
+                for j in 0..m {
+                    let mut d = h.input_grad[row * (n + m) + n + j];
+                    if let Some(g) = gphi {
+                        d -= scale * g[row * m + j];
+                    }
+                    let p = h.pi[row * m + j];
+                    h.dpi.push(d * (1.0 - p * p));
+                }
+            }
+            h.grads.clear();
+            h.grads.resize(actor.params.len(), 0.0);
+            actor.backward(&mut h.actor, &h.dpi, Some(&mut h.grads), None, 1);
+            q_sum
+        };
+        let (q0, q1) = rayon::join(
+            || backward(h0, &s[..mid * n], mid, g0),
+            || backward(h1, &s[mid * n..], rows - mid, g1),
+        );
+        crate::dense::add_into(grads, &h0.grads);
+        crate::dense::add_into(grads, &h1.grads);
+        total += q0 + q1;
+        -weight * total / rows as f32
+    }
+
+    /// Behaviour cloning on demonstration rows `(obs, actions)`: `mean_r |pi(s_r) - a_r|^2`,
+    /// only where the critic rates the demonstrated action above the actor's with `q_filter`
+    /// (and `td3_bc`); its value, with its gradient added to `grads`.
+    fn bc_term(&mut self, (o, a): &(Vec<f32>, Vec<f32>), grads: &mut [f32]) -> f32 {
+        let (n, m, threads) = (self.obs_dim, self.act_dim, self.threads);
+        let rows = o.len() / n;
+        let s = self.norm.normalize(o);
+        let mut pi = Vec::new();
+        let mut tape = std::mem::take(&mut self.scratch.actor_tape);
+        Self::pi(&self.actor, &s, rows, &mut tape, threads, &mut pi);
+        let keep: Vec<f32> = if self.config.q_filter && self.config.objective == Objective::Td3Bc {
+            let mut none = vec![0.0; rows * m];
+            let q_demo = self.q1_and_action_grad(&s, a, rows, None, &mut none);
+            let q_pi = self.q1_and_action_grad(&s, &pi, rows, None, &mut none);
+            q_demo
+                .iter()
+                .zip(&q_pi)
+                .map(|(d, p)| if d > p { 1.0 } else { 0.0 })
+                .collect()
+        } else {
+            vec![1.0; rows]
+        };
+        let mut loss = 0.0f32;
+        let mut dpi = vec![0.0; rows * m];
+        for r in 0..rows {
+            let mut error = 0.0;
+            for j in 0..m {
+                let e = pi[r * m + j] - a[r * m + j];
+                error += e * e;
+                dpi[r * m + j] = 2.0 * e * keep[r] / rows as f32;
+            }
+            loss += error * keep[r];
+        }
+        Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, grads, threads);
+        self.scratch.actor_tape = tape;
+        loss / rows as f32
+    }
+
+    /// `weight * mean(pi(s)^2)` over the batch's normalised states: its value, with its
+    /// gradient added to `grads`.
+    fn l2_term(&mut self, weight: f32, grads: &mut [f32]) -> f32 {
+        let threads = self.threads;
+        let s = std::mem::take(&mut self.scratch.obs);
+        let rows = s.len() / self.obs_dim;
+        let mut pi = Vec::new();
+        let mut tape = std::mem::take(&mut self.scratch.actor_tape);
+        Self::pi(&self.actor, &s, rows, &mut tape, threads, &mut pi);
+        let count = pi.len() as f32;
+        let mut dpi: Vec<f32> = pi.iter().map(|p| weight * 2.0 * p / count).collect();
+        let loss = weight * pi.iter().map(|p| p * p).sum::<f32>() / count;
+        Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, grads, threads);
+        self.scratch.actor_tape = tape;
+        self.scratch.obs = s;
+        loss
     }
 
     /// Runs `config.pretrain_steps` actor steps on batches of demonstration states: ascent on
@@ -419,46 +715,68 @@ impl Td3 {
     /// untouched; the actor target is set to the pretrained actor.
     pub fn pretrain(&mut self, potential: Option<&dyn Potential>, demos: &Demos) -> Option<f32> {
         let c = self.config.clone();
-        let (n, m) = (self.obs_dim, self.act_dim);
+        let (n, m, threads) = (self.obs_dim, self.act_dim, self.threads);
         let rows_total = demos.obs.len() / n;
         if rows_total == 0 || c.pretrain_steps == 0 {
             return None;
         }
         let rows = c.batch_size.max(1);
         let mut last = None;
+        let mut tape = Tape::default();
+        let (mut pi, mut grads) = (Vec::new(), vec![0.0; self.actor.params.len()]);
         for _ in 0..c.pretrain_steps {
             let (o, a) = sample_rows(&demos.obs, &demos.actions, n, m, rows, &mut self.rng);
-            let s = tensor2(self.norm.normalize(&o), rows, n, &self.device);
-            let pi = Self::pi(&self.actor, s);
-            let loss = match potential {
+            let s = self.norm.normalize(&o);
+            Self::pi(&self.actor, &s, rows, &mut tape, threads, &mut pi);
+            let (value, mut dpi) = match potential {
                 Some(p) if c.objective == Objective::Td3 => {
-                    p.ascent(tensor2(o, rows, n, &self.device), pi).mean().neg()
+                    let (value, grad) = p.phi_and_grad(&o, &pi, n, m, true);
+                    let dpi: Vec<f32> = grad.iter().map(|g| -g / rows as f32).collect();
+                    (-value.iter().sum::<f32>() / rows as f32, dpi)
                 }
-                _ => (pi - tensor2(a, rows, m, &self.device))
-                    .powi_scalar(2)
-                    .sum_dim(1)
-                    .mean(),
+                _ => {
+                    let dpi: Vec<f32> = pi
+                        .iter()
+                        .zip(&a)
+                        .map(|(p, a)| 2.0 * (p - a) / rows as f32)
+                        .collect();
+                    let loss: f32 = pi.iter().zip(&a).map(|(p, a)| (p - a) * (p - a)).sum();
+                    (loss / rows as f32, dpi)
+                }
             };
-            let value = loss.clone().detach().into_scalar::<f32>();
-            let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
-            let before = self.actor.clone();
-            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
-            self.actor = self.actor_opt.step(c.actor_lr, actor, grads);
-            if !(value.is_finite() && finite(&self.actor)) {
-                self.actor = before;
+            grads.fill(0.0);
+            Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, &mut grads, threads);
+            let before = self.actor.params.clone();
+            self.actor_opt
+                .step(&mut self.actor.params, &grads, c.actor_lr as f32);
+            if !(value.is_finite() && self.actor.finite()) {
+                self.actor.params = before;
                 self.skipped += 1;
             }
             last = Some(value);
         }
-        self.actor_target = self.actor.clone().no_grad();
+        self.actor_target = self.actor.clone();
         last
     }
 
     /// The deterministic policy's action for one raw observation.
     pub fn act(&self, obs: &[f64]) -> Vec<f32> {
         let x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
-        let t = tensor2(self.norm.normalize(&x), 1, self.obs_dim, &self.device);
-        values(&Self::pi(&self.actor, t).detach())
+        let s = self.norm.normalize(&x);
+        self.actor.eval(&s, 1).iter().map(|v| v.tanh()).collect()
+    }
+
+    /// The networks as burn modules: actor, critic 1, critic 2, and their targets.
+    fn modules(&self) -> [Mlp; 6] {
+        let d = Device::flex().autodiff();
+        [
+            Mlp::from_dense(&self.actor, &d),
+            Mlp::from_dense(&self.critics[0], &d),
+            Mlp::from_dense(&self.critics[1], &d),
+            Mlp::from_dense(&self.actor_target, &d),
+            Mlp::from_dense(&self.critics_target[0], &d),
+            Mlp::from_dense(&self.critics_target[1], &d),
+        ]
     }
 
     /// Writes the actor, both critics, their targets and the observation statistics to `path`
@@ -483,15 +801,16 @@ impl Td3 {
         meta.insert("updates".into(), self.updates.to_string());
         meta.insert("norm_count".into(), self.norm.count().to_string());
         let (mean, m2) = self.norm.moments();
+        let [actor, q1, q2, actor_target, q1_target, q2_target] = self.modules();
         crate::checkpoint::save(
             path,
             &[
-                ("actor", &self.actor),
-                ("critic1", &self.critics.q1),
-                ("critic2", &self.critics.q2),
-                ("actor_target", &self.actor_target),
-                ("critic1_target", &self.critics_target.q1),
-                ("critic2_target", &self.critics_target.q2),
+                ("actor", &actor),
+                ("critic1", &q1),
+                ("critic2", &q2),
+                ("actor_target", &actor_target),
+                ("critic1_target", &q1_target),
+                ("critic2_target", &q2_target),
             ],
             &[("norm.mean", &mean), ("norm.m2", &m2)],
             meta,
@@ -520,25 +839,22 @@ impl Td3 {
             s
         };
         let (n, m) = (self.obs_dim, self.act_dim);
-        let d = &self.device;
-        let actor = ckpt.mlp("actor", &sizes(n, m), d)?;
-        let q1 = ckpt.mlp("critic1", &sizes(n + m, 1), d)?;
-        let q2 = ckpt.mlp("critic2", &sizes(n + m, 1), d)?;
-        let actor_target = ckpt.mlp("actor_target", &sizes(n, m), d)?;
-        let q1_target = ckpt.mlp("critic1_target", &sizes(n + m, 1), d)?;
-        let q2_target = ckpt.mlp("critic2_target", &sizes(n + m, 1), d)?;
+        let d = &Device::flex().autodiff();
+        let dense = |name: &str, sizes: &[usize]| ckpt.mlp(name, sizes, d).map(|x| x.to_dense());
+        let actor = dense("actor", &sizes(n, m))?;
+        let q1 = dense("critic1", &sizes(n + m, 1))?;
+        let q2 = dense("critic2", &sizes(n + m, 1))?;
+        let actor_target = dense("actor_target", &sizes(n, m))?;
+        let q1_target = dense("critic1_target", &sizes(n + m, 1))?;
+        let q2_target = dense("critic2_target", &sizes(n + m, 1))?;
         let mean = ckpt.vector("norm.mean", &[n])?;
         let m2 = ckpt.vector("norm.m2", &[n])?;
         let count = ckpt.meta_number("norm_count")?;
         let updates = ckpt.meta_number("updates")?;
         self.actor = actor;
-        self.critics = Critics { q1, q2 };
-        self.actor_target = actor_target.no_grad();
-        self.critics_target = Critics {
-            q1: q1_target,
-            q2: q2_target,
-        }
-        .no_grad();
+        self.critics = [q1, q2];
+        self.actor_target = actor_target;
+        self.critics_target = [q1_target, q2_target];
         self.norm = RunningNorm::from_moments(count, &mean, &m2);
         self.updates = updates as u64;
         Ok(())
@@ -555,5 +871,14 @@ impl Td3 {
         actor
             .to_actor_weights(version, &self.norm.mean(), &self.norm.std())
             .to_blob()
+    }
+
+    /// The target networks: actor, critic 1, critic 2.
+    pub fn targets(&self) -> [&Dense; 3] {
+        [
+            &self.actor_target,
+            &self.critics_target[0],
+            &self.critics_target[1],
+        ]
     }
 }

@@ -555,13 +555,18 @@ fn run(cli: Cli) -> Result<()> {
                     torch,
                 },
         } => {
-            let burn = bench::run_learn(&hidden, batch, obs, act, updates);
+            let rates = bench::run_learn(&hidden, batch, obs, act, updates);
+            println!(
+                "advice / burn: {:.2}x without shaping, {:.2}x with shaping",
+                rates.advice[0] / rates.burn[0],
+                rates.advice[1] / rates.burn[1]
+            );
             if let Some(python) = torch {
                 let torch = bench::run_learn_torch(&python, &hidden, batch, obs, act, updates)?;
                 println!(
-                    "burn / PyTorch: {:.2}x without shaping, {:.2}x with shaping",
-                    burn[0] / torch[0],
-                    burn[1] / torch[1]
+                    "advice / PyTorch: {:.2}x without shaping, {:.2}x with shaping",
+                    rates.advice[0] / torch[0],
+                    rates.advice[1] / torch[1]
                 );
             }
             Ok(())

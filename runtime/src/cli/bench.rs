@@ -194,19 +194,29 @@ fn mlp_flops(sizes: &[usize], rows: usize) -> f64 {
         .sum()
 }
 
+/// TD3 updates per second of the hand-written learner (`advice`) and of the same update in
+/// burn's autodiff (`burn`), each `[without shaping, with the GAN potential]`.
+#[derive(Debug, Clone, Copy)]
+pub struct LearnRates {
+    /// `advice_policy::td3::Td3`.
+    pub advice: [f64; 2],
+    /// `advice_policy::td3_burn::BurnTd3`.
+    pub burn: [f64; 2],
+}
+
 /// `advice bench learn`: TD3 updates per second at the given sizes, with and without the
-/// shaping potential, and the matmul FLOP rate they reach.
-/// TD3 updates per second (burn) without and with shaping, printed and returned in that order.
+/// shaping potential, for both learners, and the matmul FLOP rate they reach.
 pub fn run_learn(
     hidden: &[usize],
     batch: usize,
     obs_dim: usize,
     act_dim: usize,
     updates: usize,
-) -> [f64; 2] {
+) -> LearnRates {
     use advice_policy::gan::GanPotential;
     use advice_policy::replay::ReplayBuffer;
     use advice_policy::td3::{Potential, Td3, Td3Config};
+    use advice_policy::td3_burn::BurnTd3;
     let mut buffer = ReplayBuffer::new(obs_dim, act_dim, 10_000);
     let mut rng = Rng::new(1);
     for i in 0..10_000 {
@@ -233,50 +243,70 @@ pub fn run_learn(
         "TD3 update, hidden {hidden:?}, batch {batch}, obs {obs_dim}, act {act_dim}, policy delay 2, {} thread(s) available",
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
-    let mut rates = [0.0; 2];
-    for shaped in [false, true] {
-        let config = Td3Config {
-            hidden: hidden.to_vec(),
-            batch_size: batch,
-            demo_batch_size: if shaped { batch / 2 } else { 0 },
-            ..Default::default()
-        };
-        let mut td3 = Td3::new(config, obs_dim, act_dim);
-        let p: Option<&dyn Potential> = if shaped { Some(&potential) } else { None };
-        let d = if shaped { Some(&demo) } else { None };
-        for _ in 0..10 {
-            let b = buffer.sample(batch, &mut rng);
-            td3.update(&b, p, d);
-        }
-        let start = Instant::now();
-        for _ in 0..updates {
-            let b = buffer.sample(batch, &mut rng);
-            td3.update(&b, p, d);
-        }
-        let secs = start.elapsed().as_secs_f64();
-        // Forward passes of one critic step (target actor, 2 target critics, 2 critics with a
-        // backward of about twice the forward), plus half an actor step (actor and critic
-        // forward and backward on batch + demo rows), plus the potential's two forwards.
-        let actor_rows = batch + if shaped { batch / 2 } else { 0 };
-        let mut flops = mlp_flops(&actor, batch)
-            + 2.0 * mlp_flops(&critic, batch)
-            + 2.0 * 3.0 * mlp_flops(&critic, batch);
-        flops += 0.5 * 3.0 * (mlp_flops(&actor, actor_rows) + mlp_flops(&critic, actor_rows));
-        if shaped {
-            flops += 2.0 * mlp_flops(&critic, batch) + 0.5 * 3.0 * mlp_flops(&critic, actor_rows);
-        }
-        let rate = updates as f64 / secs;
-        rates[usize::from(shaped)] = rate;
-        println!(
-            "  {}: {rate:.1} updates/s ({:.2} ms each), about {:.1} GFLOP/s in matmuls",
-            if shaped {
-                "with the GAN potential and demo states"
+    let mut rates = LearnRates {
+        advice: [0.0; 2],
+        burn: [0.0; 2],
+    };
+    for learner in ["advice", "burn"] {
+        for shaped in [false, true] {
+            let config = Td3Config {
+                hidden: hidden.to_vec(),
+                batch_size: batch,
+                demo_batch_size: if shaped { batch / 2 } else { 0 },
+                ..Default::default()
+            };
+            let p: Option<&dyn Potential> = if shaped { Some(&potential) } else { None };
+            let d = if shaped { Some(&demo) } else { None };
+            let mut update: Box<dyn FnMut(&advice_policy::replay::Batch)> = if learner == "advice" {
+                let mut td3 = Td3::new(config, obs_dim, act_dim);
+                Box::new(move |b| {
+                    td3.update(b, p, d);
+                })
             } else {
-                "without shaping"
-            },
-            1e3 / rate,
-            rate * flops / 1e9
-        );
+                let mut td3 = BurnTd3::new(config, obs_dim, act_dim);
+                Box::new(move |b| {
+                    td3.update(b, p, d);
+                })
+            };
+            for _ in 0..10 {
+                update(&buffer.sample(batch, &mut rng));
+            }
+            let start = Instant::now();
+            for _ in 0..updates {
+                update(&buffer.sample(batch, &mut rng));
+            }
+            let secs = start.elapsed().as_secs_f64();
+            // Forward passes of one critic step (target actor, 2 target critics, 2 critics with
+            // a backward of about twice the forward), plus half an actor step (actor and critic
+            // forward and backward on batch + demo rows), plus the potential's two forwards and
+            // its backward in the actor step.
+            let actor_rows = batch + if shaped { batch / 2 } else { 0 };
+            let mut flops = mlp_flops(&actor, batch)
+                + 2.0 * mlp_flops(&critic, batch)
+                + 2.0 * 3.0 * mlp_flops(&critic, batch);
+            flops += 0.5 * 3.0 * (mlp_flops(&actor, actor_rows) + mlp_flops(&critic, actor_rows));
+            if shaped {
+                flops +=
+                    2.0 * mlp_flops(&critic, batch) + 0.5 * 3.0 * mlp_flops(&critic, actor_rows);
+            }
+            let rate = updates as f64 / secs;
+            let slot = if learner == "advice" {
+                &mut rates.advice
+            } else {
+                &mut rates.burn
+            };
+            slot[usize::from(shaped)] = rate;
+            println!(
+                "  {learner:6} {}: {rate:.1} updates/s ({:.2} ms each), about {:.1} GFLOP/s in matmuls",
+                if shaped {
+                    "with the GAN potential and demo states"
+                } else {
+                    "without shaping"
+                },
+                1e3 / rate,
+                rate * flops / 1e9
+            );
+        }
     }
     rates
 }

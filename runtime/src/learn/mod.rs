@@ -75,8 +75,10 @@ fn fresh_path(path: &Path) -> std::path::PathBuf {
         .expect("some free name")
 }
 
-/// The learner's metrics log: one JSON message per episode on `/learn/metrics`, a chunk closed
-/// after each message so a killed learner loses nothing it printed.
+/// The learner's metrics log: one JSON message per episode on `/learn/metrics`, written
+/// unchunked and flushed at once, so a killed learner loses nothing it printed. (A chunk closed
+/// after each message would do the same, but the writer keeps an index entry per chunk for
+/// the file's summary: about 0.7 kB of memory per episode, the learner's only growth.)
 struct MetricsLog {
     writer: mcap::Writer<std::io::BufWriter<std::fs::File>>,
     channel: u16,
@@ -91,7 +93,7 @@ impl MetricsLog {
         let file =
             std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let mut writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
+            .use_chunks(false)
             .library("advice")
             .create(std::io::BufWriter::new(file))?;
         let schema = writer.add_schema("advice.LearnMetrics", "jsonschema", br#"{"type":"object","required":["episode"],"properties":{"episode":{"type":"integer"}}}"#)?;

@@ -278,6 +278,49 @@ impl Potential for LoadedPotential {
             Self::Ensemble(members) => mean(members, |p| p.ascent(obs.clone(), action.clone())),
         }
     }
+
+    fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
+        match self {
+            Self::Gan(p) => Potential::values(p, obs, actions, obs_dim, act_dim),
+            Self::Flow(p) => Potential::values(p, obs, actions, obs_dim, act_dim),
+            Self::Ensemble(members) => {
+                let mut sum = vec![0.0; obs.len() / obs_dim];
+                for p in members {
+                    for (s, v) in sum.iter_mut().zip(p.values(obs, actions, obs_dim, act_dim)) {
+                        *s += v;
+                    }
+                }
+                sum.iter().map(|s| s / members.len() as f32).collect()
+            }
+        }
+    }
+
+    fn phi_and_grad(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        ascent: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        match self {
+            Self::Gan(p) => p.phi_and_grad(obs, actions, obs_dim, act_dim, ascent),
+            Self::Flow(p) => p.phi_and_grad(obs, actions, obs_dim, act_dim, ascent),
+            Self::Ensemble(members) => {
+                let k = members.len() as f32;
+                let (mut value, mut grad) = (Vec::new(), Vec::new());
+                for p in members {
+                    let (v, g) = p.phi_and_grad(obs, actions, obs_dim, act_dim, ascent);
+                    if value.is_empty() {
+                        (value, grad) = (vec![0.0; v.len()], vec![0.0; g.len()]);
+                    }
+                    value.iter_mut().zip(&v).for_each(|(s, x)| *s += x / k);
+                    grad.iter_mut().zip(&g).for_each(|(s, x)| *s += x / k);
+                }
+                (value, grad)
+            }
+        }
+    }
 }
 
 /// The mean over `members` of `f`, a `[batch, 1]` tensor each.

@@ -1,0 +1,566 @@
+//! Small ReLU MLPs with hand-written forward and backward passes (f32, row-major), and Adam:
+//! the learner's networks.
+//!
+//! At the paper's sizes (3 x 256, batches of 256) a training step is a few dozen matrix
+//! products of at most 256 x 256 x 256 and a little elementwise work. A general autodiff
+//! graph spends as long building, allocating and walking itself as the products take; here
+//! every buffer is allocated once and reused, the products are [`gemm`]'s kernels, and the
+//! elementwise work is fused into the loops around them (bias, ReLU and its mask). Results are
+//! bit-for-bit repeatable: each product's summation order is fixed by its shape alone.
+//!
+//! Layout: a network's parameters are one flat vector, layer by layer, the weight `[in, out]`
+//! (row-major) and then the bias `[out]`; gradients and Adam moments have the same layout.
+
+use gemm::Parallelism;
+
+use crate::Rng;
+use crate::actor::{Activation, ActorWeights};
+
+/// A function compiled twice: for any x86-64 and for AVX2 with FMA, picked at run time. The
+/// body is plain Rust (no fused multiply-adds are introduced, so both give the same bits).
+macro_rules! wide {
+    ($(#[$m:meta])* pub fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
+        $(#[$m])*
+        pub fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn plain($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    plain($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: this CPU has the features `avx2` is compiled for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            plain($($arg),*)
+        }
+    };
+}
+
+wide! {
+    /// `v = max(v, 0)`.
+    pub fn relu(v: &mut [f32]) {
+        for x in v.iter_mut() {
+            *x = if *x > 0.0 { *x } else { 0.0 };
+        }
+    }
+}
+
+wide! {
+    /// `d = 0` where the ReLU output `x` is 0 (its gradient's mask).
+    pub fn relu_mask(d: &mut [f32], x: &[f32]) {
+        for (d, &x) in d.iter_mut().zip(x) {
+            *d = if x > 0.0 { *d } else { 0.0 };
+        }
+    }
+}
+
+wide! {
+    /// `sums[j] += sum_r g[r, j]` for `g` of rows `sums.len()` wide.
+    pub fn add_column_sums(sums: &mut [f32], g: &[f32]) {
+        let width = sums.len();
+        for row in g.chunks_exact(width) {
+            for (s, &v) in sums.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+    }
+}
+
+wide! {
+    /// `t = t * (1 - tau) + s * tau`.
+    pub fn polyak_into(t: &mut [f32], s: &[f32], tau: f32) {
+        for (t, &s) in t.iter_mut().zip(s) {
+            *t = *t * (1.0 - tau) + s * tau;
+        }
+    }
+}
+
+wide! {
+    /// `a += b`.
+    pub fn add_into(a: &mut [f32], b: &[f32]) {
+        for (a, &b) in a.iter_mut().zip(b) {
+            *a += b;
+        }
+    }
+}
+
+wide! {
+    /// Adam's moments and step over a slice: `(lr, beta1, beta2, factor, eps)`, `factor` and
+    /// `eps` already bias-corrected.
+    pub fn adam_slice(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: (f32, f32, f32, f32, f32)) {
+        let (lr, b1, b2, factor, eps) = k;
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = *m * b1 + g * (1.0 - b1);
+            *v = *v * b2 + g * g * (1.0 - b2);
+            *p -= lr * (*m * factor / (v.sqrt() + eps));
+        }
+    }
+}
+
+/// `c = a b` or, if `accumulate`, `c += a b`, for row-major `a` (`[m, k]`, or `[k, m]` read
+/// transposed if `a_t`), `b` (`[k, n]`, or `[n, k]` read transposed if `b_t`) and `c` (`[m, n]`).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(
+    (m, n, k): (usize, usize, usize),
+    c: &mut [f32],
+    accumulate: bool,
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    threads: usize,
+) {
+    assert!(c.len() >= m * n && a.len() >= m * k && b.len() >= k * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..m * n].fill(0.0);
+        }
+        return;
+    }
+    // (row stride, column stride) of each operand.
+    let (a_rs, a_cs) = if a_t {
+        (1, m as isize)
+    } else {
+        (k as isize, 1)
+    };
+    let (b_rs, b_cs) = if b_t {
+        (1, k as isize)
+    } else {
+        (n as isize, 1)
+    };
+    let parallelism = if threads > 1 {
+        Parallelism::Rayon(threads)
+    } else {
+        Parallelism::None
+    };
+    // SAFETY: the asserts above bound every index the strides reach: a's (i, p) at most
+    // (m-1)*k + (k-1) (or its transpose), b's (p, j) likewise, c's (i, j) at most m*n - 1;
+    // `c` is borrowed mutably and the operands immutably, so nothing aliases.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// A ReLU MLP: ReLU between layers, the last layer linear.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    /// Layer widths, input first.
+    pub sizes: Vec<usize>,
+    /// All parameters, layer by layer: weight `[in, out]`, then bias `[out]`.
+    pub params: Vec<f32>,
+}
+
+/// What a forward pass keeps for its backward pass: each layer's input (for the first layer,
+/// a copy of the network's input; after it, the previous layer's ReLU output) and the output.
+#[derive(Debug, Clone, Default)]
+pub struct Tape {
+    /// Rows of the pass.
+    pub rows: usize,
+    acts: Vec<Vec<f32>>,
+    grad: [Vec<f32>; 2],
+}
+
+impl Tape {
+    /// The network's output, `[rows, out]`.
+    pub fn output(&self) -> &[f32] {
+        self.acts.last().map_or(&[], Vec::as_slice)
+    }
+
+    /// The network's input as given to the pass.
+    pub fn input(&self) -> &[f32] {
+        self.acts.first().map_or(&[], Vec::as_slice)
+    }
+}
+
+/// Resizes `v` to `len` without shrinking its allocation.
+fn fit(v: &mut Vec<f32>, len: usize) {
+    v.resize(len, 0.0);
+}
+
+impl Dense {
+    /// Layers of `sizes` initialised like PyTorch's `nn.Linear` from `rng` (as
+    /// [`crate::nets::Mlp::new`] does, draw for draw).
+    pub fn new(sizes: &[usize], rng: &mut Rng) -> Self {
+        let mut params = Vec::with_capacity(Self::count(sizes));
+        for w in sizes.windows(2) {
+            let (weight, bias) = crate::actor::pytorch_init(rng, w[0], w[1]);
+            params.extend(weight);
+            params.extend(bias);
+        }
+        Self {
+            sizes: sizes.to_vec(),
+            params,
+        }
+    }
+
+    /// A network of `sizes` from its layers' (weight `[in, out]`, bias `[out]`).
+    pub fn from_layers(sizes: &[usize], layers: &[(Vec<f32>, Vec<f32>)]) -> Self {
+        assert_eq!(
+            layers.len() + 1,
+            sizes.len(),
+            "one (weight, bias) per layer"
+        );
+        let mut params = Vec::with_capacity(Self::count(sizes));
+        for ((w, b), s) in layers.iter().zip(sizes.windows(2)) {
+            assert_eq!((w.len(), b.len()), (s[0] * s[1], s[1]), "layer shape");
+            params.extend(w);
+            params.extend(b);
+        }
+        Self {
+            sizes: sizes.to_vec(),
+            params,
+        }
+    }
+
+    /// Parameters of a network of `sizes`.
+    pub fn count(sizes: &[usize]) -> usize {
+        sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
+    }
+
+    /// Where layer `l`'s weight starts, its width in and out.
+    fn offset(&self, l: usize) -> (usize, usize, usize) {
+        let at = self.sizes[..=l]
+            .windows(2)
+            .map(|w| w[0] * w[1] + w[1])
+            .sum();
+        (at, self.sizes[l], self.sizes[l + 1])
+    }
+
+    /// Layer `l`'s weight `[in, out]` and bias `[out]`.
+    pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
+        let (at, i, o) = self.offset(l);
+        (
+            &self.params[at..at + i * o],
+            &self.params[at + i * o..at + i * o + o],
+        )
+    }
+
+    /// Layers.
+    pub fn depth(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// Input width.
+    pub fn input_width(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width.
+    pub fn output_width(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// The forward pass on `rows` rows of `x` (`[rows, in]`), kept in `tape`; returns the
+    /// output `[rows, out]`.
+    pub fn forward<'t>(
+        &self,
+        x: &[f32],
+        rows: usize,
+        tape: &'t mut Tape,
+        threads: usize,
+    ) -> &'t [f32] {
+        assert_eq!(x.len(), rows * self.input_width(), "input shape");
+        let depth = self.depth();
+        tape.rows = rows;
+        tape.acts.resize_with(depth + 1, Vec::new);
+        fit(&mut tape.acts[0], x.len());
+        tape.acts[0].copy_from_slice(x);
+        for l in 0..depth {
+            let (w, b) = self.layer(l);
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            let (before, after) = tape.acts.split_at_mut(l + 1);
+            let out = &mut after[0];
+            fit(out, rows * o);
+            for r in 0..rows {
+                out[r * o..(r + 1) * o].copy_from_slice(b);
+            }
+            matmul(
+                (rows, o, i),
+                out,
+                true,
+                &before[l],
+                false,
+                w,
+                false,
+                threads,
+            );
+            if l + 1 < depth {
+                relu(out);
+            }
+        }
+        tape.output()
+    }
+
+    /// The forward pass without a tape (for evaluation): the output `[rows, out]`.
+    pub fn eval(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut tape = Tape::default();
+        self.forward(x, rows, &mut tape, 1);
+        tape.acts.pop().unwrap_or_default()
+    }
+
+    /// The backward pass of the forward pass in `tape`, from the gradient `grad_out` of a loss
+    /// with respect to the output (`[rows, out]`). Adds the parameter gradients to `grads` if
+    /// given (the caller zeroes them), and writes the gradient with respect to the input to
+    /// `input_grad` if given.
+    pub fn backward(
+        &self,
+        tape: &mut Tape,
+        grad_out: &[f32],
+        mut grads: Option<&mut [f32]>,
+        input_grad: Option<&mut Vec<f32>>,
+        threads: usize,
+    ) {
+        let rows = tape.rows;
+        let depth = self.depth();
+        assert_eq!(grad_out.len(), rows * self.output_width(), "gradient shape");
+        let [g, next] = &mut tape.grad;
+        fit(g, grad_out.len());
+        g.copy_from_slice(grad_out);
+        let wants_input = input_grad.is_some();
+        for l in (0..depth).rev() {
+            let (at, i, o) = self.offset(l);
+            if let Some(grads) = grads.as_deref_mut() {
+                let (gw, gb) = grads[at..at + i * o + o].split_at_mut(i * o);
+                // dW += x^T g
+                matmul(
+                    (i, o, rows),
+                    gw,
+                    true,
+                    &tape.acts[l],
+                    true,
+                    g,
+                    false,
+                    threads,
+                );
+                add_column_sums(gb, g);
+            }
+            if l == 0 && !wants_input {
+                break;
+            }
+            // dx = g W^T, through the ReLU that made x (not for the network's input).
+            let w = &self.params[at..at + i * o];
+            fit(next, rows * i);
+            matmul((rows, i, o), next, false, g, false, w, true, threads);
+            if l > 0 {
+                relu_mask(next, &tape.acts[l]);
+            }
+            std::mem::swap(g, next);
+        }
+        if let Some(out) = input_grad {
+            fit(out, g.len());
+            out.copy_from_slice(g);
+        }
+    }
+
+    /// `self = tau * source + (1 - tau) * self`, parameter by parameter.
+    pub fn polyak(&mut self, source: &Dense, tau: f32) {
+        polyak_into(&mut self.params, &source.params, tau);
+    }
+
+    /// Whether every parameter is finite.
+    pub fn finite(&self) -> bool {
+        self.params.iter().all(|v| v.is_finite())
+    }
+
+    /// The layers as (weight `[in, out]`, bias `[out]`).
+    pub fn layers(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
+        (0..self.depth())
+            .map(|l| {
+                let (w, b) = self.layer(l);
+                (w.to_vec(), b.to_vec())
+            })
+            .collect()
+    }
+
+    /// The weights as a real-time actor blob (`tanh` output), with observation statistics.
+    pub fn to_actor_weights(
+        &self,
+        version: u64,
+        obs_mean: &[f32],
+        obs_std: &[f32],
+    ) -> ActorWeights {
+        let layers = (0..self.depth())
+            .map(|l| {
+                let (w, b) = self.layer(l);
+                let (inp, out) = (self.sizes[l], self.sizes[l + 1]);
+                // Stored [in, out]; the blob holds one row per output.
+                let mut rows = vec![0.0; inp * out];
+                for i in 0..inp {
+                    for o in 0..out {
+                        rows[o * inp + i] = w[i * out + o];
+                    }
+                }
+                (rows, b.to_vec())
+            })
+            .collect();
+        ActorWeights {
+            version,
+            activation: Activation::Relu,
+            sizes: self.sizes.clone(),
+            obs_mean: obs_mean.to_vec(),
+            obs_std: obs_std.to_vec(),
+            layers,
+        }
+    }
+}
+
+/// Adam (Kingma and Ba), as PyTorch and burn define it: with bias-corrected moments `m^`, `v^`,
+/// `p -= lr * m^ / (sqrt(v^) + eps)`.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: i32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+}
+
+impl Adam {
+    /// Moments for `params` parameters, betas (0.9, 0.999), epsilon `eps`.
+    pub fn new(params: usize, eps: f32) -> Self {
+        Self {
+            m: vec![0.0; params],
+            v: vec![0.0; params],
+            t: 0,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps,
+        }
+    }
+
+    /// One step of `params` along `grads` at learning rate `lr`.
+    pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32) {
+        self.t += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let correction2 = (1.0 - b2.powi(self.t)).sqrt();
+        let factor = correction2 / (1.0 - b1.powi(self.t));
+        let eps = self.eps * correction2;
+        adam_slice(
+            params,
+            grads,
+            &mut self.m,
+            &mut self.v,
+            (lr, b1, b2, factor, eps),
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The loss `sum(out * weights)` of `net` at `x`, in f64 for finite differences.
+    fn loss(net: &Dense, x: &[f32], rows: usize, weights: &[f32]) -> f64 {
+        net.eval(x, rows)
+            .iter()
+            .zip(weights)
+            .map(|(&o, &w)| o as f64 * w as f64)
+            .sum()
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        let mut rng = Rng::new(3);
+        let net = Dense::new(&[5, 7, 6, 3], &mut rng);
+        let rows = 4;
+        let x: Vec<f32> = (0..rows * 5).map(|_| rng.normal() as f32).collect();
+        let weights: Vec<f32> = (0..rows * 3).map(|_| rng.normal() as f32).collect();
+        let mut tape = Tape::default();
+        net.forward(&x, rows, &mut tape, 1);
+        let mut grads = vec![0.0; net.params.len()];
+        let mut gx = Vec::new();
+        net.backward(&mut tape, &weights, Some(&mut grads), Some(&mut gx), 1);
+        let h = 1e-2;
+        for k in (0..net.params.len()).step_by(7) {
+            let (mut up, mut down) = (net.clone(), net.clone());
+            up.params[k] += h;
+            down.params[k] -= h;
+            let numeric = (loss(&up, &x, rows, &weights) - loss(&down, &x, rows, &weights))
+                / (2.0 * h as f64);
+            assert!(
+                (numeric - grads[k] as f64).abs() < 2e-2 * (1.0 + numeric.abs()),
+                "parameter {k}: analytic {} numeric {numeric}",
+                grads[k]
+            );
+        }
+        for k in 0..x.len() {
+            let (mut up, mut down) = (x.clone(), x.clone());
+            up[k] += h;
+            down[k] -= h;
+            let numeric = (loss(&net, &up, rows, &weights) - loss(&net, &down, rows, &weights))
+                / (2.0 * h as f64);
+            assert!(
+                (numeric - gx[k] as f64).abs() < 2e-2 * (1.0 + numeric.abs()),
+                "input {k}: analytic {} numeric {numeric}",
+                gx[k]
+            );
+        }
+    }
+
+    #[test]
+    fn products_are_the_same_on_one_and_two_threads_and_match_a_plain_loop() {
+        let mut rng = Rng::new(5);
+        let (m, n, k) = (67, 45, 129);
+        let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+        let mut one = vec![0.0; m * n];
+        let mut two = vec![0.0; m * n];
+        matmul((m, n, k), &mut one, false, &a, false, &b, false, 1);
+        matmul((m, n, k), &mut two, false, &a, false, &b, false, 2);
+        assert_eq!(one, two);
+        for i in 0..m {
+            for j in 0..n {
+                let plain: f64 = (0..k)
+                    .map(|p| a[i * k + p] as f64 * b[p * n + j] as f64)
+                    .sum();
+                assert!((plain - one[i * n + j] as f64).abs() < 1e-3 * (1.0 + plain.abs()));
+            }
+        }
+        // Transposed reads: (a^T)^T b^T^T = a b.
+        let mut at = vec![0.0; m * k];
+        for i in 0..m {
+            for p in 0..k {
+                at[p * m + i] = a[i * k + p];
+            }
+        }
+        let mut bt = vec![0.0; k * n];
+        for p in 0..k {
+            for j in 0..n {
+                bt[j * k + p] = b[p * n + j];
+            }
+        }
+        let mut t = vec![0.0; m * n];
+        matmul((m, n, k), &mut t, false, &at, true, &bt, true, 1);
+        for (x, y) in t.iter().zip(&one) {
+            assert!((x - y).abs() < 1e-3 * (1.0 + y.abs()));
+        }
+    }
+}

@@ -1,0 +1,256 @@
+//! The hand-written TD3 (`td3::Td3`) against the same update written with burn's autodiff
+//! (`td3_burn::BurnTd3`): from the same seed, every objective, with and without a potential
+//! and demonstrations, both report the same losses and end at the same weights.
+
+use advice_policy::Rng;
+use advice_policy::dense::Dense;
+use advice_policy::gan::GanPotential;
+use advice_policy::nets::Mlp;
+use advice_policy::replay::ReplayBuffer;
+use advice_policy::td3::{Demos, Objective, Potential, Td3, Td3Config};
+use advice_policy::td3_burn::BurnTd3;
+
+const N: usize = 6;
+const M: usize = 3;
+
+fn buffer(rng: &mut Rng) -> ReplayBuffer {
+    let mut buffer = ReplayBuffer::new(N, M, 2000);
+    for i in 0..2000 {
+        let o: Vec<f64> = (0..N).map(|_| rng.normal()).collect();
+        let a: Vec<f64> = (0..M).map(|_| rng.range(-1.0, 1.0)).collect();
+        let next: Vec<f64> = o.iter().map(|x| x + 0.1 * rng.normal()).collect();
+        let r = -o[0].abs() - if i % 7 == 0 { 1.0 } else { 0.0 };
+        buffer.push(&o, &a, r, &next, i % 50 == 49);
+    }
+    buffer
+}
+
+fn demos(rng: &mut Rng) -> Demos {
+    Demos {
+        obs: (0..300 * N).map(|_| rng.normal() as f32).collect(),
+        actions: (0..300 * M).map(|_| rng.range(-0.9, 0.9) as f32).collect(),
+    }
+}
+
+/// Largest absolute difference, and the share of entries differing by more than `tol`.
+fn compare(a: &Dense, b: &Mlp, tol: f32) -> (f32, f64) {
+    let b = b.to_dense();
+    assert_eq!(a.sizes, b.sizes);
+    let diffs: Vec<f32> = a
+        .params
+        .iter()
+        .zip(&b.params)
+        .map(|(x, y)| (x - y).abs())
+        .collect();
+    let max = diffs.iter().copied().fold(0.0, f32::max);
+    let off = diffs.iter().filter(|&&d| d > tol).count() as f64 / diffs.len() as f64;
+    (max, off)
+}
+
+fn close(a: f32, b: f32, what: &str) {
+    assert!(
+        (a - b).abs() <= 1e-4 * (1.0 + a.abs().max(b.abs())),
+        "{what}: hand-written {a}, burn {b}"
+    );
+}
+
+fn run(config: Td3Config, potential: Option<&dyn Potential>, with_demos: bool) {
+    let mut rng = Rng::new(11);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let d = with_demos.then_some(&demos);
+    let mut fast = Td3::new(config.clone(), N, M);
+    let mut reference = BurnTd3::new(config.clone(), N, M);
+    // Both start from the same draws.
+    assert_eq!(compare(&fast.actor, &reference.actor, 0.0).0, 0.0);
+    for k in 0..N {
+        fast.norm.update(
+            &buffer
+                .sample(1, &mut Rng::new(k as u64))
+                .obs
+                .iter()
+                .map(|&v| v as f64)
+                .collect::<Vec<_>>(),
+        );
+    }
+    reference.norm = fast.norm.clone();
+    if config.pretrain_steps > 0 {
+        let (a, b) = (
+            fast.pretrain(potential, &demos),
+            reference.pretrain(potential, &demos),
+        );
+        close(a.unwrap(), b.unwrap(), "pretrain loss");
+    }
+    let mut sampler = Rng::new(5);
+    for update in 0..6 {
+        let batch = buffer.sample(config.batch_size, &mut sampler);
+        let (a, b) = (
+            fast.update(&batch, potential, d),
+            reference.update(&batch, potential, d),
+        );
+        let at = format!("update {update}");
+        close(a.critic_loss, b.critic_loss, &format!("{at}: critic loss"));
+        close(a.q_mean, b.q_mean, &format!("{at}: Q mean"));
+        close(a.phi_mean, b.phi_mean, &format!("{at}: Phi mean"));
+        close(
+            a.shaping_mean,
+            b.shaping_mean,
+            &format!("{at}: shaping mean"),
+        );
+        assert_eq!(a.actor_loss.is_some(), b.actor_loss.is_some(), "{at}");
+        if let (Some(x), Some(y)) = (a.actor_loss, b.actor_loss) {
+            close(x, y, &format!("{at}: actor loss"));
+        }
+    }
+    // Adam's first steps are about lr * sign(gradient): a gradient within rounding of 0 may
+    // step either way, so a few weights may differ by up to 2 lr; all others agree closely.
+    let lr = config.actor_lr.max(config.critic_lr) as f32;
+    for (name, a, b) in [
+        ("actor", &fast.actor, &reference.actor),
+        ("critic 1", &fast.critics[0], &reference.critics.q1),
+        ("critic 2", &fast.critics[1], &reference.critics.q2),
+    ] {
+        let (max, off) = compare(a, b, 1e-5);
+        assert!(max <= 6.0 * lr, "{name}: largest difference {max}");
+        assert!(
+            off < 2e-3,
+            "{name}: {:.3} % of weights differ by more than 1e-5",
+            off * 100.0
+        );
+    }
+    assert_eq!(fast.updates, reference.updates);
+    assert_eq!(fast.skipped, reference.skipped);
+}
+
+fn config() -> Td3Config {
+    Td3Config {
+        hidden: vec![32, 24],
+        batch_size: 64,
+        demo_batch_size: 16,
+        seed: 3,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn plain_td3_matches_burn() {
+    run(config(), None, false);
+    run(
+        Td3Config {
+            bootstrap_on_timeout: false,
+            action_l2: 0.3,
+            ..config()
+        },
+        None,
+        false,
+    );
+}
+
+#[test]
+fn shaped_td3_with_demonstrations_matches_burn() {
+    let mut gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    gan.d_mean = 0.1;
+    gan.d_std = 0.5;
+    run(config(), Some(&gan), true);
+    gan.floor = 1.5;
+    run(
+        Td3Config {
+            pretrain_steps: 5,
+            ..config()
+        },
+        Some(&gan),
+        true,
+    );
+}
+
+#[test]
+fn behaviour_cloning_and_td3_bc_match_burn() {
+    run(
+        Td3Config {
+            objective: Objective::Bc,
+            pretrain_steps: 3,
+            ..config()
+        },
+        None,
+        true,
+    );
+    run(
+        Td3Config {
+            objective: Objective::Td3Bc,
+            q_filter: true,
+            bc_lambda: 0.5,
+            ..config()
+        },
+        None,
+        true,
+    );
+}
+
+/// A potential that only has the default (burn autodiff) gradient: the path a flow takes.
+struct Quadratic;
+
+impl Potential for Quadratic {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        let rows = obs.dims()[0];
+        let target = obs.slice([0..rows, 0..M]).tanh();
+        (action - target).powi_scalar(2).sum_dim(1).neg()
+    }
+}
+
+#[test]
+fn a_potential_through_burns_autodiff_matches_burn() {
+    run(config(), Some(&Quadratic), true);
+}
+
+#[test]
+fn the_gan_potentials_hand_written_gradient_is_burns() {
+    let mut rng = Rng::new(9);
+    let mut gan = GanPotential::untrained(N, M, &[16, 16], 3.0, 2);
+    gan.d_mean = -0.2;
+    gan.d_std = 0.7;
+    let rows = 40;
+    let obs: Vec<f32> = (0..rows * N).map(|_| rng.normal() as f32).collect();
+    let act: Vec<f32> = (0..rows * M).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+    for floor in [0.0, 1.0] {
+        gan.floor = floor;
+        for ascent in [false, true] {
+            let (v, g) = gan.phi_and_grad(&obs, &act, N, M, ascent);
+            // The trait's default: burn's autodiff through `phi`/`ascent`.
+            let (rv, rg) = ThroughBurn(&gan).phi_and_grad(&obs, &act, N, M, ascent);
+            for (a, b) in v.iter().zip(&rv).chain(g.iter().zip(&rg)) {
+                assert!(
+                    (a - b).abs() < 1e-4 * (1.0 + b.abs()),
+                    "floor {floor}, ascent {ascent}: {a} vs {b}"
+                );
+            }
+            assert!(
+                g.iter().any(|x| x.abs() > 1e-3),
+                "a gradient that is not zero"
+            );
+        }
+    }
+}
+
+/// The GAN potential seen only through `phi` and `ascent`, so the trait's defaults apply.
+struct ThroughBurn<'a>(&'a GanPotential);
+
+impl Potential for ThroughBurn<'_> {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        self.0.phi(obs, action)
+    }
+    fn ascent(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        self.0.ascent(obs, action)
+    }
+}
