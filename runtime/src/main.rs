@@ -250,8 +250,8 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchCommand {
-    /// TD3 updates per second (burn, CPU) with and without the shaping potential, and
-    /// optionally the same update in PyTorch side by side.
+    /// TD3 updates per second with and without the shaping potential (the hand-written
+    /// learner, and the same update in burn), and optionally in PyTorch and JAX side by side.
     Learn {
         /// Hidden layer widths of actor, critics and potential.
         #[arg(long, value_delimiter = ',', default_value = "256,256,256")]
@@ -272,6 +272,25 @@ enum BenchCommand {
         /// the same run on the same threads, and print the ratio.
         #[arg(long, value_name = "PYTHON")]
         torch: Option<PathBuf>,
+        /// Then time the same update in JAX, jit-compiled (a Python that has `jax`).
+        #[arg(long, value_name = "PYTHON")]
+        jax: Option<PathBuf>,
+    },
+    /// Every side-by-side pair whose reference the given Python can run, in one invocation:
+    /// the TD3 update against burn, PyTorch and JAX (3 x 256 and 2 x 256, with and without
+    /// shaping), the simulator against MuJoCo's FetchPickAndPlace-v4, the Panda's FK and
+    /// Jacobian against pinocchio; a markdown table of ratios, and what is missing.
+    Compare {
+        /// A Python with the references (`torch`, `jax`, `gymnasium_robotics` with
+        /// `mujoco<3.4`, `pin`); each one it lacks is skipped and listed.
+        #[arg(long, value_name = "PYTHON", default_value = "python3")]
+        python: PathBuf,
+        /// TD3 updates timed per variant.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Scripted expert episodes timed on the simulator.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
     },
     /// The control loop at its wall-clock rate with the sim arm and an actor (default
     /// 256x256): tick jitter, compute time, missed deadlines; and actor inference time.
@@ -553,6 +572,7 @@ fn run(cli: Cli) -> Result<()> {
                     act,
                     updates,
                     torch,
+                    jax,
                 },
         } => {
             let rates = bench::run_learn(&hidden, batch, obs, act, updates);
@@ -561,16 +581,28 @@ fn run(cli: Cli) -> Result<()> {
                 rates.advice[0] / rates.burn[0],
                 rates.advice[1] / rates.burn[1]
             );
-            if let Some(python) = torch {
-                let torch = bench::run_learn_torch(&python, &hidden, batch, obs, act, updates)?;
+            for (reference, python) in [(bench::TORCH, torch), (bench::JAX, jax)] {
+                let Some(python) = python else { continue };
+                let theirs = bench::run_learn_reference(
+                    &reference, &python, &hidden, batch, obs, act, updates,
+                )?;
                 println!(
-                    "advice / PyTorch: {:.2}x without shaping, {:.2}x with shaping",
-                    rates.advice[0] / torch[0],
-                    rates.advice[1] / torch[1]
+                    "advice / {}: {:.2}x without shaping, {:.2}x with shaping",
+                    reference.name,
+                    rates.advice[0] / theirs[0],
+                    rates.advice[1] / theirs[1]
                 );
             }
             Ok(())
         }
+        Command::Bench {
+            what:
+                BenchCommand::Compare {
+                    python,
+                    updates,
+                    episodes,
+                },
+        } => bench::run_compare(&python, updates, episodes),
         Command::Bench {
             what:
                 BenchCommand::Sim {

@@ -311,10 +311,115 @@ pub fn run_learn(
     rates
 }
 
-/// The same update in PyTorch (`policy/bench/td3_torch.py`, carried in the binary and fed to
-/// `python -` on stdin), with the same sizes and all cores. Its lines are printed as they
-/// come; its two rates (without, with shaping) are returned.
-pub fn run_learn_torch(
+/// A reference implementation run by a Python: its script (carried in the binary, fed to
+/// `python -` on stdin) and the modules it needs.
+#[derive(Debug, Clone, Copy)]
+pub struct Reference {
+    /// What it is, for messages.
+    pub name: &'static str,
+    /// The script.
+    pub script: &'static str,
+    /// Modules that must import.
+    pub modules: &'static [&'static str],
+    /// How to get them.
+    pub install: &'static str,
+}
+
+/// The TD3 update in PyTorch (`policy/bench/td3_torch.py`).
+pub const TORCH: Reference = Reference {
+    name: "PyTorch",
+    script: include_str!("../../../policy/bench/td3_torch.py"),
+    modules: &["torch"],
+    install: "pip install torch",
+};
+
+/// The TD3 update in JAX, jit-compiled (`policy/bench/td3_jax.py`).
+pub const JAX: Reference = Reference {
+    name: "JAX",
+    script: include_str!("../../../policy/bench/td3_jax.py"),
+    modules: &["jax"],
+    install: "pip install jax",
+};
+
+/// MuJoCo's FetchPickAndPlace-v4 (`drivers/bench/fetch_mujoco.py`).
+pub const FETCH: Reference = Reference {
+    name: "MuJoCo Fetch",
+    script: include_str!("../../../drivers/bench/fetch_mujoco.py"),
+    modules: &["gymnasium_robotics", "mujoco"],
+    install: "pip install gymnasium-robotics \"mujoco<3.4\" (gymnasium-robotics 1.4 does not run on mujoco 3.4 and later)",
+};
+
+/// pinocchio's FK + Jacobian from Python (`urdf/bench/fk_pinocchio.py`).
+pub const PINOCCHIO: Reference = Reference {
+    name: "pinocchio",
+    script: include_str!("../../../urdf/bench/fk_pinocchio.py"),
+    modules: &["pinocchio"],
+    install: "pip install pin",
+};
+
+impl Reference {
+    /// Whether `python` imports every module this needs.
+    pub fn available(&self, python: &std::path::Path) -> bool {
+        let imports = self.modules.join(", ");
+        std::process::Command::new(python)
+            .args(["-c", &format!("import {imports}")])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    }
+
+    /// Runs the script with `args`; prints its stdout as it ends and returns it.
+    pub fn run(&self, python: &std::path::Path, args: &[String]) -> anyhow::Result<String> {
+        use std::io::Write;
+        use std::process::{Command, Stdio};
+        let mut child = Command::new(python)
+            .arg("-")
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| anyhow::anyhow!("cannot run {}: {e}", python.display()))?;
+        child
+            .stdin
+            .take()
+            .expect("piped stdin")
+            .write_all(self.script.as_bytes())?;
+        let out = child.wait_with_output()?;
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        print!("{text}");
+        if !out.status.success() {
+            let err = String::from_utf8_lossy(&out.stderr);
+            let last = err.lines().last().unwrap_or("");
+            anyhow::bail!(
+                "the {} benchmark failed ({}) in {}: {last} (needs {}: {})",
+                self.name,
+                out.status,
+                python.display(),
+                self.modules.join(", "),
+                self.install
+            );
+        }
+        Ok(text)
+    }
+}
+
+/// The number after `key` in `text` (the first whitespace-separated token after it, with a
+/// trailing `x` allowed).
+fn number_after(text: &str, key: &str) -> Option<f64> {
+    let rest = &text[text.find(key)? + key.len()..];
+    rest.split_whitespace()
+        .next()?
+        .trim_end_matches('x')
+        .parse()
+        .ok()
+}
+
+/// The same TD3 update in PyTorch or JAX (`reference`), with the same sizes and all cores.
+/// Its lines are printed as they come; its two rates (without, with shaping) are returned.
+pub fn run_learn_reference(
+    reference: &Reference,
     python: &std::path::Path,
     hidden: &[usize],
     batch: usize,
@@ -322,45 +427,205 @@ pub fn run_learn_torch(
     act_dim: usize,
     updates: usize,
 ) -> anyhow::Result<[f64; 2]> {
-    use std::io::Write;
-    use std::process::{Command, Stdio};
-    const SCRIPT: &str = include_str!("../../../policy/bench/td3_torch.py");
     let widths: Vec<String> = hidden.iter().map(usize::to_string).collect();
-    let mut child = Command::new(python)
-        .arg("-")
-        .args(["--hidden", &widths.join(",")])
-        .args(["--batch", &batch.to_string(), "--obs", &obs_dim.to_string()])
-        .args([
-            "--act",
-            &act_dim.to_string(),
-            "--updates",
-            &updates.to_string(),
-        ])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .map_err(|e| anyhow::anyhow!("cannot run {}: {e}", python.display()))?;
-    child
-        .stdin
-        .take()
-        .expect("piped stdin")
-        .write_all(SCRIPT.as_bytes())?;
-    let out = child.wait_with_output()?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    print!("{text}");
-    if !out.status.success() {
-        anyhow::bail!(
-            "the PyTorch benchmark failed ({}): does {} have torch?",
-            out.status,
-            python.display()
-        );
+    let args: Vec<String> = [
+        "--hidden",
+        &widths.join(","),
+        "--batch",
+        &batch.to_string(),
+        "--obs",
+        &obs_dim.to_string(),
+        "--act",
+        &act_dim.to_string(),
+        "--updates",
+        &updates.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let text = reference.run(python, &args)?;
+    match (
+        number_after(&text, "without shaping:"),
+        number_after(&text, "demo states:"),
+    ) {
+        (Some(without), Some(with)) => Ok([without, with]),
+        _ => anyhow::bail!(
+            "the {} benchmark printed no two rates:\n{text}",
+            reference.name
+        ),
     }
-    let rates: Vec<f64> = text
-        .lines()
-        .filter_map(|l| l.split(": ").nth(1)?.split(' ').next()?.parse().ok())
+}
+
+/// FK + geometric Jacobian of the bundled Panda's TCP: microseconds per call (median of 20
+/// rounds of `calls / 20` calls at random configurations).
+pub fn fk_jacobian_us(calls: usize) -> f64 {
+    use advice_urdf::{PANDA_BASE, PANDA_TCP, RobotModel};
+    let chain = RobotModel::panda()
+        .chain(PANDA_BASE, PANDA_TCP)
+        .expect("the bundled Panda's chain");
+    let mut rng = Rng::new(1);
+    let qs: Vec<Vec<f64>> = (0..1000)
+        .map(|_| (0..chain.dof()).map(|_| rng.range(-2.0, 2.0)).collect())
         .collect();
-    match rates[..] {
-        [without, with] => Ok([without, with]),
-        _ => anyhow::bail!("the PyTorch benchmark printed no two rates:\n{text}"),
+    let mut jac = nalgebra::Matrix6xX::zeros(chain.dof());
+    let mut sink = 0.0;
+    let per_round = (calls / 20).max(1);
+    let mut rounds: Vec<f64> = (0..20)
+        .map(|r| {
+            let t = Instant::now();
+            for i in 0..per_round {
+                let pose = chain.jacobian(&qs[(r * per_round + i) % qs.len()], &mut jac);
+                sink += pose.translation.vector[0] + jac[(0, 0)];
+            }
+            t.elapsed().as_secs_f64() * 1e6 / per_round as f64
+        })
+        .collect();
+    std::hint::black_box(sink);
+    rounds.sort_by(f64::total_cmp);
+    rounds[rounds.len() / 2]
+}
+
+/// `advice bench compare`: every side-by-side pair whose reference `python` can run, in this
+/// one invocation, as a markdown table of ratios; the references it cannot run, with how to
+/// install them.
+pub fn run_compare(
+    python: &std::path::Path,
+    updates: usize,
+    episodes: usize,
+) -> anyhow::Result<()> {
+    let (obs, act, batch) = (30, 4, 256);
+    let mut rows: Vec<[String; 5]> = Vec::new();
+    let mut missing: Vec<String> = Vec::new();
+    let x = |a: f64, b: f64| format!("{:.2}x", a / b);
+    let available: Vec<(&Reference, bool)> = [&TORCH, &JAX, &FETCH, &PINOCCHIO]
+        .into_iter()
+        .map(|r| (r, r.available(python)))
+        .collect();
+    for (r, ok) in &available {
+        if !ok {
+            missing.push(format!(
+                "{} ({} in {}): {}",
+                r.name,
+                r.modules.join(", "),
+                python.display(),
+                r.install
+            ));
+        }
     }
+    let has = |name: &str| available.iter().any(|(r, ok)| r.name == name && *ok);
+    for hidden in [vec![256, 256, 256], vec![256, 256]] {
+        let ours = run_learn(&hidden, batch, obs, act, updates);
+        let label = |shaped: bool| {
+            format!(
+                "TD3 update, {} x {}, batch {batch}, {}",
+                hidden.len(),
+                hidden[0],
+                if shaped {
+                    "GAN-shaped, 128 demo states"
+                } else {
+                    "no shaping"
+                }
+            )
+        };
+        for shaped in [0, 1] {
+            rows.push([
+                label(shaped == 1),
+                format!("{:.1} updates/s", ours.advice[shaped]),
+                "burn 0.22 autodiff (the same Rust update)".into(),
+                format!("{:.1}", ours.burn[shaped]),
+                x(ours.advice[shaped], ours.burn[shaped]),
+            ]);
+        }
+        for r in [&TORCH, &JAX] {
+            if !has(r.name) {
+                continue;
+            }
+            let theirs = run_learn_reference(r, python, &hidden, batch, obs, act, updates)?;
+            for shaped in [0, 1] {
+                rows.push([
+                    label(shaped == 1),
+                    format!("{:.1} updates/s", ours.advice[shaped]),
+                    if r.name == "JAX" {
+                        "JAX (jit, CleanRL's style)".into()
+                    } else {
+                        "PyTorch (eager)".into()
+                    },
+                    format!("{:.1}", theirs[shaped]),
+                    x(ours.advice[shaped], theirs[shaped]),
+                ]);
+            }
+        }
+    }
+    // The simulator: the project's contact task against MuJoCo's Fetch.
+    let peg = Config::embedded("peg_insertion").expect("embedded config");
+    let sim = run(&peg, 20_000, episodes);
+    let (contact_us, _) = median_p99(&sim.contact_us);
+    let (episode_s, _) = median_p99(&sim.episode_s);
+    let simulated = peg.task.episode_steps as f64 * peg.policy_dt();
+    let ours_env = simulated / episode_s;
+    let ours_raw = peg.sim.dt / (contact_us * 1e-6);
+    if has(FETCH.name) {
+        let text = FETCH.run(python, &["2000".to_string()])?;
+        if let (Some(env), Some(raw)) =
+            (number_after(&text, "env:"), number_after(&text, "mj_step:"))
+        {
+            rows.push([
+                "simulated s per wall s, manipulation with contact, one core".into(),
+                format!(
+                    "{ours_env:.1}x (peg_insertion, scripted expert episodes, dt {} ms)",
+                    peg.sim.dt * 1e3
+                ),
+                "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
+                format!("{env:.1}x"),
+                x(ours_env, env),
+            ]);
+            rows.push([
+                "physics alone, simulated s per wall s".into(),
+                format!(
+                    "{ours_raw:.1}x (peg pressed into the hole, dt {} ms)",
+                    peg.sim.dt * 1e3
+                ),
+                "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
+                format!("{raw:.1}x"),
+                x(ours_raw, raw),
+            ]);
+        }
+    }
+    if has(PINOCCHIO.name) {
+        let ours = fk_jacobian_us(200_000);
+        let urdf = std::env::temp_dir().join(format!("advice-compare-{}.urdf", std::process::id()));
+        std::fs::write(&urdf, advice_urdf::PANDA_URDF)?;
+        let text = PINOCCHIO.run(
+            python,
+            &[
+                urdf.display().to_string(),
+                advice_urdf::PANDA_TCP.to_string(),
+                "200000".into(),
+            ],
+        );
+        let _ = std::fs::remove_file(&urdf);
+        if let Some(theirs) = number_after(&text?, ": ") {
+            rows.push([
+                "Panda FK + geometric Jacobian, per call".into(),
+                format!("{ours:.3} us"),
+                "pinocchio from Python".into(),
+                format!("{theirs:.3} us"),
+                x(theirs, ours),
+            ]);
+        }
+    }
+    println!();
+    println!("| measurement | advice | reference | reference's | advice's speed / reference's |");
+    println!("|---|---|---|---|---|");
+    for r in &rows {
+        println!("| {} | {} | {} | {} | {} |", r[0], r[1], r[2], r[3], r[4]);
+    }
+    if !missing.is_empty() {
+        println!();
+        println!("Not compared (install into the Python given with --python):");
+        for m in &missing {
+            println!("- {m}");
+        }
+    }
+    Ok(())
 }
