@@ -9,8 +9,11 @@
 //! | `policy` | publish-subscribe | `[u8]` (a weight blob, see `advice_policy::actor`) | when the learner publishes |
 //! | `wake` | event | - | after each transition and episode, so a learner blocks instead of polling |
 //!
-//! Every message carries a sequence number per stream; a subscriber that falls behind loses
-//! the oldest samples (the publisher never blocks), and [`SeqTracker`] counts what it missed.
+//! Every message carries a sequence number per stream and the id of the control process that
+//! sent it (`control.actor_id`: several control processes may feed one learner); a subscriber
+//! that falls behind loses the oldest samples (the publisher never blocks), and [`SeqTracker`]
+//! counts what it missed, per actor. Two live control processes of one run cannot share an
+//! actor id: the second is refused ([`ControlLink::create`]).
 //! The payload types are `#[repr(C)]` with explicit type names, defined here once for both
 //! processes.
 
@@ -30,6 +33,8 @@ pub const MAX_OBS: usize = 32;
 pub const MAX_ACT: usize = 8;
 /// Samples a transition subscriber buffers before the oldest are overwritten.
 pub const TRANSITION_BUFFER: usize = 4096;
+/// Control processes (actors) one run's services take.
+pub const MAX_ACTORS: usize = 8;
 /// Largest weight blob (bytes) the policy service carries.
 pub const MAX_BLOB: usize = 8 << 20;
 
@@ -58,6 +63,8 @@ fn err<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcErro
 pub struct StateMsg {
     /// Sequence number on this stream (from 1).
     pub seq: u64,
+    /// The control process that sent it (`control.actor_id`).
+    pub actor: u32,
     /// Control tick.
     pub tick: u64,
     /// Driver time (s).
@@ -83,6 +90,7 @@ impl StateMsg {
     pub fn new(seq: u64, tick: u64, s: &RobotState) -> Self {
         Self {
             seq,
+            actor: 0,
             tick,
             time: s.time,
             q: s.q,
@@ -101,8 +109,10 @@ impl StateMsg {
 #[repr(C)]
 #[type_name("advice.TransitionMsg")]
 pub struct TransitionMsg {
-    /// Sequence number on this stream (from 1).
+    /// Sequence number on this stream (from 1), per actor.
     pub seq: u64,
+    /// The control process that sent it (`control.actor_id`).
+    pub actor: u32,
     /// Episode index.
     pub episode: u64,
     /// Version of the policy that chose the action (0: the initial random or scripted one).
@@ -133,6 +143,7 @@ impl Default for TransitionMsg {
     fn default() -> Self {
         Self {
             seq: 0,
+            actor: 0,
             episode: 0,
             policy_version: 0,
             time: 0.0,
@@ -169,8 +180,10 @@ impl TransitionMsg {
 #[repr(C)]
 #[type_name("advice.EpisodeMsg")]
 pub struct EpisodeMsg {
-    /// Sequence number on this stream (from 1).
+    /// Sequence number on this stream (from 1), per actor.
     pub seq: u64,
+    /// The control process that sent it (`control.actor_id`).
+    pub actor: u32,
     /// Episode index.
     pub episode: u64,
     /// Policy version that ran it.
@@ -214,7 +227,7 @@ fn open_pubsub<T: std::fmt::Debug + ZeroCopySend>(
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(TRANSITION_BUFFER)
         .max_subscribers(8)
-        .max_publishers(4)
+        .max_publishers(MAX_ACTORS)
         .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
@@ -231,7 +244,7 @@ fn open_blobs(
     node.service_builder(&service_name(run, "policy")?)
         .publish_subscribe::<[u8]>()
         .subscriber_max_buffer_size(2)
-        .max_subscribers(8)
+        .max_subscribers(MAX_ACTORS + 4)
         .max_publishers(4)
         .history_size(1)
         .enable_safe_overflow(true)
@@ -246,7 +259,7 @@ fn open_wake(
     node.service_builder(&service_name(run, "wake")?)
         .event()
         .max_listeners(8)
-        .max_notifiers(4)
+        .max_notifiers(MAX_ACTORS)
         .open_or_create()
         .map_err(err(format!("opening event advice/{run}/wake")))
 }
@@ -274,11 +287,37 @@ impl SeqTracker {
         self.last = seq;
         gap
     }
+
+    /// Adds one message received after `gap` missed ones (for totals over several streams).
+    pub fn add(&mut self, gap: u64) {
+        self.received += 1;
+        self.missed += gap;
+    }
+}
+
+/// Live iceoryx2 nodes named `name` (of any process).
+fn live_nodes_named(name: &str) -> Result<usize, IpcError> {
+    use iceoryx2::node::NodeView;
+    let mut count = 0;
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = &state
+            && view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == name)
+        {
+            count += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(err("listing the nodes"))?;
+    Ok(count)
 }
 
 /// The control process's side: publishes state, transitions and episodes; wakes learners.
 pub struct ControlLink {
     _node: Node<ipc::Service>,
+    actor: u32,
     state: Publisher<ipc::Service, StateMsg, ()>,
     transitions: Publisher<ipc::Service, TransitionMsg, ()>,
     episodes: Publisher<ipc::Service, EpisodeMsg, ()>,
@@ -289,9 +328,30 @@ pub struct ControlLink {
 }
 
 impl ControlLink {
-    /// Creates (or joins) the services of run `run`.
-    pub fn create(run: &str) -> Result<Self, IpcError> {
-        let node = node(&format!("advice-control-{run}"))?;
+    /// Creates (or joins) the services of run `run` as actor `actor`. Refused if another live
+    /// control process of the run is that actor.
+    pub fn create(run: &str, actor: u32) -> Result<Self, IpcError> {
+        if actor as usize >= MAX_ACTORS {
+            return Err(IpcError {
+                what: "control.actor_id".into(),
+                message: format!(
+                    "{actor} is out of range: a run takes actors 0-{}",
+                    MAX_ACTORS - 1
+                ),
+            });
+        }
+        let name = format!("advice-control-{run}-{actor}");
+        // Our node first, then the count: of two started at the same moment both see two and
+        // both stop (nothing runs twice); one started later sees the running one and stops.
+        let node = node(&name)?;
+        if live_nodes_named(&name)? > 1 {
+            return Err(IpcError {
+                what: "control.actor_id".into(),
+                message: format!(
+                    "actor {actor} of run `{run}` is already running in another process: give each control process of a run its own control.actor_id"
+                ),
+            });
+        }
         let state = open_pubsub::<StateMsg>(&node, run, "state")?
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)
@@ -315,6 +375,7 @@ impl ControlLink {
         open_blobs(&node, run)?;
         Ok(Self {
             _node: node,
+            actor,
             state,
             transitions,
             episodes,
@@ -331,7 +392,8 @@ impl ControlLink {
 
     /// Publishes one state sample. Real-time: in place, no allocation, never blocks.
     pub fn publish_state(&mut self, tick: u64, state: &RobotState) {
-        let msg = StateMsg::new(self.next(0), tick, state);
+        let mut msg = StateMsg::new(self.next(0), tick, state);
+        msg.actor = self.actor;
         let sent = self
             .state
             .loan_uninit()
@@ -350,6 +412,7 @@ impl ControlLink {
                 let payload = sample.payload_mut().write(TransitionMsg::default());
                 fill(payload);
                 payload.seq = seq;
+                payload.actor = self.actor;
                 // SAFETY: the payload was fully initialised by `write` above.
                 unsafe { sample.assume_init() }.send().is_ok()
             }
@@ -363,6 +426,7 @@ impl ControlLink {
     /// Publishes an episode record and wakes the learners.
     pub fn publish_episode(&mut self, mut msg: EpisodeMsg) {
         msg.seq = self.next(2);
+        msg.actor = self.actor;
         let sent = self
             .episodes
             .loan_uninit()
@@ -420,10 +484,12 @@ pub struct LearnerClient {
     episodes: Subscriber<ipc::Service, EpisodeMsg, ()>,
     policy: Publisher<ipc::Service, [u8], ()>,
     wake: Listener<ipc::Service>,
-    /// Transition stream accounting.
+    /// Transition stream accounting, over all actors.
     pub transition_seq: SeqTracker,
-    /// Episode stream accounting.
+    /// Episode stream accounting, over all actors.
     pub episode_seq: SeqTracker,
+    /// Per actor id: its transition and episode streams.
+    pub actors: std::collections::BTreeMap<u32, [SeqTracker; 2]>,
 }
 
 impl LearnerClient {
@@ -460,6 +526,7 @@ impl LearnerClient {
             wake,
             transition_seq: SeqTracker::default(),
             episode_seq: SeqTracker::default(),
+            actors: Default::default(),
         })
     }
 
@@ -484,7 +551,8 @@ impl LearnerClient {
             .receive()
             .map_err(err("receiving transitions"))?
         {
-            self.transition_seq.see(sample.seq);
+            let gap = self.actors.entry(sample.actor).or_default()[0].see(sample.seq);
+            self.transition_seq.add(gap);
             out.push(*sample.payload());
             n += 1;
         }
@@ -495,7 +563,8 @@ impl LearnerClient {
     pub fn recv_episodes(&mut self, out: &mut Vec<EpisodeMsg>) -> Result<usize, IpcError> {
         let mut n = 0;
         while let Some(sample) = self.episodes.receive().map_err(err("receiving episodes"))? {
-            self.episode_seq.see(sample.seq);
+            let gap = self.actors.entry(sample.actor).or_default()[1].see(sample.seq);
+            self.episode_seq.add(gap);
             out.push(*sample.payload());
             n += 1;
         }

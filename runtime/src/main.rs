@@ -85,6 +85,10 @@ enum Command {
         /// FCI in wall time (`train.hil = true`).
         #[arg(long)]
         hil: bool,
+        /// Control processes feeding the one learner (simulated arms with seeds of their own;
+        /// evaluations on the first): `train.actors`.
+        #[arg(long, value_name = "N")]
+        actors: Option<u32>,
         /// One seed for the whole run: initial states, exploration, demonstrations, learner
         /// and potential (as `advice experiment` seeds its runs) [default: the config's].
         #[arg(long)]
@@ -92,7 +96,7 @@ enum Command {
         /// Go on with the interrupted run in DIR (its control process, learner, supervisor or
         /// machine died, or it was stopped) on the config it ran, to its episode budget; in
         /// lockstep simulation it ends exactly as an unbroken run would.
-        #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "hil", "seed", "task", "config", "sets"])]
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "hil", "actors", "seed", "task", "config", "sets"])]
         resume: Option<PathBuf>,
     },
     /// Record scripted demonstrations to MCAP and print the demonstrator's success rate.
@@ -307,6 +311,10 @@ enum BenchCommand {
         /// paced by the robot's states) instead of the in-process sim arm.
         #[arg(long)]
         fci: bool,
+        /// With the MCAP log writer running (the config's `log` settings, into a temporary
+        /// folder removed afterwards); without it by default.
+        #[arg(long)]
+        log: bool,
     },
     /// Physics steps per second (free motion, peg contact) and whole-episode time of the
     /// task's scripted expert.
@@ -500,12 +508,16 @@ fn run(cli: Cli) -> Result<()> {
             config,
             out,
             hil,
+            actors,
             seed,
             resume: None,
         } => {
             let mut extra: Vec<String> = seed.map(config::seed_sets).unwrap_or_default();
             if hil {
                 extra.push("train.hil=true".into());
+            }
+            if let Some(n) = actors {
+                extra.push(format!("train.actors={n}"));
             }
             let cfg = config.load(&extra)?;
             let out = out.unwrap_or_else(|| train::default_out(&cfg));
@@ -879,11 +891,12 @@ fn run(cli: Cli) -> Result<()> {
                     seconds,
                     hidden,
                     fci,
+                    log,
                 },
         } => {
             let cfg = config.load(&[])?;
             advice_runtime::rt::install_signal_handlers();
-            bench::run_loop(&cfg, seconds, &hidden, fci)
+            bench::run_loop(&cfg, seconds, &hidden, fci, log)
         }
         Command::SimRobot {
             config,

@@ -76,3 +76,38 @@ fn real_reward_variant_pays_half_above_the_hole() {
         );
     }
 }
+
+#[test]
+fn a_fail_share_of_demonstrations_misses_the_hole_and_the_rest_still_succeed() {
+    // All of them missing: none succeeds, on both peg tasks.
+    for task in ["peg2d", "peg_insertion"] {
+        let r = rate(task, &["expert.fail_share=1.0"], 10);
+        assert_eq!(r.success_rate(), 0.0, "{task}: every demonstrator missed");
+    }
+    // About half: the share that succeeds is about the share that did not miss.
+    let half = rate("peg2d", &["expert.fail_share=0.5"], 40);
+    assert!(
+        (0.25..=0.75).contains(&half.success_rate()),
+        "success rate {} with half of them missing",
+        half.success_rate()
+    );
+    // Without a fail share the demonstrations are the same as before the setting existed.
+    let none = rate("peg2d", &["expert.fail_share=0.0"], 10);
+    let default = rate("peg2d", &[], 10);
+    assert_eq!(none.success_rate(), 1.0);
+    assert_eq!(none.mean_return(), default.mean_return());
+}
+
+#[test]
+fn a_harder_push_away_makes_the_suboptimal_demonstrator_longer() {
+    let gentle = rate("peg2d", &["expert.noise=0.0", "expert.push_away=0.1"], 20);
+    let hard = rate("peg2d", &["expert.noise=0.0", "expert.push_away=0.9"], 20);
+    assert_eq!(gentle.success_rate(), 1.0);
+    assert_eq!(hard.success_rate(), 1.0);
+    assert!(
+        hard.mean_return() < gentle.mean_return(),
+        "push 0.9: return {}, push 0.1: {}",
+        hard.mean_return(),
+        gentle.mean_return()
+    );
+}

@@ -646,3 +646,156 @@ fn a_hardware_in_the_loop_run_trains_through_fci() {
         "the robot stopped cleanly: {robot}"
     );
 }
+
+/// The learner's metric lines (those of an episode).
+fn metric_lines(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("learn.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("episode").is_some())
+        .collect()
+}
+
+/// The `summary:` line a control process printed into `file`.
+fn control_summary(file: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(file).unwrap();
+    let line = text
+        .lines()
+        .rev()
+        .find_map(|l| l.strip_prefix("summary: "))
+        .unwrap_or_else(|| panic!("no summary in {}:\n{text}", file.display()));
+    serde_json::from_str(line).unwrap()
+}
+
+#[test]
+fn four_control_processes_feed_one_learner_and_follow_its_policy() {
+    let dir = temp("train-actors");
+    let mut args = tiny("td3", 12, &[]);
+    args.extend(["--actors".to_string(), "4".into()]);
+    let o = train(&args, &dir);
+    assert!(o.status.success(), "{}", text(&o));
+    let s = summary(&dir);
+    assert_eq!(s["actors"], 4);
+    assert_eq!(s["episodes"], 12);
+    assert_eq!(s["complete"], true, "{s}");
+    // Every actor ran its share and published every transition; the learner received every
+    // one of them, per actor, with no gaps.
+    let steps = 40; // peg2d's episode length
+    let metrics = metric_lines(&dir);
+    assert_eq!(
+        metrics.len(),
+        12,
+        "one learner line per episode of every actor"
+    );
+    let last = metrics.last().unwrap();
+    assert_eq!(last["charts/actors"], 4);
+    assert_eq!(last["charts/transitions_missed"], 0);
+    assert_eq!(last["charts/transitions_refused"], 0);
+    let mut seen_actors = std::collections::BTreeSet::new();
+    for m in &metrics {
+        seen_actors.insert(m["charts/actor"].as_u64().unwrap());
+    }
+    assert_eq!(seen_actors.len(), 4, "episodes of every actor trained");
+    let mut published = 0;
+    let mut newest = 0;
+    for k in 0..4u64 {
+        let file = if k == 0 {
+            dir.join("control.txt")
+        } else {
+            dir.join(format!("control-actor{k}.txt"))
+        };
+        let c = control_summary(&file);
+        assert_eq!(c["actor_id"], k);
+        assert_eq!(c["episodes"], 3, "actor {k} ran its share");
+        assert_eq!(
+            last["charts/transitions_by_actor"][k.to_string()],
+            3 * steps,
+            "actor {k}'s transitions, all received"
+        );
+        assert_eq!(last["charts/transitions_missed_by_actor"][k.to_string()], 0);
+        published += c["transitions_published"].as_u64().unwrap();
+        // Each followed the one policy stream: it took weights, of versions the learner sent.
+        assert!(
+            c["policies_accepted"].as_u64().unwrap() > 0,
+            "actor {k}: {c}"
+        );
+        let version = c["policy_version"].as_u64().unwrap();
+        assert!(version <= last["charts/policy_version"].as_u64().unwrap());
+        newest = newest.max(version);
+        if k > 0 {
+            assert!(
+                dir.join(format!("log-actor{k}/control.mcap")).exists(),
+                "actor {k}'s own log"
+            );
+        }
+    }
+    assert_eq!(published, 12 * steps);
+    assert_eq!(last["charts/replay"], 12 * steps);
+    // The first actor waited for a newer version after each of its three episodes and before
+    // its last evaluation: its versions came from the learner's stream over all actors.
+    assert!(
+        newest >= 4,
+        "the actors ended on the learner's versions: {newest}"
+    );
+    // Evaluations ran on the first actor only, at the learner's episode counts.
+    let evals: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("eval.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(!evals.is_empty());
+    let curve = s["eval"]["episodes"].as_array().unwrap();
+    assert_eq!(curve.len(), evals.len());
+    for (x, e) in curve.iter().zip(&evals) {
+        assert_eq!(x, &e["policy_version"]);
+    }
+}
+
+#[test]
+fn a_second_control_process_with_the_same_actor_id_is_refused() {
+    let run = format!("dup-actor-{}", std::process::id());
+    let start = |log: &str| {
+        Command::new(binary())
+            .args(["control", "--task", "peg2d"])
+            .args(["--set", &format!("control.run=\"{run}\"")])
+            .args(["--set", "control.clock=\"wall\""])
+            .args(["--set", "control.duration=8.0"])
+            .args(["--set", "control.actor_id=2"])
+            .args([
+                "--set",
+                &format!("control.log_dir=\"{}\"", temp(log).display()),
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let first = start("dup-a");
+    // The second starts once the first runs (its log file exists: it has its services).
+    let started = Instant::now();
+    while !temp("dup-a").join("control.mcap").exists() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the first never started"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let second = start("dup-b").wait_with_output().unwrap();
+    let first = first.wait_with_output().unwrap();
+    assert!(first.status.success(), "{}", text(&first));
+    assert!(
+        !second.status.success(),
+        "the duplicate ran: {}",
+        text(&second)
+    );
+    let err = text(&second);
+    assert!(
+        err.contains("control.actor_id") && err.contains("actor 2"),
+        "{err}"
+    );
+    assert!(
+        !temp("dup-b").join("control.mcap").exists(),
+        "the refused process wrote no log"
+    );
+}

@@ -94,7 +94,13 @@ pub fn run(config: &Config, steps: usize, episodes: usize) -> SimBench {
 /// happen during the run), then actor inference timing. With `fci`, the loop drives the arm
 /// over FCI through a `SimRobot` served on a thread of this process (free loopback ports),
 /// paced by the robot's states.
-pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize], fci: bool) -> anyhow::Result<()> {
+pub fn run_loop(
+    config: &Config,
+    seconds: f64,
+    hidden: &[usize],
+    fci: bool,
+    log: bool,
+) -> anyhow::Result<()> {
     use advice_policy::{Actor, ActorWeights};
     let task = Task::new(config.task.clone());
     let mut sizes = vec![task.obs_dim()];
@@ -107,7 +113,9 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize], fci: bool) -> a
     cfg.control.episodes = 0;
     cfg.control.duration = seconds;
     cfg.control.ipc = true;
-    cfg.log.enabled = false;
+    cfg.log.enabled = log;
+    let log_dir = std::env::temp_dir().join(format!("advice-bench-loop-{}", std::process::id()));
+    cfg.control.log_dir = log_dir.display().to_string();
     let _robot = if fci {
         let arm = SimArm::from_config(cfg.sim.clone(), task.scene())?;
         let robot_cfg = advice_drivers::SimRobotConfig {
@@ -139,8 +147,11 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize], fci: bool) -> a
             }
         })
     };
-    let summary = crate::control::run(&cfg.control_setup())?;
+    let summary = crate::control::run(&cfg.control_setup());
     let _ = publisher.join();
+    let logged = dir_size(&log_dir);
+    let _ = std::fs::remove_dir_all(&log_dir);
+    let summary = summary?;
     let [j50, j99, j999, jmax] = summary.jitter_us;
     let [i50, i99, imax] = summary.interval_us;
     let [c50, c99, cmax] = summary.compute_us;
@@ -154,6 +165,15 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize], fci: bool) -> a
         1.0 / cfg.sim.dt,
         task.name()
     );
+    if log {
+        println!(
+            "  log writer on: {:.1} MB written, {} records dropped",
+            logged as f64 / 1e6,
+            summary.log_dropped
+        );
+    } else {
+        println!("  log writer off");
+    }
     println!(
         "  ticks {}, missed deadlines {} (worst run {}), weight swaps {}",
         summary.ticks,
@@ -184,6 +204,16 @@ pub fn run_loop(config: &Config, seconds: f64, hidden: &[usize], fci: bool) -> a
         println!("  actor {sizes:?} forward: median {m:.2} us, p99 {p99:.2} us");
     }
     Ok(())
+}
+
+/// Bytes of the files directly in `dir` (0 if it does not exist).
+fn dir_size(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir).map_or(0, |entries| {
+        entries
+            .filter_map(|e| e.ok()?.metadata().ok())
+            .map(|m| m.len())
+            .sum()
+    })
 }
 
 /// Multiply-add FLOPs (2 per multiply-add) of one forward pass of an MLP of `sizes` on `rows`.

@@ -528,7 +528,22 @@ impl Config {
         range("expert.noise", e.noise, 0.0, 2.0)?;
         range("expert.gain", e.gain, 0.1, 100.0)?;
         range("expert.lift_height", e.lift_height, 0.0, 0.5)?;
+        range("expert.push_away", e.push_away, 0.0, 1.0)?;
+        range(
+            "train.actors",
+            self.train.actors,
+            1,
+            crate::ipc::MAX_ACTORS as u32,
+        )?;
+        range("expert.fail_share", e.fail_share, 0.0, 1.0)?;
+        range("expert.miss_offset", e.miss_offset, 0.0, 0.2)?;
         let c = &self.control;
+        range(
+            "control.actor_id",
+            c.actor_id,
+            0,
+            crate::ipc::MAX_ACTORS as u32 - 1,
+        )?;
         range("control.exploration_noise", c.exploration_noise, 0.0, 2.0)?;
         range(
             "control.random_action_probability",

@@ -42,13 +42,21 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
     if obs_dim > MAX_OBS || act_dim > MAX_ACT {
         return Err(ControlError::TooBig(obs_dim, act_dim));
     }
+    // The services first: a control process whose actor id is taken stops before it touches
+    // an arm or a log.
+    let c = setup.control;
+    let link = if c.ipc {
+        Some(ControlLink::create(&c.run, c.actor_id)?)
+    } else {
+        None
+    };
     match setup.driver.kind {
         DriverKind::Sim => {
             let arm = SimArm::from_config(setup.sim.clone(), task.scene())?;
             let chain = arm.chain().clone();
             match setup.control.clock {
-                ClockKind::Wall => run_with(setup, task, arm, chain, WallClock::start()),
-                ClockKind::Sim => run_with(setup, task, arm, chain, SimClock::default()),
+                ClockKind::Wall => run_with(setup, task, arm, chain, WallClock::start(), link),
+                ClockKind::Sim => run_with(setup, task, arm, chain, SimClock::default(), link),
             }
         }
         DriverKind::Fci => {
@@ -64,7 +72,7 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
                 arm.version().robot()
             );
             // The robot's state stream is the clock: read() waits for it.
-            run_with(setup, task, arm, chain, RobotClock::start())
+            run_with(setup, task, arm, chain, RobotClock::start(), link)
         }
     }
 }
@@ -75,6 +83,7 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
     arm: D,
     chain: Chain,
     clock: C,
+    link: Option<ControlLink>,
 ) -> Result<ControlSummary, ControlError> {
     let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
     let c = setup.control;
@@ -116,8 +125,7 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
     let stop_intake = Arc::new(AtomicBool::new(false));
     // The loop publishes its driver time here so the intake thread can time-stamp its records.
     let driver_time = Arc::new(AtomicU64::new(0.0f64.to_bits()));
-    let (link, intake) = if c.ipc {
-        let link = ControlLink::create(&c.run)?;
+    let intake = if c.ipc {
         let intake = intake::spawn_policy_intake(
             c.run.clone(),
             obs_dim,
@@ -126,9 +134,9 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
             stop_intake.clone(),
             driver_time.clone(),
         )?;
-        (Some(link), Some(intake))
+        Some(intake)
     } else {
-        (None, None)
+        None
     };
     let mut control = tick::Loop::new(setup, task, arm, clock, link, log.clone(), intake)?;
     control.shared_time = Some(driver_time);

@@ -76,6 +76,10 @@ pub struct ControlConfig {
     /// `initial_policy`; a learner's newer versions still replace it. Empty: none.
     #[serde(default)]
     pub actor: String,
+    /// This control process's id among those feeding one learner (0-7; every message it
+    /// sends carries it, and two live processes of a run cannot share one).
+    #[serde(default)]
+    pub actor_id: u32,
 }
 
 /// What the control process runs on: its sections of the config, and the whole config as

@@ -40,6 +40,8 @@ pub enum ControlError {
 /// What a control run came to (printed at the end, as text and as one JSON line).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ControlSummary {
+    /// This process's `control.actor_id`.
+    pub actor_id: u32,
     /// Episodes completed.
     pub episodes: u64,
     /// Episodes successful at the end.

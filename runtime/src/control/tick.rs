@@ -442,6 +442,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         let eval = self.schedule.evaluating();
         let record = EpisodeMsg {
             seq: 0,
+            actor: self.config.actor_id,
             episode: if eval {
                 self.schedule.eval_index()
             } else {
@@ -595,6 +596,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         ];
         self.summary.ipc_send_errors = self.link.as_ref().map_or(0, |l| l.send_errors);
         self.summary.policy_version = self.version;
+        self.summary.actor_id = self.config.actor_id;
         self.summary.safety_rejected = self.safety.rejected;
         self.summary.command_success_rate = self.rate_sum.0 / self.rate_sum.1.max(1) as f64;
         self.summary.clone()

@@ -203,6 +203,36 @@ impl Learner<'_> {
     }
 }
 
+/// Checks incoming transitions against the task: a stream of another task or run (other
+/// observation or action widths) is refused, counted per actor and named once on stdout,
+/// while the other actors' transitions are taken as usual.
+struct Intake {
+    obs_dim: usize,
+    act_dim: usize,
+    /// Refused transitions per actor id.
+    refused: std::collections::BTreeMap<u32, u64>,
+}
+
+impl Intake {
+    fn accepts(&mut self, t: &crate::ipc::TransitionMsg) -> bool {
+        if t.obs_dim as usize == self.obs_dim && t.act_dim as usize == self.act_dim {
+            return true;
+        }
+        let count = self.refused.entry(t.actor).or_default();
+        if *count == 0 {
+            crate::say!(
+                "{}",
+                serde_json::json!({"refused": format!(
+                    "transitions of actor {} have {} observations and {} actions, this task {} and {}: not taken (a control process of another task or run on this run's services?)",
+                    t.actor, t.obs_dim, t.act_dim, self.obs_dim, self.act_dim
+                )})
+            );
+        }
+        *count += 1;
+        false
+    }
+}
+
 /// Rebuilds the replay buffer from the transitions in the MCAP logs under `dir`; returns the
 /// transitions loaded and the newest policy version the control process accepted, so a
 /// restarted learner publishes versions the control process takes.
@@ -226,9 +256,22 @@ fn load_logs(dir: &Path, learner: &mut Learner<'_>) -> Result<(usize, u64, u64)>
     Ok((n, point.newest_version, point.trained))
 }
 
+/// Keeps the process's heap in one glibc arena. The learner's updates run on a thread pool,
+/// and with an arena per thread the buffers its threads allocate and free grow the resident
+/// memory by a few kB per episode without bound (measured: about 4 kB per peg2d episode, flat
+/// with one arena); with one, what is freed is reused. Called before any thread starts.
+fn one_malloc_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter; no memory is touched.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
+}
+
 /// Runs the learner for `config` until its episode count, an idle timeout or a signal, from
 /// `start`.
 pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
+    one_malloc_arena();
     let l = config.learn;
     let task = Task::new(config.task.clone());
     let (n, m) = (task.obs_dim(), task.act_dim());
@@ -360,6 +403,11 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         client.publish_blob(&learner.td3.actor_blob(version))?;
     }
     let (mut transitions, mut episodes) = (Vec::new(), Vec::<EpisodeMsg>::new());
+    let mut intake = Intake {
+        obs_dim: n,
+        act_dim: m,
+        refused: Default::default(),
+    };
     let mut last_data = Instant::now();
     while !crate::rt::terminate_requested() {
         client.wait(Duration::from_millis(50))?;
@@ -372,14 +420,22 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
             break;
         }
         for t in &transitions {
-            learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+            if intake.accepts(t) {
+                learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+            }
         }
         for e in &episodes {
             // Transitions of this episode may still be in flight: take them first.
             transitions.clear();
             client.recv_transitions(&mut transitions)?;
             for t in &transitions {
-                learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+                if intake.accepts(t) {
+                    learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+                }
+            }
+            if intake.refused.contains_key(&e.actor) {
+                // An episode of a stream whose transitions were refused trains nothing.
+                continue;
             }
             received += 1;
             let start = Instant::now();
@@ -405,6 +461,11 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 "charts/replay": learner.buffer.len(),
                 "charts/policy_version": version,
                 "charts/transitions_missed": client.transition_seq.missed,
+                "charts/actor": e.actor,
+                "charts/actors": client.actors.len(),
+                "charts/transitions_by_actor": client.actors.iter().map(|(a, [t, _])| (a.to_string(), serde_json::Value::from(t.received))).collect::<serde_json::Map<_, _>>(),
+                "charts/transitions_missed_by_actor": client.actors.iter().map(|(a, [t, _])| (a.to_string(), serde_json::Value::from(t.missed))).collect::<serde_json::Map<_, _>>(),
+                "charts/transitions_refused": intake.refused.values().sum::<u64>(),
             });
             crate::say!("{metrics}");
             if let Some(log) = metrics_log.as_mut() {

@@ -30,6 +30,25 @@ pub struct ExpertConfig {
     pub gain: f64,
     /// Height (m) above the hole the suboptimal expert lifts the peg to.
     pub lift_height: f64,
+    /// Suboptimal peg2d expert: how fast (action units) it pushes away from the hole while it
+    /// climbs.
+    #[serde(default = "default_push_away")]
+    pub push_away: f64,
+    /// Peg tasks: the share of episodes (0-1) in which the demonstrator misses: it aims
+    /// `miss_offset` beside the hole and pushes on the fixture there, failing the task.
+    #[serde(default)]
+    pub fail_share: f64,
+    /// How far beside the hole's axis (m) a missing demonstrator aims.
+    #[serde(default = "default_miss_offset")]
+    pub miss_offset: f64,
+}
+
+fn default_push_away() -> f64 {
+    0.3
+}
+
+fn default_miss_offset() -> f64 {
+    0.04
 }
 
 /// Height (m) above the hole mouth at which the peg experts line up before descending.
@@ -43,6 +62,9 @@ pub struct Expert {
     kind: ExpertKind,
     config: ExpertConfig,
     rng: Rng,
+    /// Where this episode's demonstrator thinks the hole is, beside the real one (m along x;
+    /// 0 unless it misses this episode).
+    miss: f64,
 }
 
 impl Expert {
@@ -53,7 +75,13 @@ impl Expert {
             kind: config.kind,
             config,
             rng: Rng::new(seed),
+            miss: 0.0,
         }
+    }
+
+    /// Whether this episode's demonstrator misses the hole on purpose (`expert.fail_share`).
+    pub fn misses(&self) -> bool {
+        self.miss != 0.0
     }
 
     /// P-control towards `error` (target minus current, m), as an action in [-1, 1].
@@ -98,7 +126,7 @@ impl Expert {
             ]
         } else if dz < lift - 0.01 {
             // Away from the hole: the sign of dx is the side the peg is on.
-            [0.3 * dx.signum(), 1.0]
+            [self.config.push_away * dx.signum(), 1.0]
         } else {
             [self.toward(-dx), self.toward(lift - dz)]
         }
@@ -143,16 +171,16 @@ impl Expert {
 
 impl Policy for Expert {
     fn act(&mut self, obs: &[f64], action: &mut [f64]) {
+        // A missing demonstrator's hole is `miss` beside the real one.
+        let dx = obs[0] - self.miss;
         match (self.task.config.kind, self.kind) {
-            (TaskKind::PegInsertion, _) => {
-                action.copy_from_slice(&self.peg([obs[0], obs[1], obs[2]]))
-            }
+            (TaskKind::PegInsertion, _) => action.copy_from_slice(&self.peg([dx, obs[1], obs[2]])),
             (TaskKind::Peg2d, ExpertKind::Optimal) => {
-                let a = self.peg([obs[0], 0.0, obs[1]]);
+                let a = self.peg([dx, 0.0, obs[1]]);
                 action.copy_from_slice(&[a[0], a[2]]);
             }
             (TaskKind::Peg2d, ExpertKind::Suboptimal) => {
-                action.copy_from_slice(&self.peg_suboptimal(obs[0], obs[1]))
+                action.copy_from_slice(&self.peg_suboptimal(dx, obs[1]))
             }
             (TaskKind::PickAndPlace, _) => action.copy_from_slice(&self.pick(obs)),
         }
@@ -160,6 +188,20 @@ impl Policy for Expert {
             for a in action.iter_mut() {
                 *a = (*a + self.config.noise * self.rng.normal()).clamp(-1.0, 1.0);
             }
+        }
+    }
+
+    /// Decides whether this episode's demonstrator misses (drawn only with a `fail_share`, so
+    /// that demonstrations without one keep their noise sequence), and on which side.
+    fn reset(&mut self) {
+        self.miss = 0.0;
+        let peg = matches!(
+            self.task.config.kind,
+            TaskKind::PegInsertion | TaskKind::Peg2d
+        );
+        if peg && self.config.fail_share > 0.0 && self.rng.uniform() < self.config.fail_share {
+            let side = if self.rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+            self.miss = side * self.config.miss_offset;
         }
     }
 }

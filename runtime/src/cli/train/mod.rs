@@ -78,6 +78,36 @@ fn run_name(out: &Path) -> String {
     )
 }
 
+/// Training episodes of actor `k` of `actors` in a budget of `episodes` (the first ones take
+/// the remainder).
+pub fn actor_share(episodes: u64, actors: u32, k: u32) -> u64 {
+    let n = actors.max(1) as u64;
+    episodes / n + u64::from((k as u64) < episodes % n)
+}
+
+/// `control.seed` of actor `k` of a run seeded `seed` (actor 0 keeps the run's).
+pub fn actor_seed(seed: u64, k: u32) -> u64 {
+    seed.wrapping_add(1_000_003 * k as u64)
+}
+
+/// The `--set` overrides that make the run's config that of actor `k >= 1`: its id, seed, log
+/// folder and share of the episodes, no evaluations (the first actor runs them).
+fn actor_sets(snap: &Config, out: &Path, k: u32) -> Vec<String> {
+    let t = &snap.train;
+    vec![
+        format!("control.actor_id={k}"),
+        format!("control.seed={}", actor_seed(snap.control.seed, k)),
+        format!(
+            "control.log_dir=\"{}\"",
+            out.join(format!("log-actor{k}")).display()
+        ),
+        format!("control.episodes={}", actor_share(t.episodes, t.actors, k)),
+        "control.eval_every=0".into(),
+        "control.eval_file=\"\"".into(),
+        "control.eval_best_file=\"\"".into(),
+    ]
+}
+
 /// The config both child processes run, with every path inside `out`.
 fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option<&Path>) -> Config {
     let mut c = config.clone();
@@ -89,6 +119,12 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
     c.control.eval_best_file = quoted(&out.join("actor_best.advw"));
     if c.control.eval_every == 0 {
         c.control.eval_every = (t.episodes / 10).max(1);
+    }
+    if t.actors > 1 {
+        // The first actor's share of the budget, and its evaluations at about the same total
+        // episode counts as one actor's would be.
+        c.control.episodes = actor_share(t.episodes, t.actors, 0);
+        c.control.eval_every = (c.control.eval_every / t.actors as u64).max(1);
     }
     if t.hil {
         // The robot runs in real time: no lockstep, the learner keeps up as it can.
@@ -282,6 +318,19 @@ pub fn run(config: &Config, out: &Path, exe: &Path) -> Result<Summary> {
     if t.episodes == 0 {
         bail!("`train.episodes` must be at least 1");
     }
+    if t.actors > 1 && t.hil {
+        bail!(
+            "`train.actors = {}` with `train.hil`: several actors run on simulated arms in-process; hardware in the loop takes one",
+            t.actors
+        );
+    }
+    if t.actors as u64 > t.episodes {
+        bail!(
+            "`train.actors = {}` is more than `train.episodes = {}`: every actor needs an episode",
+            t.actors,
+            t.episodes
+        );
+    }
     if out.exists() && std::fs::read_dir(out)?.next().is_some() {
         bail!(
             "{} already holds a run: pick another --out, or remove it (nothing was changed)",
@@ -382,6 +431,13 @@ pub fn resume(out: &Path, exe: &Path) -> Result<Summary> {
     }
     let mut snap = crate::cli::config::load(None, Some(&config_path), &[])
         .with_context(|| format!("reading the run's config {}", config_path.display()))?;
+    if snap.train.actors > 1 {
+        bail!(
+            "{} ran {} actors: resuming a run of several actors is not supported yet (rerun it; the log folders log/ and log-actor*/ hold what ran)",
+            out.display(),
+            snap.train.actors
+        );
+    }
     snap.control.run = run_name(&out);
     let log_dir = out.join("log");
     let (point, _) = crate::log::read_resume(&log_dir, false)
@@ -522,6 +578,22 @@ fn supervise(
     }
     let mut control = spawn(exe, &control_args, Stdio::piped())?;
     let control_out = follow_control(&mut control, &out.join("control.txt"), progress.clone())?;
+    // More actors: the same config with their own id, seed, log folder and share.
+    let mut others = Vec::new();
+    for k in 1..t.actors {
+        let sets = actor_sets(&snap, out, k);
+        let mut args: Vec<&str> = vec!["control", "--config", &cfg_arg];
+        for set in &sets {
+            args.extend(["--set", set]);
+        }
+        let mut child = spawn(exe, &args, Stdio::piped())?;
+        let follower = follow_control(
+            &mut child,
+            &out.join(format!("control-actor{k}.txt")),
+            progress.clone(),
+        )?;
+        others.push((child, follower, None::<ExitStatus>));
+    }
 
     let mut restarts = 0u32;
     let mut interrupted = false;
@@ -532,9 +604,19 @@ fn supervise(
         if crate::rt::terminate_requested() && !interrupted {
             interrupted = true;
             interrupt(&control);
+            for (child, _, _) in &others {
+                interrupt(child);
+            }
             interrupt(&learner);
         }
-        if let Some(s) = control.try_wait()? {
+        for (child, _, status) in others.iter_mut() {
+            if status.is_none() {
+                *status = child.try_wait()?;
+            }
+        }
+        if others.iter().all(|(_, _, status)| status.is_some())
+            && let Some(s) = control.try_wait()?
+        {
             break s;
         }
         if !learner_done && let Some(status) = learner.try_wait()? {
@@ -551,6 +633,9 @@ fn supervise(
                     )
                 });
                 interrupt(&control);
+                for (child, _, _) in &others {
+                    interrupt(child);
+                }
                 learner_done = true;
                 continue;
             }
@@ -604,6 +689,10 @@ fn supervise(
         let _ = f.join();
     }
     let control_summary = control_out.join().ok().flatten().unwrap_or_default();
+    let other_summaries: Vec<serde_json::Value> = others
+        .into_iter()
+        .map(|(_, follower, _)| follower.join().ok().flatten().unwrap_or_default())
+        .collect();
     if !control_status.success() && control_summary.is_null() {
         bail!(
             "the control process failed ({control_status}); see {}",
@@ -611,12 +700,28 @@ fn supervise(
         );
     }
 
-    let evals = read_evals(&out.join("eval.jsonl"))?;
+    let mut evals = read_evals(&out.join("eval.jsonl"))?;
+    let evaluated_all = evals
+        .last()
+        .is_some_and(|e| e.train_episodes >= snap.control.episodes);
+    if t.actors > 1 {
+        // The first actor's evaluations at the episodes the learner had trained on (its
+        // policy version: one per episode received), over all actors.
+        for e in &mut evals {
+            e.train_episodes = e.policy_version;
+        }
+    }
     let last = evals.last().cloned().unwrap_or_default();
     let (before, successes_before) = resumption
         .as_ref()
         .map_or((0, 0), |r| (r.point.trained, r.point.successes));
-    let episodes = before + control_summary["episodes"].as_u64().unwrap_or(0);
+    let count = |key: &str| -> u64 {
+        std::iter::once(&control_summary)
+            .chain(&other_summaries)
+            .map(|s| s[key].as_u64().unwrap_or(0))
+            .sum()
+    };
+    let episodes = before + count("episodes");
     let updates = progress.updates.load(Ordering::Relaxed);
     let summary = Summary {
         task: task.name().to_string(),
@@ -625,7 +730,7 @@ fn supervise(
         episodes,
         env_steps: episodes * snap.task.episode_steps as u64,
         updates,
-        train_successes: successes_before + control_summary["successes"].as_u64().unwrap_or(0),
+        train_successes: successes_before + count("successes"),
         success_rate: last.success_rate,
         return_mean: last.return_mean,
         episodes_to_90: evals
@@ -645,9 +750,8 @@ fn supervise(
             .as_str()
             .unwrap_or("unknown")
             .to_string(),
-        complete: !interrupted
-            && episodes >= t.episodes
-            && evals.last().is_some_and(|e| e.train_episodes >= t.episodes),
+        complete: !interrupted && episodes >= t.episodes && evaluated_all,
+        actors: t.actors,
         log_error: control_summary["log_error"]
             .as_str()
             .unwrap_or_default()

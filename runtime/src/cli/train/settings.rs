@@ -65,4 +65,12 @@ pub struct TrainConfig {
     /// control process drives it over FCI, in wall time (`advice train --hil`).
     #[serde(default)]
     pub hil: bool,
+    /// Control processes (simulated arms) feeding the one learner, each with seeds of its own;
+    /// the first also runs the evaluations (`advice train --actors N`).
+    #[serde(default = "one")]
+    pub actors: u32,
+}
+
+fn one() -> u32 {
+    1
 }

@@ -57,9 +57,18 @@ pub struct Summary {
     /// the run differs from an unbroken one).
     #[serde(default)]
     pub resumed_how: String,
+    /// Control processes that fed the learner (`train.actors`); with more than one, the
+    /// evaluations' episode counts are the learner's (over all actors) when it published the
+    /// evaluated policy.
+    #[serde(default = "one")]
+    pub actors: u32,
     /// Wall time of the whole run, s (the only field that differs between identical runs;
     /// a resumed run's counts the time of its last part only).
     pub wall_seconds: f64,
+}
+
+fn one() -> u32 {
+    1
 }
 
 impl Summary {
