@@ -5,7 +5,7 @@ mod common;
 
 use std::process::Command;
 
-use common::{advice, python, temp, text, workspace};
+use common::{advice, binary, python, temp, text, workspace};
 
 #[test]
 fn same_seed_gives_identical_demonstration_files() {
@@ -219,11 +219,41 @@ fn bench_learn_runs_the_pytorch_update_beside_its_own_or_says_why_not() {
     let o = bench(py.to_str().unwrap());
     if has_torch {
         assert!(o.status.success(), "{}", text(&o));
-        assert!(text(&o).contains("burn / PyTorch:"), "{}", text(&o));
+        assert!(text(&o).contains("advice / PyTorch:"), "{}", text(&o));
     } else {
         assert!(!o.status.success());
-        assert!(text(&o).contains("have torch?"), "{}", text(&o));
+        assert!(text(&o).contains("needs torch"), "{}", text(&o));
     }
+    // Both learners are timed, and their ratio printed, before any reference.
+    assert!(text(&o).contains("advice / burn:"), "{}", text(&o));
+}
+
+#[test]
+fn bench_compare_tables_what_it_can_and_says_what_is_missing() {
+    let o = Command::new(binary())
+        .args(["bench", "compare", "--python", "/nonexistent/python3"])
+        .args(["--updates", "2", "--episodes", "1"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let out = text(&o);
+    // The burn pairs need no Python: four rows (two sizes, with and without shaping).
+    let burn_rows = out
+        .lines()
+        .filter(|l| l.starts_with("| TD3 update") && l.contains("burn 0.22"))
+        .count();
+    assert_eq!(burn_rows, 4, "{out}");
+    for missing in ["PyTorch", "JAX", "MuJoCo Fetch", "pinocchio"] {
+        assert!(
+            out.lines()
+                .any(|l| l.starts_with("- ") && l.contains(missing) && l.contains("pip install")),
+            "{missing} not listed as missing with how to install it:\n{out}"
+        );
+    }
+    assert!(
+        !out.contains("| Panda FK"),
+        "no pinocchio, no kinematics row:\n{out}"
+    );
 }
 
 /// The subcommands listed under `Commands:` in a help page.

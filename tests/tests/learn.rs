@@ -179,3 +179,82 @@ fn a_learner_crash_and_restart_is_survived_by_both() {
         "control did not take the restarted learner's weights: {s}"
     );
 }
+
+#[test]
+fn a_stream_of_another_task_is_refused_and_the_other_actor_trains_on() {
+    let run = format!("t{}-mixed-tasks", std::process::id());
+    let run_set = format!("control.run=\"{run}\"");
+    let mut learn_args = vec![
+        "learn",
+        "--task",
+        "peg2d",
+        "--set",
+        &run_set,
+        "--set",
+        "learn.episodes=2",
+        "--set",
+        "learn.idle_timeout=20",
+    ];
+    learn_args.extend(SMALL);
+    let learner = advice_spawn(&learn_args);
+    std::thread::sleep(Duration::from_millis(300));
+    // A peg_insertion control process (6 observations, 3 actions) on the peg2d learner's run.
+    let wrong_log = format!("control.log_dir=\"{}\"", temp("mixed-wrong").display());
+    let wrong = advice_spawn(&[
+        "control",
+        "--task",
+        "peg_insertion",
+        "--set",
+        &run_set,
+        "--set",
+        &wrong_log,
+        "--set",
+        "control.actor_id=1",
+        "--set",
+        "control.episodes=1",
+        "--set",
+        "control.lockstep_episodes=0",
+        "--set",
+        "control.eval_every=0",
+    ])
+    .wait_with_output()
+    .unwrap();
+    assert!(wrong.status.success(), "{}", text(&wrong));
+    let right_log = format!("control.log_dir=\"{}\"", temp("mixed-right").display());
+    let right = advice_spawn(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &run_set,
+        "--set",
+        &right_log,
+        "--set",
+        "control.episodes=2",
+        "--set",
+        "control.lockstep_episodes=1",
+        "--set",
+        "control.eval_every=0",
+    ])
+    .wait_with_output()
+    .unwrap();
+    assert!(right.status.success(), "{}", text(&right));
+    let l = learner.wait_with_output().unwrap();
+    assert!(l.status.success(), "{}", text(&l));
+    let out = String::from_utf8_lossy(&l.stdout);
+    let refusal = out
+        .lines()
+        .find(|line| line.contains("\"refused\""))
+        .unwrap_or_else(|| panic!("no refusal printed:\n{out}"));
+    assert!(
+        refusal.contains("actor 1") && refusal.contains("6 observations"),
+        "{refusal}"
+    );
+    let m = metrics(&out);
+    assert_eq!(m.len(), 2, "only the peg2d actor's episodes trained: {out}");
+    let last = &m[1];
+    assert_eq!(last["charts/transitions_refused"], 40);
+    assert_eq!(last["charts/replay"], 80, "every peg2d transition taken");
+    assert_eq!(last["charts/transitions_by_actor"]["0"], 80);
+    assert_eq!(last["charts/transitions_missed"], 0);
+}
