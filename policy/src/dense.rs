@@ -168,6 +168,17 @@ pub fn matmul(
     }
 }
 
+/// Copies `rows` rows of `a` (`wa` wide) and `b` (`wb` wide) side by side into `out`: a critic's
+/// input `[s | a]`.
+pub fn concat_columns(a: &[f32], wa: usize, b: &[f32], wb: usize, rows: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.reserve(rows * (wa + wb));
+    for r in 0..rows {
+        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
+        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
+    }
+}
+
 /// A ReLU MLP: ReLU between layers, the last layer linear.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dense {
@@ -191,11 +202,6 @@ impl Tape {
     /// The network's output, `[rows, out]`.
     pub fn output(&self) -> &[f32] {
         self.acts.last().map_or(&[], Vec::as_slice)
-    }
-
-    /// The network's input as given to the pass.
-    pub fn input(&self) -> &[f32] {
-        self.acts.first().map_or(&[], Vec::as_slice)
     }
 }
 
@@ -387,16 +393,6 @@ impl Dense {
     /// Whether every parameter is finite.
     pub fn finite(&self) -> bool {
         self.params.iter().all(|v| v.is_finite())
-    }
-
-    /// The layers as (weight `[in, out]`, bias `[out]`).
-    pub fn layers(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
-        (0..self.depth())
-            .map(|l| {
-                let (w, b) = self.layer(l);
-                (w.to_vec(), b.to_vec())
-            })
-            .collect()
     }
 
     /// The weights as a real-time actor blob (`tanh` output), with observation statistics.

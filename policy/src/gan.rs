@@ -387,13 +387,15 @@ impl GanPotential {
 
     /// The critic's input rows `[normalise(s) | a]`.
     fn critic_input(&self, obs: &[f32], actions: &[f32], n: usize, m: usize) -> Vec<f32> {
-        let s = self.norm.normalize(obs);
-        let rows = obs.len() / n;
-        let mut x = Vec::with_capacity(rows * (n + m));
-        for r in 0..rows {
-            x.extend_from_slice(&s[r * n..(r + 1) * n]);
-            x.extend_from_slice(&actions[r * m..(r + 1) * m]);
-        }
+        let mut x = Vec::new();
+        crate::dense::concat_columns(
+            &self.norm.normalize(obs),
+            n,
+            actions,
+            m,
+            obs.len() / n,
+            &mut x,
+        );
         x
     }
 

@@ -1,5 +1,5 @@
 //! Networks for learning (burn, CPU): a ReLU MLP with seeded initialisation, polyak averaging,
-//! and export to the real-time actor's weight blob.
+//! and conversion to and from [`crate::dense::Dense`] (which exports the actor's weight blob).
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
@@ -7,7 +7,6 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::Rng;
-use crate::actor::{Activation, ActorWeights};
 
 /// A multilayer perceptron: ReLU between layers, the last layer linear.
 #[derive(Module, Debug)]
@@ -128,41 +127,6 @@ impl Mlp {
         let mut s = vec![self.layers[0].weight.val().dims()[0]];
         s.extend(self.layers.iter().map(|l| l.weight.val().dims()[1]));
         s
-    }
-
-    /// The weights as a real-time actor blob (`tanh` output), with observation statistics.
-    pub fn to_actor_weights(
-        &self,
-        version: u64,
-        obs_mean: &[f32],
-        obs_std: &[f32],
-    ) -> ActorWeights {
-        let sizes = self.sizes();
-        let layers = self
-            .layers
-            .iter()
-            .map(|l| {
-                let [inp, out] = l.weight.val().dims();
-                let w = values(&l.weight.val());
-                // burn stores [in, out]; the blob holds one row per output.
-                let mut rows = vec![0.0; inp * out];
-                for i in 0..inp {
-                    for o in 0..out {
-                        rows[o * inp + i] = w[i * out + o];
-                    }
-                }
-                let b = l.bias.as_ref().map_or(vec![0.0; out], |b| values(&b.val()));
-                (rows, b)
-            })
-            .collect();
-        ActorWeights {
-            version,
-            activation: Activation::Relu,
-            sizes,
-            obs_mean: obs_mean.to_vec(),
-            obs_std: obs_std.to_vec(),
-            layers,
-        }
     }
 }
 

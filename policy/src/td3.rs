@@ -18,7 +18,7 @@
 use burn::tensor::{Device, Tensor};
 
 use crate::Rng;
-use crate::dense::{Adam, Dense, Tape};
+use crate::dense::{Adam, Dense, Tape, concat_columns};
 use crate::nets::{Mlp, RunningNorm, tensor2, values};
 use crate::replay::Batch;
 
@@ -227,7 +227,6 @@ struct Scratch {
     actor_tape: Tape,
     actor_grads: Vec<f32>,
     actor_backup: Vec<f32>,
-    input_grad: Vec<f32>,
 }
 
 /// One half of the rows of an actor pass: tapes and buffers of its own thread.
@@ -267,16 +266,6 @@ pub struct Td3 {
     /// own, each product on one).
     threads: usize,
     scratch: Scratch,
-}
-
-/// Copies `rows` rows of `a` (`wa` wide) and `b` (`wb` wide) side by side into `out`.
-fn concat_cols(a: &[f32], wa: usize, b: &[f32], wb: usize, rows: usize, out: &mut Vec<f32>) {
-    out.clear();
-    out.reserve(rows * (wa + wb));
-    for r in 0..rows {
-        out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
-        out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
-    }
 }
 
 /// One critic's step towards `y`: forward on `x`, the loss `mean((q - y)^2)` (returned with
@@ -379,39 +368,14 @@ impl Td3 {
         actor.backward(tape, dpi, Some(grads), None, threads);
     }
 
-    /// `Q1(s, a)` at normalised states `s` and actions `a` (`rows` rows), and, if `weights`
-    /// is given, the gradient of `sum_r weights[r] * Q1(s_r, a_r)` with respect to `a`,
-    /// added to `da`.
-    #[allow(clippy::too_many_arguments)]
-    fn q1_and_action_grad(
-        &mut self,
-        s: &[f32],
-        a: &[f32],
-        rows: usize,
-        weights: Option<&[f32]>,
-        da: &mut [f32],
-    ) -> Vec<f32> {
+    /// `Q1(s, a)` at normalised states `s` and actions `a` (`rows` rows).
+    fn q1(&mut self, s: &[f32], a: &[f32], rows: usize) -> Vec<f32> {
         let (n, m) = (self.obs_dim, self.act_dim);
         let sc = &mut self.scratch;
-        concat_cols(s, n, a, m, rows, &mut sc.x);
-        let q = self.critics[0]
+        concat_columns(s, n, a, m, rows, &mut sc.x);
+        self.critics[0]
             .forward(&sc.x, rows, &mut sc.tapes[0], self.threads)
-            .to_vec();
-        if let Some(w) = weights {
-            self.critics[0].backward(
-                &mut sc.tapes[0],
-                w,
-                None,
-                Some(&mut sc.input_grad),
-                self.threads,
-            );
-            for r in 0..rows {
-                for j in 0..m {
-                    da[r * m + j] += sc.input_grad[r * (n + m) + n + j];
-                }
-            }
-        }
-        q
+            .to_vec()
     }
 
     /// One TD3 update on `batch`, shaped by `potential` if given, with `demos` (raw,
@@ -464,8 +428,8 @@ impl Td3 {
                 *a = (*a + e).clamp(-1.0, 1.0);
             }
             sc.next_action = next_action;
-            concat_cols(&sc.next, n, &sc.next_action, m, b, &mut sc.x_next);
-            concat_cols(&sc.obs, n, &batch.action, m, b, &mut sc.x);
+            concat_columns(&sc.next, n, &sc.next_action, m, b, &mut sc.x_next);
+            concat_columns(&sc.obs, n, &batch.action, m, b, &mut sc.x);
         }
 
         // Shaped reward.
@@ -617,7 +581,7 @@ impl Td3 {
         };
         let scale = weight / rows as f32;
         let backward = |h: &mut Half, s: &[f32], r: usize, gphi: Option<&[f32]>| -> f32 {
-            concat_cols(s, n, &h.pi, m, r, &mut h.x);
+            concat_columns(s, n, &h.pi, m, r, &mut h.x);
             let q_sum: f32 = critic.forward(&h.x, r, &mut h.critic, 1).iter().sum();
             let coefficient = vec![-scale; r];
             critic.backward(
@@ -664,9 +628,8 @@ impl Td3 {
         let mut tape = std::mem::take(&mut self.scratch.actor_tape);
         Self::pi(&self.actor, &s, rows, &mut tape, threads, &mut pi);
         let keep: Vec<f32> = if self.config.q_filter && self.config.objective == Objective::Td3Bc {
-            let mut none = vec![0.0; rows * m];
-            let q_demo = self.q1_and_action_grad(&s, a, rows, None, &mut none);
-            let q_pi = self.q1_and_action_grad(&s, &pi, rows, None, &mut none);
+            let q_demo = self.q1(&s, a, rows);
+            let q_pi = self.q1(&s, &pi, rows);
             q_demo
                 .iter()
                 .zip(&q_pi)
