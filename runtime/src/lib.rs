@@ -6,12 +6,13 @@
 //! | [`learn`] | `advice learn`, the learner process (TD3 on the shaped reward), and the shaping potentials it loads |
 //! | [`ipc`] | the iceoryx2 services between the two processes, both ends |
 //! | [`tasks`] | the paper's tasks, scripted demonstrators, the episode runner, demonstration files |
-//! | [`log`] | the run log: MCAP writer thread and reader |
+//! | [`log`] | the run log: MCAP writer thread, live view and reader |
+//! | [`proto`] | the logs' encoding: the `advice` protobuf schemas, the encoder, a schema-driven decoder |
 //! | [`rt`] | real-time plumbing: clocks, loop timing, the safety filter, the stop signal |
 //! | [`cli`] | the resolved config and the tools built on the processes: train, experiment, bench, probe, plots |
 //!
 //! Dependencies point down this list's layers: `cli` -> {`control`, `learn`} -> {`ipc`,
-//! `tasks`, `log`, `rt`}; nothing below `cli` sees the whole config.
+//! `tasks`, `log`, `rt`, `proto`} (and `log` -> `proto`); nothing below `cli` sees the whole config.
 //!
 //! ```no_run
 //! use advice_drivers::SimArm;
@@ -42,6 +43,7 @@ pub mod control;
 pub mod ipc;
 pub mod learn;
 pub mod log;
+pub mod proto;
 pub mod rt;
 pub mod tasks;
 

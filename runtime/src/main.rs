@@ -358,15 +358,15 @@ enum LogCommand {
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
     },
-    /// One CSV row per message of a topic (`time`, then the fields flattened: `q.0` ...
-    /// `q.6`), for pandas or polars.
+    /// One row per message of a topic (`log_time`, then the fields flattened: `q.0` ... `q.6`), as
+    /// CSV or Parquet, for pandas or polars.
     Export {
         /// An MCAP file (with its rotations) or a folder of logs.
         file: PathBuf,
         /// The topic, e.g. `/control/transition`.
         #[arg(long)]
         topic: String,
-        /// Output format (csv).
+        /// Output format: csv or parquet.
         #[arg(long, default_value = "csv")]
         format: String,
         /// The file to write.
@@ -766,7 +766,7 @@ fn run(cli: Cli) -> Result<()> {
             let files = advice_runtime::log::log_files(&file)?;
             let infos = files
                 .iter()
-                .map(|f| advice_runtime::log::read_log(f, false))
+                .map(|f| advice_runtime::log::check_log(f))
                 .collect::<Result<Vec<_>, _>>()?;
             if let [first, .., last] = files.as_slice() {
                 println!(
@@ -861,12 +861,9 @@ fn run(cli: Cli) -> Result<()> {
                     out,
                 },
         } => {
-            anyhow::ensure!(
-                format == "csv",
-                "--format {format}: this build writes csv (parquet is not built yet)"
-            );
+            let format: advice_runtime::cli::review::Format = format.parse()?;
             let files = advice_runtime::log::log_files(&file)?;
-            let rows = advice_runtime::cli::review::export_csv(&files, &topic, &out)?;
+            let rows = advice_runtime::cli::review::export(&files, &topic, format, &out)?;
             println!("wrote {} ({rows} rows)", out.display());
             Ok(())
         }

@@ -256,7 +256,7 @@ fn folders_keep_their_layers() {
         "cli" => 3,
         "control" | "learn" => 2,
         "log" => 1,
-        "ipc" | "tasks" | "rt" => 0,
+        "ipc" | "tasks" | "rt" | "proto" => 0,
         other => {
             panic!("a top-level module with no layer: {other} (add it here and in ARCHITECTURE.md)")
         }

@@ -428,3 +428,202 @@ fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
         "{t}"
     );
 }
+
+/// A short peg2d run by the expert, logged (a training episode and an evaluation).
+fn expert_log(name: &str) -> std::path::PathBuf {
+    let dir = temp(name);
+    let o = advice(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        "control.initial_policy=expert",
+        "--set",
+        "control.episodes=2",
+        "--set",
+        "control.eval_every=2",
+        "--set",
+        "control.eval_episodes=1",
+        "--set",
+        "control.ipc=false",
+        "--set",
+        &format!("control.log_dir=\"{}\"", dir.display()),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    dir
+}
+
+#[test]
+fn a_parquet_export_reads_back_in_pyarrow_with_the_values_the_rust_reader_decodes() {
+    let dir = expert_log("export-parquet");
+    let file = dir.join("control.mcap");
+    for topic in ["/control/transition", "/robot/state", "/control/timing"] {
+        let out = temp(&format!("{}.parquet", topic.replace('/', "_")));
+        let o = advice(&[
+            "log",
+            "export",
+            dir.to_str().unwrap(),
+            "--topic",
+            topic,
+            "--format",
+            "parquet",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        let script = "import json, sys, pyarrow.parquet as pq\n\
+            t = pq.read_table(sys.argv[1])\n\
+            rows = t.to_pylist()\n\
+            n = len(rows)\n\
+            print(json.dumps({'rows': n, 'columns': t.column_names, 'types': [str(f.type) for f in t.schema], 'sample': {k: rows[k] for k in (0, n // 2, n - 1)}}))";
+        let check = Command::new(python())
+            .args(["-c", script])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(check.status.success(), "{}", text(&check));
+        let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+        let messages = advice_runtime::log::read_log_with(&file, |t| t == topic)
+            .unwrap()
+            .messages;
+        let n = messages.len();
+        assert!(n > 1, "{topic}");
+        assert_eq!(report["rows"], n, "{topic}: {report}");
+        let columns: Vec<&str> = report["columns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap())
+            .collect();
+        assert_eq!(columns[0], "log_time");
+        for k in [0, n / 2, n - 1] {
+            let (_, time, v) = &messages[k];
+            let row = &report["sample"][k.to_string()];
+            assert_eq!(row["log_time"].as_f64().unwrap(), *time, "{topic} row {k}");
+            // Every flattened field of the message, in its column.
+            let mut checked = 0;
+            for c in &columns[1..] {
+                let value = c
+                    .split('.')
+                    .try_fold(v, |v, key| match key.parse::<usize>() {
+                        Ok(i) => v.get(i),
+                        Err(_) => v.get(key),
+                    });
+                let value = value.unwrap_or_else(|| panic!("{topic}: no {c} in {v}"));
+                assert_eq!(&row[*c], value, "{topic} row {k} column {c}");
+                checked += 1;
+            }
+            assert!(checked >= 5, "{topic}: {columns:?}");
+        }
+        if topic == "/robot/state" {
+            let types = report["types"].as_array().unwrap();
+            let tick = columns.iter().position(|c| *c == "tick").unwrap();
+            assert_eq!(types[tick], "uint64", "{report}");
+            let q0 = columns.iter().position(|c| *c == "q.0").unwrap();
+            assert_eq!(types[q0], "double", "{report}");
+        }
+    }
+}
+
+#[test]
+fn log_review_commands_refuse_bad_input_and_leave_no_partial_output() {
+    let dir = expert_log("review-bad");
+    let file = dir.join("control.mcap");
+    let f = file.to_str().unwrap();
+    let out = temp("bad-export.parquet");
+    let o = |args: &[&str]| {
+        let o = advice(args);
+        assert!(!o.status.success(), "{args:?} succeeded: {}", text(&o));
+        text(&o)
+    };
+    let o_str = out.to_str().unwrap();
+    let t = o(&["log", "export", f, "--topic", "/nope", "--out", o_str]);
+    assert!(t.contains("no topic `/nope`"), "{t}");
+    let t = o(&[
+        "log",
+        "export",
+        f,
+        "--topic",
+        "/robot/state",
+        "--format",
+        "xls",
+        "--out",
+        o_str,
+    ]);
+    assert!(t.contains("--format xls"), "{t}");
+    let t = o(&[
+        "log",
+        "export",
+        f,
+        "--topic",
+        "/robot/state",
+        "--format",
+        "parquet",
+        "--out",
+        "/proc/nowhere/x.parquet",
+    ]);
+    assert!(t.contains("/proc/nowhere/x.parquet"), "{t}");
+    assert!(!out.exists() && !out.with_file_name("bad-export.parquet.part").exists());
+    let png = temp("bad.png");
+    let p = png.to_str().unwrap();
+    let t = o(&[
+        "log",
+        "plot",
+        f,
+        "--topic",
+        "/robot/state",
+        "--field",
+        "nope.3",
+        "--out",
+        p,
+    ]);
+    assert!(t.contains("nope.3"), "{t}");
+    let t = o(&["log", "replay", f, "--episode", "99"]);
+    assert!(t.contains("episode 99"), "{t}");
+    assert!(!png.exists());
+    // A truncated file reads as far as its complete chunks; a foreign file is refused.
+    let bytes = std::fs::read(&file).unwrap();
+    let cut = temp("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let info = advice(&["log", "info", cut.to_str().unwrap()]);
+    assert!(info.status.success(), "{}", text(&info));
+    assert!(text(&info).contains("recovered"), "{}", text(&info));
+    let foreign = temp("foreign.mcap");
+    std::fs::write(&foreign, b"PK\x03\x04 not an mcap").unwrap();
+    let t = o(&["log", "info", foreign.to_str().unwrap()]);
+    assert!(t.contains("not an MCAP file"), "{t}");
+    // A message that does not decode against its schema is skipped and counted.
+    let body = b"\x1a\x28\x00"; // field 3 says 40 bytes follow; one does
+    let bad = temp("bad-message.mcap");
+    {
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&bad).unwrap(),
+        ))
+        .unwrap();
+        let schema = w
+            .add_schema(
+                "advice.RobotState",
+                "protobuf",
+                &advice_runtime::proto::descriptor_set(),
+            )
+            .unwrap();
+        let channel = w
+            .add_channel(schema, "/robot/state", "protobuf", &Default::default())
+            .unwrap();
+        for (seq, data) in [(1u32, &b"\x08\x05"[..]), (2, &body[..])] {
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: seq,
+                log_time: u64::from(seq),
+                publish_time: u64::from(seq),
+            };
+            w.write_to_known_channel(&header, data).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let info = advice(&["log", "info", bad.to_str().unwrap()]);
+    let t = text(&info);
+    assert!(info.status.success(), "{t}");
+    assert!(t.contains("did not decode against their schema: 1"), "{t}");
+    assert!(t.contains("message 2 on /robot/state"), "{t}");
+}

@@ -719,3 +719,128 @@ fn a_log_that_cannot_be_written_stops_the_arm_or_is_left_behind_as_configured() 
         assert!(info.counts["/robot/state"] > 1000, "{:?}", info.counts);
     }
 }
+
+#[test]
+fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_file_log_nothing() {
+    use std::io::BufRead;
+    let run = run_name("live");
+    let dir = temp("live");
+    let mut control = spawn_control(
+        &run,
+        dir.to_str().unwrap(),
+        &[
+            "control.clock=\"wall\"",
+            "control.ipc=false",
+            "control.episodes=0",
+            "control.duration=9",
+            "control.initial_policy=\"expert\"",
+            "log.live=\"127.0.0.1:0\"",
+            "log.live_hz=50",
+        ],
+    );
+    // The port the OS chose, from the line the control process prints at start.
+    let stdout = control.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send(line.clone());
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let url = loop {
+        let line = rx
+            .recv_timeout(Duration::from_secs(30))
+            .expect("no live view line from advice control");
+        if let Some(at) = line.find("ws://") {
+            break line[at..].split_whitespace().next().unwrap().to_string();
+        }
+    };
+    let client = |args: &[&str]| {
+        Command::new(python())
+            .arg(workspace().join("tests/python/live_client.py"))
+            .arg(&url)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let viewer = client(&["--topics", "/robot/state", "/tf", "--seconds", "3"]);
+    let stalled = client(&[
+        "--topics",
+        "/robot/state",
+        "/tf",
+        "--stall",
+        "5",
+        "--seconds",
+        "0.5",
+    ]);
+    let mut killed = client(&["--topics", "/robot/state", "/tf", "--seconds", "30"]);
+    std::thread::sleep(Duration::from_millis(2500));
+    killed.kill().unwrap();
+    let _ = killed.wait();
+    let out = viewer.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let stalled = stalled.wait_with_output().unwrap();
+    assert!(stalled.status.success(), "{}", text(&stalled));
+    let status = control.wait().unwrap();
+    let all = reader.join().unwrap();
+    assert!(status.success(), "{all}");
+    let s = common::summary(&all);
+
+    assert_eq!(
+        got["advertised"]["/robot/state"], "advice.RobotState",
+        "{got}"
+    );
+    assert_eq!(
+        got["advertised"]["/tf"], "foxglove.FrameTransforms",
+        "{got}"
+    );
+    assert_eq!(
+        got["first"]["/tf"]["transforms"], 8,
+        "the arm's eight frames: {got}"
+    );
+    // At 50 Hz of the 1 kHz loop's time: every 20th tick.
+    let ticks: Vec<u64> = got["ticks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_u64().unwrap())
+        .collect();
+    assert!(ticks.len() >= 50, "{} states in 3 s", ticks.len());
+    let mut gaps: Vec<u64> = ticks.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_unstable();
+    assert_eq!(gaps[gaps.len() / 2], 20, "median tick gap: {gaps:?}");
+    assert_eq!(
+        got["received"]["/tf"], got["received"]["/robot/state"],
+        "a frame message with every state: {got}"
+    );
+    // Nothing was dropped from the file log, which holds every tick, and what the viewer got
+    // is what the file holds.
+    assert_eq!(s["log_dropped"], 0, "{all}");
+    let info =
+        advice_runtime::log::read_log_with(&dir.join("control.mcap"), |t| t == "/robot/state")
+            .unwrap();
+    assert_eq!(
+        info.counts["/robot/state"],
+        s["ticks"].as_u64().unwrap(),
+        "{all}"
+    );
+    let first = &got["first"]["/robot/state"];
+    let logged = info
+        .messages
+        .iter()
+        .find(|(_, _, v)| v["tick"] == first["tick"])
+        .map(|(_, _, v)| v)
+        .unwrap();
+    for field in ["q", "dq", "ee_position", "tau"] {
+        assert_eq!(logged[field], first[field], "{field}");
+    }
+}

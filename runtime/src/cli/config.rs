@@ -634,6 +634,17 @@ impl Config {
         range("log.state_every", l.state_every, 1, 1_000_000)?;
         range("log.tf_every", l.tf_every, 1, 1_000_000)?;
         range("log.timing_every", l.timing_every, 1, 100_000_000)?;
+        range("log.live_hz", l.live_hz, 0.1, 1000.0)?;
+        if !l.live.is_empty()
+            && l.live
+                .rsplit_once(':')
+                .is_none_or(|(host, port)| host.is_empty() || port.parse::<u16>().is_err())
+        {
+            return Err(ConfigError::Invalid(format!(
+                "log.live = \"{}\": not host:port (e.g. \"127.0.0.1:8765\")",
+                l.live
+            )));
+        }
         let g = &self.learn.gail;
         widths("learn.gail.hidden", &g.hidden)?;
         range("learn.gail.lr", g.lr, 1e-7, 1.0)?;

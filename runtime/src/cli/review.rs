@@ -145,7 +145,7 @@ pub fn plot(
 }
 
 /// The leaves of `v` as (column, value): `q.0`, `ee_position.2`, `desired.5`, `reason`.
-fn flatten(v: &serde_json::Value, prefix: &str, out: &mut Vec<(String, String)>) {
+fn flatten(v: &serde_json::Value, prefix: &str, out: &mut Vec<(String, serde_json::Value)>) {
     let name = |k: &str| {
         if prefix.is_empty() {
             k.to_string()
@@ -159,9 +159,7 @@ fn flatten(v: &serde_json::Value, prefix: &str, out: &mut Vec<(String, String)>)
             .iter()
             .enumerate()
             .for_each(|(i, v)| flatten(v, &name(&i.to_string()), out)),
-        serde_json::Value::String(s) => out.push((prefix.to_string(), csv_field(s))),
-        serde_json::Value::Null => out.push((prefix.to_string(), String::new())),
-        other => out.push((prefix.to_string(), other.to_string())),
+        leaf => out.push((prefix.to_string(), leaf.clone())),
     }
 }
 
@@ -174,57 +172,248 @@ fn csv_field(s: &str) -> String {
     }
 }
 
-/// Writes every message of `topic` as one CSV row (`time` first, then the message's fields
-/// flattened: `q.0` ... `q.6`), so pandas and polars read it directly. Written beside `out`
-/// and renamed. Returns the rows written.
-pub fn export_csv(files: &[PathBuf], topic: &str, out: &Path) -> Result<usize> {
-    use std::io::Write;
-    let mut columns: Vec<String> = Vec::new();
-    let mut rows: Vec<Vec<(String, String)>> = Vec::new();
-    let mut seen = false;
-    for file in files {
-        let info = read_log_with(file, |t| t == topic)?;
-        seen |= info.counts.contains_key(topic);
-        for (_, t, v) in &info.messages {
-            let mut row = vec![("time".to_string(), format!("{t}"))];
-            flatten(v, "", &mut row);
-            for (c, _) in &row {
-                if !columns.contains(c) {
-                    columns.push(c.clone());
+/// A topic as a table: one row per message, `log_time` (s) first, then every leaf
+/// of the message (a field a message lacks is empty in its row).
+#[derive(Debug, Clone, Default)]
+pub struct Table {
+    /// Column names in order of first appearance.
+    pub columns: Vec<String>,
+    /// Rows: one value per column (null where the message had none).
+    pub rows: Vec<Vec<serde_json::Value>>,
+}
+
+impl Table {
+    /// Every message of `topic` in the log `files`.
+    pub fn of_topic(files: &[PathBuf], topic: &str) -> Result<Self> {
+        let mut table = Self::default();
+        let mut index = std::collections::HashMap::new();
+        let mut seen = false;
+        for file in files {
+            let info = read_log_with(file, |t| t == topic)?;
+            seen |= info.counts.contains_key(topic);
+            for (_, t, v) in &info.messages {
+                let mut leaves = vec![("log_time".to_string(), serde_json::Value::from(*t))];
+                flatten(v, "", &mut leaves);
+                let mut row = vec![serde_json::Value::Null; table.columns.len()];
+                for (c, value) in leaves {
+                    let k = *index.entry(c.clone()).or_insert_with(|| {
+                        table.columns.push(c);
+                        table.columns.len() - 1
+                    });
+                    if k >= row.len() {
+                        row.resize(k + 1, serde_json::Value::Null);
+                    }
+                    row[k] = value;
                 }
+                table.rows.push(row);
             }
-            rows.push(row);
         }
+        if !seen {
+            bail!("the log has no topic `{topic}` (`advice log info` lists its channels)");
+        }
+        let n = table.columns.len();
+        for row in &mut table.rows {
+            row.resize(n, serde_json::Value::Null);
+        }
+        Ok(table)
     }
-    if !seen {
-        bail!("the log has no topic `{topic}` (`advice log info` lists its channels)");
-    }
-    let name = out
-        .file_name()
-        .context("--out needs a file name")?
-        .to_string_lossy();
-    let part = out.with_file_name(format!("{name}.part"));
-    let write = || -> std::io::Result<()> {
-        let mut w = std::io::BufWriter::new(std::fs::File::create(&part)?);
-        writeln!(w, "{}", columns.join(","))?;
-        for row in &rows {
-            let line: Vec<&str> = columns
+
+    fn write_csv(&self, path: &Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(w, "{}", self.columns.join(","))?;
+        for row in &self.rows {
+            let line: Vec<String> = row
                 .iter()
-                .map(|c| {
-                    row.iter()
-                        .find(|(k, _)| k == c)
-                        .map_or("", |(_, v)| v.as_str())
+                .map(|v| match v {
+                    serde_json::Value::Null => String::new(),
+                    serde_json::Value::String(s) => csv_field(s),
+                    other => other.to_string(),
                 })
                 .collect();
             writeln!(w, "{}", line.join(","))?;
         }
         w.flush()
-    };
-    if let Err(e) = write().and_then(|()| std::fs::rename(&part, out)) {
-        let _ = std::fs::remove_file(&part);
-        return Err(e).with_context(|| format!("writing {}", out.display()));
     }
-    Ok(rows.len())
+
+    /// The Parquet type of column `k`: booleans, integers (u64 as INT64 with an unsigned
+    /// annotation), doubles, or text for anything else (a column that mixes kinds).
+    fn kind(&self, k: usize) -> Kind {
+        let mut kind = None;
+        for row in &self.rows {
+            let this = match &row[k] {
+                serde_json::Value::Null => continue,
+                serde_json::Value::Bool(_) => Kind::Bool,
+                serde_json::Value::Number(n) if n.is_u64() => Kind::U64,
+                serde_json::Value::Number(n) if n.is_i64() => Kind::I64,
+                serde_json::Value::Number(_) => Kind::F64,
+                _ => Kind::Text,
+            };
+            kind = Some(match (kind, this) {
+                (None, t) => t,
+                (Some(a), b) if a == b => a,
+                (Some(Kind::U64 | Kind::I64 | Kind::F64), Kind::U64 | Kind::I64 | Kind::F64) => {
+                    Kind::F64
+                }
+                _ => Kind::Text,
+            });
+        }
+        kind.unwrap_or(Kind::F64)
+    }
+
+    fn write_parquet(&self, path: &Path) -> std::result::Result<(), String> {
+        use parquet::basic::{Compression, LogicalType, Repetition, Type as Physical, ZstdLevel};
+        use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int64Type};
+        use parquet::file::properties::WriterProperties;
+        use parquet::file::writer::SerializedFileWriter;
+        use parquet::schema::types::Type;
+        use std::sync::Arc;
+        let e = |e: parquet::errors::ParquetError| e.to_string();
+        let kinds: Vec<Kind> = (0..self.columns.len()).map(|k| self.kind(k)).collect();
+        let fields = self
+            .columns
+            .iter()
+            .zip(&kinds)
+            .map(|(name, kind)| {
+                let (physical, logical) = match kind {
+                    Kind::Bool => (Physical::BOOLEAN, None),
+                    Kind::U64 => (
+                        Physical::INT64,
+                        Some(LogicalType::Integer(parquet::basic::IntType {
+                            bit_width: 64,
+                            is_signed: false,
+                        })),
+                    ),
+                    Kind::I64 => (Physical::INT64, None),
+                    Kind::F64 => (Physical::DOUBLE, None),
+                    Kind::Text => (Physical::BYTE_ARRAY, Some(LogicalType::String)),
+                };
+                Type::primitive_type_builder(name, physical)
+                    .with_repetition(Repetition::OPTIONAL)
+                    .with_logical_type(logical)
+                    .build()
+                    .map(Arc::new)
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(e)?;
+        let schema = Type::group_type_builder("schema")
+            .with_fields(fields)
+            .build()
+            .map_err(e)?;
+        let props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .build();
+        let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+        let mut writer =
+            SerializedFileWriter::new(file, Arc::new(schema), Arc::new(props)).map_err(e)?;
+        for rows in self.rows.chunks(65_536) {
+            let mut group = writer.next_row_group().map_err(e)?;
+            let mut k = 0;
+            while let Some(mut column) = group.next_column().map_err(e)? {
+                let cells = rows.iter().map(|r| &r[k]);
+                let levels: Vec<i16> = cells.clone().map(|v| i16::from(!v.is_null())).collect();
+                let present = cells.filter(|v| !v.is_null());
+                match kinds[k] {
+                    Kind::Bool => {
+                        let v: Vec<bool> = present.map(|v| v.as_bool().unwrap_or(false)).collect();
+                        column
+                            .typed::<BoolType>()
+                            .write_batch(&v, Some(&levels), None)
+                    }
+                    Kind::U64 => {
+                        // Stored as the same 64 bits (the column is annotated unsigned).
+                        let v: Vec<i64> = present
+                            .map(|v| v.as_u64().unwrap_or(0).cast_signed())
+                            .collect();
+                        column
+                            .typed::<Int64Type>()
+                            .write_batch(&v, Some(&levels), None)
+                    }
+                    Kind::I64 => {
+                        let v: Vec<i64> = present.map(|v| v.as_i64().unwrap_or(0)).collect();
+                        column
+                            .typed::<Int64Type>()
+                            .write_batch(&v, Some(&levels), None)
+                    }
+                    Kind::F64 => {
+                        let v: Vec<f64> = present.map(|v| v.as_f64().unwrap_or(f64::NAN)).collect();
+                        column
+                            .typed::<DoubleType>()
+                            .write_batch(&v, Some(&levels), None)
+                    }
+                    Kind::Text => {
+                        let v: Vec<ByteArray> = present
+                            .map(|v| match v {
+                                serde_json::Value::String(s) => ByteArray::from(s.as_str()),
+                                other => ByteArray::from(other.to_string().as_str()),
+                            })
+                            .collect();
+                        column
+                            .typed::<ByteArrayType>()
+                            .write_batch(&v, Some(&levels), None)
+                    }
+                }
+                .map_err(e)?;
+                column.close().map_err(e)?;
+                k += 1;
+            }
+            group.close().map_err(e)?;
+        }
+        writer.close().map_err(e)?;
+        Ok(())
+    }
+}
+
+/// A Parquet column's type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Bool,
+    U64,
+    I64,
+    F64,
+    Text,
+}
+
+/// The formats `advice log export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// Comma-separated text, a header line first.
+    Csv,
+    /// Apache Parquet (zstd), one typed column per field.
+    Parquet,
+}
+
+impl std::str::FromStr for Format {
+    type Err = anyhow::Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "csv" => Ok(Self::Csv),
+            "parquet" => Ok(Self::Parquet),
+            other => bail!("--format {other}: the formats are csv and parquet"),
+        }
+    }
+}
+
+/// Writes every message of `topic` as one row (`log_time` first, then the message's fields
+/// flattened: `q.0` ... `q.6`), so pandas and polars read it directly. Written beside `out`
+/// and renamed: a failure leaves no partial file. Returns the rows written.
+pub fn export(files: &[PathBuf], topic: &str, format: Format, out: &Path) -> Result<usize> {
+    let table = Table::of_topic(files, topic)?;
+    let name = out
+        .file_name()
+        .context("--out needs a file name")?
+        .to_string_lossy();
+    let part = out.with_file_name(format!("{name}.part"));
+    let written = match format {
+        Format::Csv => table.write_csv(&part).map_err(|e| e.to_string()),
+        Format::Parquet => table.write_parquet(&part),
+    };
+    if let Err(e) = written.and_then(|()| std::fs::rename(&part, out).map_err(|e| e.to_string())) {
+        let _ = std::fs::remove_file(&part);
+        bail!("writing {}: {e}", out.display());
+    }
+    Ok(table.rows.len())
 }
 
 #[cfg(test)]
@@ -248,10 +437,11 @@ mod tests {
         let mut out = Vec::new();
         flatten(&v, "", &mut out);
         let get = |k: &str| out.iter().find(|(c, _)| c == k).map(|(_, v)| v.clone());
-        assert_eq!(get("q.1").as_deref(), Some("2.5"));
-        assert_eq!(get("reason").as_deref(), Some("\"a, \"\"b\"\"\""));
-        assert_eq!(get("first").as_deref(), Some(""));
-        assert_eq!(get("ok").as_deref(), Some("true"));
+        assert_eq!(get("q.1"), Some(serde_json::json!(2.5)));
+        assert_eq!(get("reason"), Some(serde_json::json!("a, \"b\"")));
+        assert_eq!(get("first"), Some(serde_json::Value::Null));
+        assert_eq!(get("ok"), Some(serde_json::json!(true)));
+        assert_eq!(csv_field("a, \"b\""), "\"a, \"\"b\"\"\"");
     }
 }
 
@@ -413,7 +603,10 @@ pub fn replay(files: &[PathBuf], episode: u64, eval: bool) -> Result<Vec<ReplayS
             arm.command(&ArmCommand::CartesianVelocity(filtered))?;
             tick += 1;
             if let Some(p) = logged.get(&tick) {
-                let now = arm.read()?.ee_position;
+                // The log holds the TCP as f32 (a log from before the protobuf encoding: f64,
+                // which rounding both sides alike leaves at 0 for an exact replay).
+                let now = arm.read()?.ee_position.map(|x| f64::from(x as f32));
+                let p = p.map(|x| f64::from(x as f32));
                 let d = (0..3).map(|i| (now[i] - p[i]).powi(2)).sum::<f64>().sqrt();
                 max_distance = max_distance.max(d);
                 last = Some(d);

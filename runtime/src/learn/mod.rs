@@ -75,14 +75,16 @@ fn fresh_path(path: &Path) -> std::path::PathBuf {
         .expect("some free name")
 }
 
-/// The learner's metrics log: one JSON message per episode on `/learn/metrics`, written
-/// unchunked and flushed at once, so a killed learner loses nothing it printed. (A chunk closed
-/// after each message would do the same, but the writer keeps an index entry per chunk for
-/// the file's summary: about 0.7 kB of memory per episode, the learner's only growth.)
+/// The learner's metrics log: one `advice.LearnMetrics` message per episode on
+/// `/learn/metrics`, written unchunked and flushed at once, so a killed learner loses nothing it
+/// printed. (A chunk closed after each message would do the same, but the writer keeps an index
+/// entry per chunk for the file's summary: about 0.7 kB of memory per episode, the learner's
+/// only growth.)
 struct MetricsLog {
     writer: mcap::Writer<std::io::BufWriter<std::fs::File>>,
     channel: u16,
     sequence: u32,
+    buf: Vec<u8>,
 }
 
 impl MetricsLog {
@@ -96,16 +98,18 @@ impl MetricsLog {
             .use_chunks(false)
             .library("advice")
             .create(std::io::BufWriter::new(file))?;
-        let schema = writer.add_schema("advice.LearnMetrics", "jsonschema", br#"{"type":"object","required":["episode"],"properties":{"episode":{"type":"integer"}}}"#)?;
-        let channel = writer.add_channel(schema, "/learn/metrics", "json", &Default::default())?;
+        let channels =
+            crate::proto::add_channels(&mut writer, &[("/learn/metrics", "LearnMetrics")])?;
         Ok(Self {
             writer,
-            channel,
+            channel: channels["/learn/metrics"],
             sequence: 0,
+            buf: Vec::with_capacity(512),
         })
     }
 
-    fn write(&mut self, time: f64, metrics: &serde_json::Value) -> Result<()> {
+    /// Writes the metrics line `m` (the JSON the learner prints) as an `advice.LearnMetrics`.
+    fn write(&mut self, time: f64, m: &serde_json::Value) -> Result<()> {
         self.sequence += 1;
         let t = (time.max(0.0) * 1e9) as u64;
         let header = mcap::records::MessageHeader {
@@ -114,8 +118,47 @@ impl MetricsLog {
             log_time: t,
             publish_time: t,
         };
-        self.writer
-            .write_to_known_channel(&header, metrics.to_string().as_bytes())?;
+        let n = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+        let u = |k: &str| m[k].as_u64().unwrap_or(0);
+        self.buf.clear();
+        crate::proto::Enc(&mut self.buf)
+            .u64(1, u("episode"))
+            .msg(2, |c| {
+                c.f64(1, n("charts/return"))
+                    .bool(2, m["charts/success"].as_bool().unwrap_or(false))
+                    .f64(3, n("charts/q_mean"))
+                    .f64(4, n("charts/phi_mean"))
+                    .f64(5, n("charts/shaping_mean"))
+                    .u64(6, u("charts/updates"))
+                    .u64(7, u("charts/updates_skipped"))
+                    .f64(9, n("charts/updates_per_s"))
+                    .u64(10, u("charts/replay"))
+                    .u64(11, u("charts/policy_version"))
+                    .u64(12, u("charts/transitions_missed"))
+                    .u64(13, u("charts/actor"))
+                    .u64(14, u("charts/actors"))
+                    .u64(16, u("charts/transitions_refused"));
+                if let Some(g) = m["charts/gail_reward_mean"].as_f64() {
+                    c.f64(8, g);
+                }
+                let missed = &m["charts/transitions_missed_by_actor"];
+                if let Some(by_actor) = m["charts/transitions_by_actor"].as_object() {
+                    for (actor, received) in by_actor {
+                        c.msg(15, |a| {
+                            a.u64(1, actor.parse().unwrap_or(0))
+                                .u64(2, received.as_u64().unwrap_or(0))
+                                .u64(3, missed[actor].as_u64().unwrap_or(0));
+                        });
+                    }
+                }
+            })
+            .msg(3, |l| {
+                l.f64(1, n("losses/critic")).f64(2, n("losses/actor"));
+                if let Some(d) = m["losses/discriminator"].as_f64() {
+                    l.f64(3, d);
+                }
+            });
+        self.writer.write_to_known_channel(&header, &self.buf)?;
         self.writer.flush()?;
         Ok(())
     }

@@ -34,6 +34,11 @@ pub struct LogConfig {
     /// When the log cannot be written (a full disk, a folder gone read-only): "stop" ramps the
     /// arm to rest and ends the run (its data would be lost), "continue" runs on without a log.
     pub on_error: OnLogError,
+    /// `host:port` of a Foxglove WebSocket server streaming the log's channels while the run
+    /// goes on (a live view); empty: none. Loopback unless a person sets another address.
+    pub live: String,
+    /// The rate (Hz) the live view sends the robot state and `/tf` at (other topics go whole).
+    pub live_hz: f64,
 }
 
 /// What the run does when its log cannot be written.

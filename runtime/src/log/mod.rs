@@ -25,16 +25,18 @@
 //! (`control.r1.mcap`, ...); [`read_resume`] reads where the run stands from all of them.
 
 mod channel;
+mod live;
 mod reader;
 mod resume;
 mod writer;
 
 pub use channel::{LogConfig, LogError, LogRecord, LogSender, OnLogError};
 pub use reader::{
-    EpisodeRow, LogInfo, episode_row, episodes, is_episode_topic, log_files, log_segments,
-    merge_info, print_episodes, print_info, read_log, read_log_with, resumed_base,
+    EpisodeRow, LogInfo, check_log, episode_row, episodes, is_episode_topic, log_files,
+    log_segments, merge_info, print_episodes, print_info, read_log, read_log_with, resumed_base,
 };
 pub use resume::{LoggedEpisode, LoggedEval, ResumePoint, read_resume};
 pub use writer::{
     FileHeader, LogFailure, LogWriter, Written, frame_transforms, rotated_path, scene_update,
+    timestamp,
 };

@@ -22,6 +22,10 @@ pub struct LogInfo {
     pub stopped_at: Option<String>,
     /// Messages decoded, per topic, in order of log time: the JSON values (only if asked).
     pub messages: Vec<(String, f64, serde_json::Value)>,
+    /// Messages that did not decode against their channel's schema (skipped, each logged).
+    pub undecodable: u64,
+    /// Each topic's schema name and message encoding (`advice.RobotState (protobuf)`).
+    pub schemas: BTreeMap<String, String>,
 }
 
 /// Reads every complete chunk of `path`; a file whose writer was killed gives what was
@@ -32,6 +36,16 @@ pub fn read_log(path: &Path, keep_messages: bool) -> Result<LogInfo, LogError> {
 
 /// As [`read_log`], keeping the messages of the topics `keep` accepts.
 pub fn read_log_with(path: &Path, keep: impl Fn(&str) -> bool) -> Result<LogInfo, LogError> {
+    read(path, keep, false)
+}
+
+/// As [`read_log`], decoding every message against its schema (`advice log info`): the ones
+/// that do not decode are counted in [`LogInfo::undecodable`] and named in the log.
+pub fn check_log(path: &Path) -> Result<LogInfo, LogError> {
+    read(path, |_| false, true)
+}
+
+fn read(path: &Path, keep: impl Fn(&str) -> bool, decode_all: bool) -> Result<LogInfo, LogError> {
     let bytes = std::fs::read(path).map_err(|e| LogError::Io {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -54,6 +68,7 @@ pub fn read_log_with(path: &Path, keep: impl Fn(&str) -> bool) -> Result<LogInfo
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
+    let mut decoders = BTreeMap::new();
     for message in stream {
         let message = match message {
             Ok(m) => m,
@@ -66,17 +81,53 @@ pub fn read_log_with(path: &Path, keep: impl Fn(&str) -> bool) -> Result<LogInfo
         info.span = Some(info.span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
         let topic = message.channel.topic.clone();
         *info.counts.entry(topic.clone()).or_default() += 1;
-        if topic == "/control/episode"
-            && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&message.data)
-        {
+        if !info.schemas.contains_key(&topic) {
+            let name = message
+                .channel
+                .schema
+                .as_ref()
+                .map_or("", |s| s.name.as_str());
+            let encoding = &message.channel.message_encoding;
+            info.schemas
+                .insert(topic.clone(), format!("{name} ({encoding})"));
+        }
+        let episode = topic == "/control/episode";
+        if !(episode || decode_all || keep(&topic)) {
+            continue;
+        }
+        let decoder = match decoders.entry(message.channel.id) {
+            std::collections::btree_map::Entry::Occupied(d) => d.into_mut(),
+            std::collections::btree_map::Entry::Vacant(slot) => {
+                slot.insert(crate::proto::MessageDecoder::of(&message.channel).map_err(
+                    |message| LogError::Io {
+                        path: path.to_path_buf(),
+                        message,
+                    },
+                )?)
+            }
+        };
+        let value = match decoder.decode(&message.data) {
+            Ok(v) => v,
+            Err(e) => {
+                // A message that does not decode against its own schema: the rest of the file
+                // is still read, and the log says which.
+                tracing::warn!(
+                    "{}: message {} on {topic}: {e}; skipped",
+                    path.display(),
+                    message.sequence
+                );
+                info.undecodable += 1;
+                continue;
+            }
+        };
+        if episode {
             info.episodes.push((
-                v["return"].as_f64().unwrap_or(f64::NAN),
-                v["success"].as_bool().unwrap_or(false),
-                v["length"].as_u64().unwrap_or(0),
+                value["return"].as_f64().unwrap_or(f64::NAN),
+                value["success"].as_bool().unwrap_or(false),
+                value["length"].as_u64().unwrap_or(0),
             ));
         }
         if keep(&topic) {
-            let value = serde_json::from_slice(&message.data).unwrap_or(serde_json::Value::Null);
             info.messages.push((topic, t, value));
         }
     }
@@ -109,6 +160,12 @@ pub fn print_info(path: &Path, info: &LogInfo) {
     if let Some(reason) = &info.stopped_at {
         println!("  reading stopped at: {reason}");
     }
+    if info.undecodable > 0 {
+        println!(
+            "  messages that did not decode against their schema: {} (skipped)",
+            info.undecodable
+        );
+    }
     if let Some((a, b)) = info.span {
         println!("  time span: {a:.3} s .. {b:.3} s ({:.3} s)", b - a);
     }
@@ -120,7 +177,8 @@ pub fn print_info(path: &Path, info: &LogInfo) {
     }
     println!("  channels:");
     for (topic, n) in &info.counts {
-        println!("    {topic:<22} {n:>9} messages");
+        let schema = info.schemas.get(topic).map_or("", String::as_str);
+        println!("    {topic:<22} {n:>9} messages  {schema}");
     }
     let n = info.episodes.len();
     if n > 0 {
@@ -215,6 +273,10 @@ pub fn merge_info(infos: Vec<LogInfo>) -> LogInfo {
             (x, y) => x.or(y),
         };
         all.complete &= info.complete;
+        all.undecodable += info.undecodable;
+        for (topic, schema) in info.schemas {
+            all.schemas.entry(topic).or_insert(schema);
+        }
         all.episodes.extend(info.episodes);
         if k == 0 {
             all.meta = info.meta;

@@ -62,13 +62,22 @@ pub struct LoggedEpisode {
     pub transitions: Vec<LoggedTransition>,
 }
 
+/// The noise streams of an episode record: eight words (training, then evaluation), or in a
+/// log from before the protobuf encoding two arrays of four.
 fn noise_of(v: &serde_json::Value) -> Option<[[u64; 4]; 2]> {
-    let stream = |k: usize| -> Option<[u64; 4]> {
-        let a = v["noise"].get(k)?.as_array()?;
-        let w: Vec<u64> = a.iter().filter_map(|x| x.as_u64()).collect();
-        w.try_into().ok()
-    };
-    Some([stream(0)?, stream(1)?])
+    let words: Vec<u64> = v["noise"]
+        .as_array()?
+        .iter()
+        .flat_map(|x| match x.as_array() {
+            Some(a) => a.iter().map(|w| w.as_u64()).collect(),
+            None => vec![x.as_u64()],
+        })
+        .collect::<Option<_>>()?;
+    let words: [u64; 8] = words.try_into().ok()?;
+    Some([
+        std::array::from_fn(|i| words[i]),
+        std::array::from_fn(|i| words[4 + i]),
+    ])
 }
 
 fn numbers(v: &serde_json::Value, k: &str) -> Vec<f64> {

@@ -1,5 +1,5 @@
-//! The writer thread: encodes [`LogRecord`]s as JSON with JSON Schema, chunks, flushes and
-//! rotates files.
+//! The writer thread: encodes [`LogRecord`]s as protobuf (the `advice` schemas and Foxglove's),
+//! chunks, flushes and rotates files.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -11,68 +11,46 @@ use std::time::{Duration, Instant};
 
 use advice_urdf::Chain;
 use crossbeam_channel::Receiver;
+use foxglove::messages::{FrameTransforms, SceneUpdate};
 use serde_json::json;
 
 use super::channel::{LogConfig, LogError, LogRecord, LogSender};
+use super::live::Live;
+use crate::proto::{self, Enc};
 
-/// Schemas by topic: (topic, schema name, JSON Schema).
-const TOPICS: [(&str, &str, &str); 11] = [
-    (
-        "/robot_description",
-        "std_msgs/String",
-        r#"{"type":"object","required":["data"],"properties":{"data":{"type":"string"}}}"#,
-    ),
+/// How a topic is encoded.
+#[derive(Clone, Copy)]
+enum Schema {
+    /// An `advice` protobuf message ([`proto::MESSAGES`]).
+    Advice(&'static str),
+    /// One of Foxglove's protobuf messages.
+    Foxglove(fn() -> (String, Vec<u8>)),
+}
+
+/// The topics of a control log and their schemas (`/robot_description` is JSON with a JSON
+/// Schema as well: Foxglove's URDF layer reads the ROS `std_msgs/String` shape from a topic).
+const TOPICS: [(&str, Schema); 10] = [
     (
         "/scene",
-        "foxglove.SceneUpdate",
-        r#"{"title":"foxglove.SceneUpdate","type":"object","required":["deletions","entities"],"properties":{"deletions":{"type":"array"},"entities":{"type":"array","items":{"type":"object","required":["timestamp","frame_id","id","lifetime","frame_locked","cubes"],"properties":{"timestamp":{"type":"object","required":["sec","nsec"],"properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0}}},"frame_id":{"type":"string"},"id":{"type":"string"},"lifetime":{"type":"object"},"frame_locked":{"type":"boolean"},"metadata":{"type":"array"},"arrows":{"type":"array"},"cubes":{"type":"array","items":{"type":"object","required":["pose","size","color"],"properties":{"pose":{"type":"object"},"size":{"type":"object"},"color":{"type":"object"}}}},"spheres":{"type":"array"},"cylinders":{"type":"array"},"lines":{"type":"array"},"triangles":{"type":"array"},"texts":{"type":"array"},"models":{"type":"array"}}}}}}"#,
+        Schema::Foxglove(proto::foxglove_schema::<foxglove::messages::SceneUpdate>),
     ),
-    (
-        "/robot/state",
-        "advice.RobotState",
-        r#"{"type":"object","required":["tick","time","q","dq","tau","q_d","ee_position","ee_orientation","ee_velocity","gripper_width"],"properties":{"tick":{"type":"integer"},"time":{"type":"number"},"q":{"type":"array","items":{"type":"number"},"minItems":7,"maxItems":7},"dq":{"type":"array","items":{"type":"number"}},"tau":{"type":"array","items":{"type":"number"}},"q_d":{"type":"array","items":{"type":"number"}},"ee_position":{"type":"array","items":{"type":"number"},"minItems":3,"maxItems":3},"ee_orientation":{"type":"array","items":{"type":"number"},"minItems":4,"maxItems":4},"ee_velocity":{"type":"array","items":{"type":"number"}},"gripper_width":{"type":"number"}}}"#,
-    ),
+    ("/robot/state", Schema::Advice("RobotState")),
     (
         "/tf",
-        "foxglove.FrameTransforms",
-        r#"{"title":"foxglove.FrameTransforms","type":"object","required":["transforms"],"properties":{"transforms":{"type":"array","items":{"type":"object","required":["timestamp","parent_frame_id","child_frame_id","translation","rotation"],"properties":{"timestamp":{"type":"object","required":["sec","nsec"],"properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","required":["x","y","z"],"properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","required":["x","y","z","w"],"properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#,
+        Schema::Foxglove(proto::foxglove_schema::<foxglove::messages::FrameTransforms>),
     ),
-    (
-        "/control/command",
-        "advice.Command",
-        r#"{"type":"object","required":["time","desired","filtered"],"properties":{"time":{"type":"number"},"desired":{"type":"array","items":{"type":["number","null"]}},"filtered":{"type":"array","items":{"type":"number"}}}}"#,
-    ),
-    (
-        "/control/transition",
-        "advice.Transition",
-        r#"{"type":"object","required":["seq","episode","step","policy_version","obs","action","reward","next_obs","done","success"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"step":{"type":"integer"},"policy_version":{"type":"integer"},"obs":{"type":"array","items":{"type":"number"}},"action":{"type":"array","items":{"type":"number"}},"reward":{"type":"number"},"next_obs":{"type":"array","items":{"type":"number"}},"done":{"type":"boolean"},"success":{"type":"boolean"}}}"#,
-    ),
-    (
-        "/control/episode",
-        "advice.EpisodeRecord",
-        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"},"noise":{"type":"array","items":{"type":"array","items":{"type":"integer","minimum":0},"minItems":4,"maxItems":4},"minItems":2,"maxItems":2}}}"#,
-    ),
-    (
-        "/control/eval_episode",
-        "advice.EpisodeRecord",
-        r#"{"type":"object","required":["seq","episode","return","success","length","policy_version"],"properties":{"seq":{"type":"integer"},"episode":{"type":"integer"},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer"},"first_success":{"type":["integer","null"]},"policy_version":{"type":"integer"},"start":{"type":"number"},"noise":{"type":"array","items":{"type":"array","items":{"type":"integer","minimum":0},"minItems":4,"maxItems":4},"minItems":2,"maxItems":2}}}"#,
-    ),
-    (
-        "/control/policy",
-        "advice.PolicyEvent",
-        r#"{"type":"object","required":["version","accepted","reason"],"properties":{"version":{"type":"integer"},"accepted":{"type":"boolean"},"reason":{"type":"string"}}}"#,
-    ),
-    (
-        "/control/timing",
-        "advice.LoopTiming",
-        r#"{"type":"object","required":["ticks","missed","jitter_p50_us","jitter_p99_us","jitter_max_us","compute_p50_us","compute_p99_us","worst_consecutive_missed","log_dropped","window"],"properties":{"ticks":{"type":"integer"},"missed":{"type":"integer"},"jitter_p50_us":{"type":"number"},"jitter_p99_us":{"type":"number"},"jitter_max_us":{"type":"number"},"compute_p50_us":{"type":"number"},"compute_p99_us":{"type":"number"},"worst_consecutive_missed":{"type":"integer"},"log_dropped":{"type":"integer"},"window":{"type":"object","required":["ticks","missed","jitter_p99_us","jitter_p999_us","jitter_max_us","compute_p99_us"],"properties":{"ticks":{"type":"integer"},"missed":{"type":"integer"},"jitter_p99_us":{"type":"number"},"jitter_p999_us":{"type":"number"},"jitter_max_us":{"type":"number"},"compute_p99_us":{"type":"number"}}}}}"#,
-    ),
-    (
-        "/control/eval",
-        "advice.Evaluation",
-        r#"{"type":"object","required":["train_episodes","env_steps","policy_version","episodes","success_rate","return_mean","return_std","returns"],"properties":{"train_episodes":{"type":"integer"},"env_steps":{"type":"integer"},"policy_version":{"type":"integer"},"episodes":{"type":"integer"},"success_rate":{"type":"number"},"return_mean":{"type":"number"},"return_std":{"type":"number"},"returns":{"type":"array","items":{"type":"number"}}}}"#,
-    ),
+    ("/control/command", Schema::Advice("Command")),
+    ("/control/transition", Schema::Advice("Transition")),
+    ("/control/episode", Schema::Advice("EpisodeRecord")),
+    ("/control/eval_episode", Schema::Advice("EpisodeRecord")),
+    ("/control/policy", Schema::Advice("PolicyEvent")),
+    ("/control/timing", Schema::Advice("LoopTiming")),
+    ("/control/eval", Schema::Advice("Evaluation")),
 ];
+
+/// `/robot_description`'s JSON Schema.
+const DESCRIPTION_SCHEMA: &str =
+    r#"{"type":"object","required":["data"],"properties":{"data":{"type":"string"}}}"#;
 
 struct FileWriter {
     writer: mcap::Writer<BufWriter<File>>,
@@ -90,8 +68,8 @@ pub struct FileHeader {
     pub meta: BTreeMap<String, String>,
     /// The robot's URDF text.
     pub urdf: String,
-    /// The scene's `foxglove.SceneUpdate` ([`scene_update`]).
-    pub scene: serde_json::Value,
+    /// The scene's `foxglove.SceneUpdate` ([`scene_update`]); none without entities.
+    pub scene: SceneUpdate,
 }
 
 impl FileWriter {
@@ -109,17 +87,35 @@ impl FileWriter {
             .create(BufWriter::new(file))
             .map_err(|e| io(&e))?;
         let mut channels = BTreeMap::new();
-        for (topic, name, schema) in TOPICS {
+        let advice = proto::descriptor_set();
+        for (topic, schema) in TOPICS {
+            let (name, data) = match schema {
+                Schema::Advice(name) => (format!("{}.{name}", proto::PACKAGE), advice.clone()),
+                Schema::Foxglove(schema) => schema(),
+            };
             let id = writer
-                .add_schema(name, "jsonschema", schema.as_bytes())
+                .add_schema(&name, "protobuf", &data)
                 .map_err(|e| io(&e))?;
             channels.insert(
                 topic,
                 writer
-                    .add_channel(id, topic, "json", &BTreeMap::new())
+                    .add_channel(id, topic, "protobuf", &BTreeMap::new())
                     .map_err(|e| io(&e))?,
             );
         }
+        let id = writer
+            .add_schema(
+                "std_msgs/String",
+                "jsonschema",
+                DESCRIPTION_SCHEMA.as_bytes(),
+            )
+            .map_err(|e| io(&e))?;
+        channels.insert(
+            "/robot_description",
+            writer
+                .add_channel(id, "/robot_description", "json", &BTreeMap::new())
+                .map_err(|e| io(&e))?,
+        );
         writer
             .write_metadata(&mcap::records::Metadata {
                 name: "advice.run".into(),
@@ -148,10 +144,14 @@ impl FileWriter {
             let text = serde_json::to_vec(&json!({ "data": header.urdf })).expect("json");
             file.write("/robot_description", time, &text)?;
         }
-        if !header.scene.is_null() {
+        if !header.scene.entities.is_empty() {
             let mut scene = header.scene.clone();
-            stamp(&mut scene, time);
-            file.write("/scene", time, &serde_json::to_vec(&scene).expect("json"))?;
+            for e in &mut scene.entities {
+                e.timestamp = Some(timestamp(time));
+            }
+            let mut buf = Vec::new();
+            foxglove::Encode::encode(&scene, &mut buf).expect("a Vec grows");
+            file.write("/scene", time, &buf)?;
         }
         file.writer.flush().map_err(|e| io(&e))?;
         Ok(file)
@@ -204,6 +204,8 @@ pub struct Written {
     pub failure: Option<LogFailure>,
     /// Records that came after the failure (not written).
     pub lost: u64,
+    /// Messages the live view could not take (a slow or absent viewer; the file has them).
+    pub live_dropped: u64,
 }
 
 /// The log could not be written.
@@ -247,6 +249,17 @@ impl LogWriter {
         chain: Chain,
     ) -> Result<(LogSender, Self), LogError> {
         let first = FileWriter::create(base, &header, 0.0)?;
+        let live = if config.live.is_empty() {
+            None
+        } else {
+            let live = start_live(config, &header)?;
+            crate::say!(
+                "live view: Foxglove WebSocket server on ws://{}:{} (Foxglove: Open connection)",
+                config.live.rsplit_once(':').map_or("", |(h, _)| h),
+                live.port
+            );
+            Some(live)
+        };
         let (tx, rx) = crossbeam_channel::bounded(config.channel_capacity);
         let config = config.clone();
         let base = base.to_path_buf();
@@ -254,7 +267,7 @@ impl LogWriter {
         let flag = failed.clone();
         let thread = std::thread::Builder::new()
             .name("advice-log".into())
-            .spawn(move || writer_thread(first, rx, &base, &config, &header, &chain, &flag))
+            .spawn(move || writer_thread(first, rx, &base, &config, &header, &chain, &flag, live))
             .map_err(|e| LogError::Io {
                 path: PathBuf::from("<thread>"),
                 message: e.to_string(),
@@ -289,78 +302,137 @@ impl LogWriter {
     }
 }
 
-fn encode(record: &LogRecord) -> (&'static str, f64, serde_json::Value) {
+/// Encodes `record` into `buf`; returns its topic and log time.
+fn encode(record: &LogRecord, buf: &mut Vec<u8>) -> (&'static str, f64) {
+    let mut e = Enc(buf);
     match record {
-        LogRecord::State { tick, state: s } => (
-            "/robot/state",
-            s.time,
-            json!({"tick": tick, "time": s.time, "q": s.q, "dq": s.dq, "tau": s.tau, "q_d": s.q_d, "ee_position": s.ee_position, "ee_orientation": s.ee_orientation, "ee_velocity": s.ee_velocity, "gripper_width": s.gripper_width}),
-        ),
+        LogRecord::State { tick, state: s } => {
+            use proto::state::*;
+            e.u64(TICK, *tick)
+                .f64(TIME, s.time)
+                .f32s(Q, &s.q)
+                .f32s(DQ, &s.dq)
+                .f32s(TAU, &s.tau)
+                .f32s(Q_D, &s.q_d)
+                .f32s(EE_POSITION, &s.ee_position)
+                .f32s(EE_ORIENTATION, &s.ee_orientation)
+                .f32s(EE_VELOCITY, &s.ee_velocity)
+                .f32(GRIPPER_WIDTH, s.gripper_width);
+            ("/robot/state", s.time)
+        }
         LogRecord::Command {
             time,
             desired,
             filtered,
-        } => (
-            "/control/command",
-            *time,
-            json!({"time": time, "desired": desired.map(|x| if x.is_finite() { Some(x) } else { None }), "filtered": filtered}),
-        ),
-        LogRecord::Transition { time, msg: m } => (
-            "/control/transition",
-            *time,
-            json!({"seq": m.seq, "episode": m.episode, "step": m.step, "policy_version": m.policy_version, "obs": m.obs(), "action": m.action(), "reward": m.reward, "next_obs": m.next_obs(), "done": m.done == 1, "success": m.success == 1}),
-        ),
+        } => {
+            e.f64(1, *time).f64s(2, desired).f64s(3, filtered);
+            ("/control/command", *time)
+        }
+        LogRecord::Transition { time, msg: m } => {
+            e.u64(1, m.seq)
+                .u64(2, m.episode)
+                .u64(3, u64::from(m.step))
+                .u64(4, m.policy_version)
+                .f64s(5, m.obs())
+                .f64s(6, m.action())
+                .f64(7, m.reward)
+                .f64s(8, m.next_obs())
+                .bool(9, m.done == 1)
+                .bool(10, m.success == 1)
+                .u64(11, u64::from(m.actor));
+            ("/control/transition", *time)
+        }
         LogRecord::Episode {
             time,
             start,
             eval,
             msg: m,
             noise,
-        } => (
-            if *eval {
+        } => {
+            e.u64(1, m.seq)
+                .u64(2, m.episode)
+                .f64(3, m.ret)
+                .bool(4, m.success == 1)
+                .u64(5, u64::from(m.length))
+                .u64(7, m.policy_version)
+                .f64(8, *start)
+                .u64s(9, noise.as_flattened())
+                .u64(10, u64::from(m.actor));
+            if m.first_success >= 0 {
+                e.u64(6, m.first_success as u64);
+            }
+            let topic = if *eval {
                 "/control/eval_episode"
             } else {
                 "/control/episode"
-            },
-            *time,
-            json!({"seq": m.seq, "episode": m.episode, "return": m.ret, "success": m.success == 1, "length": m.length, "first_success": (m.first_success >= 0).then_some(m.first_success), "policy_version": m.policy_version, "start": start, "noise": noise}),
-        ),
+            };
+            (topic, *time)
+        }
         LogRecord::Policy {
             time,
             version,
             accepted,
             reason,
-        } => (
-            "/control/policy",
-            *time,
-            json!({"version": version, "accepted": accepted, "reason": reason}),
-        ),
-        LogRecord::Eval { time, result } => (
-            "/control/eval",
-            *time,
-            serde_json::to_value(result).unwrap_or_default(),
-        ),
+        } => {
+            e.u64(1, *version).bool(2, *accepted).str(3, reason);
+            ("/control/policy", *time)
+        }
+        LogRecord::Eval { time, result: r } => {
+            e.u64(1, r.train_episodes)
+                .u64(2, r.env_steps)
+                .u64(3, r.policy_version)
+                .u64(4, r.episodes)
+                .f64(5, r.success_rate)
+                .f64(6, r.return_mean)
+                .f64(7, r.return_std)
+                .f64s(8, &r.returns);
+            ("/control/eval", *time)
+        }
         LogRecord::Timing {
             time,
             figures: f,
             window: w,
-        } => (
-            "/control/timing",
-            *time,
-            json!({"ticks": f[0] as u64, "missed": f[1] as u64, "jitter_p50_us": f[2], "jitter_p99_us": f[3], "jitter_max_us": f[4], "compute_p50_us": f[5], "compute_p99_us": f[6], "worst_consecutive_missed": f[7] as u64, "log_dropped": f[8] as u64,
-                "window": {"ticks": w.ticks, "missed": w.missed, "jitter_p99_us": w.jitter_p99 * 1e6, "jitter_p999_us": w.jitter_p999 * 1e6, "jitter_max_us": w.jitter_max * 1e6, "compute_p99_us": w.compute_p99 * 1e6}}),
-        ),
+        } => {
+            e.u64(1, f[0] as u64)
+                .u64(2, f[1] as u64)
+                .f64(3, f[2])
+                .f64(4, f[3])
+                .f64(5, f[4])
+                .f64(6, f[5])
+                .f64(7, f[6])
+                .u64(8, f[7] as u64)
+                .u64(9, f[8] as u64)
+                .msg(10, |e| {
+                    e.u64(1, w.ticks)
+                        .u64(2, w.missed)
+                        .f64(3, w.jitter_p99 * 1e6)
+                        .f64(4, w.jitter_p999 * 1e6)
+                        .f64(5, w.jitter_max * 1e6)
+                        .f64(6, w.compute_p99 * 1e6);
+                });
+            ("/control/timing", *time)
+        }
     }
 }
 
-/// The arm's link frames at joint positions `q`, as a `foxglove.FrameTransforms` message.
-pub fn frame_transforms(chain: &Chain, time: f64, q: &[f64]) -> serde_json::Value {
-    let stamp = json!({"sec": time.max(0.0).floor() as u64, "nsec": ((time.max(0.0).fract()) * 1e9) as u64});
+/// A log time (s) as a Foxglove timestamp.
+pub fn timestamp(time: f64) -> foxglove::messages::Timestamp {
+    let t = time.max(0.0);
+    foxglove::messages::Timestamp::new(t.floor() as u32, (t.fract() * 1e9) as u32)
+}
+
+/// The arm's link frames at joint positions `q`, as a `foxglove.FrameTransforms` message. The
+/// rotations are rounded to f32, the precision of the `q` they come from in the log (the
+/// translations between joint frames are the arm's constant offsets).
+pub fn frame_transforms(chain: &Chain, time: f64, q: &[f64]) -> FrameTransforms {
+    use foxglove::messages::{FrameTransform, Quaternion, Vector3};
+    let stamp = timestamp(time);
     let mut parent = chain.base.clone();
     let mut previous = nalgebra::Isometry3::identity();
     let frames = chain.joint_frames(q);
     let mut transforms = Vec::new();
     let tip = chain.forward_kinematics(q);
+    let f32 = |x: f64| f64::from(x as f32);
     for (i, frame) in frames.iter().chain(std::iter::once(&tip)).enumerate() {
         let child = if i < chain.joints.len() {
             format!("panda_link{}", i + 1)
@@ -369,13 +441,59 @@ pub fn frame_transforms(chain: &Chain, time: f64, q: &[f64]) -> serde_json::Valu
         };
         let rel = previous.inverse() * frame;
         let (t, r) = (rel.translation.vector, rel.rotation);
-        transforms.push(json!({"timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child, "translation": {"x": t.x, "y": t.y, "z": t.z}, "rotation": {"x": r.i, "y": r.j, "z": r.k, "w": r.w}}));
+        transforms.push(FrameTransform {
+            timestamp: Some(stamp),
+            parent_frame_id: parent,
+            child_frame_id: child.clone(),
+            translation: Some(Vector3 {
+                x: t.x,
+                y: t.y,
+                z: t.z,
+            }),
+            rotation: Some(Quaternion {
+                x: f32(r.i),
+                y: f32(r.j),
+                z: f32(r.k),
+                w: f32(r.w),
+            }),
+        });
         parent = child;
         previous = *frame;
     }
-    json!({ "transforms": transforms })
+    FrameTransforms { transforms }
 }
 
+/// Starts the live view on `config.live` with the log's channels.
+fn start_live(config: &LogConfig, header: &FileHeader) -> Result<Live, LogError> {
+    let advice = proto::descriptor_set();
+    let mut channels = vec![(
+        "/robot_description",
+        "std_msgs/String".to_string(),
+        "jsonschema",
+        "json",
+        DESCRIPTION_SCHEMA.as_bytes().to_vec(),
+    )];
+    for (topic, schema) in TOPICS {
+        let (name, data) = match schema {
+            Schema::Advice(name) => (format!("{}.{name}", proto::PACKAGE), advice.clone()),
+            Schema::Foxglove(schema) => schema(),
+        };
+        channels.push((topic, name, "protobuf", "protobuf", data));
+    }
+    let mut repeat = Vec::new();
+    if !header.urdf.is_empty() {
+        let text = serde_json::to_vec(&json!({ "data": header.urdf })).expect("json");
+        repeat.push(("/robot_description", 0, text));
+    }
+    if !header.scene.entities.is_empty() {
+        let mut buf = Vec::new();
+        foxglove::Encode::encode(&header.scene, &mut buf).expect("a Vec grows");
+        repeat.push(("/scene", 0, buf));
+    }
+    Live::start(&config.live, config.live_hz, channels, repeat)
+}
+
+#[allow(clippy::too_many_arguments)]
 fn writer_thread(
     first: FileWriter,
     rx: Receiver<LogRecord>,
@@ -384,6 +502,7 @@ fn writer_thread(
     header: &FileHeader,
     chain: &Chain,
     failed: &std::sync::atomic::AtomicBool,
+    mut live: Option<Live>,
 ) -> Written {
     let mut written = Written {
         files: vec![first.path.clone()],
@@ -410,7 +529,7 @@ fn writer_thread(
             last_time = record_time(r);
         }
         let time = last_time;
-        let step = write_record(f, record, config, chain, &mut buf).and_then(|()| {
+        let step = write_record(f, record, config, chain, &mut buf, live.as_mut()).and_then(|()| {
             if last_flush.elapsed() < flush_every {
                 return Ok(());
             }
@@ -436,6 +555,9 @@ fn writer_thread(
             written.lost += 1;
             failed.store(true, std::sync::atomic::Ordering::Relaxed);
         }
+    }
+    if let Some(l) = live.take() {
+        written.live_dropped = l.dropped.load(std::sync::atomic::Ordering::Relaxed);
     }
     if let Some(mut f) = file.take()
         && let Err(e) = f.writer.finish()
@@ -464,32 +586,48 @@ fn record_time(record: &LogRecord) -> f64 {
 }
 
 /// Writes one record (a state also as `/tf` every `tf_every` ticks, and only every
-/// `state_every`-th one).
+/// `state_every`-th one), and offers it to the live view (the state and `/tf` at its rate).
 fn write_record(
     file: &mut FileWriter,
     record: Option<LogRecord>,
     config: &LogConfig,
     chain: &Chain,
     buf: &mut Vec<u8>,
+    mut live: Option<&mut Live>,
 ) -> Result<(), LogError> {
     let Some(record) = record else {
         return Ok(());
     };
+    let mut to_file = true;
+    let mut to_live = live.is_some();
     if let LogRecord::State { tick, state } = &record {
-        if tick % config.tf_every == 0 {
+        let tf = tick % config.tf_every == 0;
+        to_live = live.as_mut().is_some_and(|l| l.state_due(state.time));
+        if tf || to_live {
             buf.clear();
-            serde_json::to_writer(&mut *buf, &frame_transforms(chain, state.time, &state.q))
-                .expect("json");
-            file.write("/tf", state.time, buf)?;
+            foxglove::Encode::encode(&frame_transforms(chain, state.time, &state.q), &mut *buf)
+                .expect("a Vec grows");
+            if tf {
+                file.write("/tf", state.time, buf)?;
+            }
+            if let (true, Some(l)) = (to_live, live.as_ref()) {
+                l.offer("/tf", state.time, buf);
+            }
         }
-        if tick % config.state_every != 0 {
+        to_file = tick % config.state_every == 0;
+        if !(to_file || to_live) {
             return Ok(());
         }
     }
-    let (topic, time, value) = encode(&record);
     buf.clear();
-    serde_json::to_writer(&mut *buf, &value).expect("json");
-    file.write(topic, time, buf)
+    let (topic, time) = encode(&record, buf);
+    if to_file {
+        file.write(topic, time, buf)?;
+    }
+    if let (true, Some(l)) = (to_live, live) {
+        l.offer(topic, time, buf);
+    }
+    Ok(())
 }
 
 /// Closes the chunk (a killed process loses nothing before it) and starts the next file once
@@ -521,17 +659,6 @@ fn flush_and_rotate(
     Ok(())
 }
 
-/// Sets every entity's timestamp of a `foxglove.SceneUpdate` to `time`.
-fn stamp(scene: &mut serde_json::Value, time: f64) {
-    let t =
-        json!({"sec": time.max(0.0).floor() as u64, "nsec": (time.max(0.0).fract() * 1e9) as u64});
-    if let Some(entities) = scene["entities"].as_array_mut() {
-        for e in entities {
-            e["timestamp"] = t.clone();
-        }
-    }
-}
-
 /// The task's objects as a `foxglove.SceneUpdate` in the arm's frames: the table, the peg
 /// fixture (four walls and the floor of its hole) and the peg in the hand (locked to the TCP
 /// frame of `/tf`), or the pick-and-place goal. The object to pick moves and is not drawn.
@@ -540,17 +667,42 @@ pub fn scene_update(
     goal: Option<[f64; 3]>,
     base: &str,
     tcp: &str,
-) -> serde_json::Value {
-    let cube = |c: [f64; 3], size: [f64; 3], rgba: [f64; 4]| {
-        json!({"pose": {"position": {"x": c[0], "y": c[1], "z": c[2]}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-               "size": {"x": size[0], "y": size[1], "z": size[2]},
-               "color": {"r": rgba[0], "g": rgba[1], "b": rgba[2], "a": rgba[3]}})
+) -> SceneUpdate {
+    use foxglove::messages::{Color, CubePrimitive, Pose, Quaternion, SceneEntity, Vector3};
+    let cube = |c: [f64; 3], size: [f64; 3], rgba: [f64; 4]| CubePrimitive {
+        pose: Some(Pose {
+            position: Some(Vector3 {
+                x: c[0],
+                y: c[1],
+                z: c[2],
+            }),
+            orientation: Some(Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        }),
+        size: Some(Vector3 {
+            x: size[0],
+            y: size[1],
+            z: size[2],
+        }),
+        color: Some(Color {
+            r: rgba[0],
+            g: rgba[1],
+            b: rgba[2],
+            a: rgba[3],
+        }),
     };
-    let entity = |id: &str, frame: &str, locked: bool, cubes: Vec<serde_json::Value>| {
-        json!({"timestamp": {"sec": 0, "nsec": 0}, "frame_id": frame, "id": id,
-               "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": locked, "metadata": [],
-               "arrows": [], "cubes": cubes, "spheres": [], "cylinders": [], "lines": [],
-               "triangles": [], "texts": [], "models": []})
+    let entity = |id: &str, frame: &str, locked: bool, cubes: Vec<CubePrimitive>| SceneEntity {
+        timestamp: Some(timestamp(0.0)),
+        frame_id: frame.into(),
+        id: id.into(),
+        lifetime: Some(foxglove::messages::Duration::new(0, 0)),
+        frame_locked: locked,
+        cubes,
+        ..Default::default()
     };
     let grey = [0.55, 0.55, 0.6, 1.0];
     let mut entities = vec![entity(
@@ -611,5 +763,8 @@ pub fn scene_update(
             }
         }
     }
-    json!({ "deletions": [], "entities": entities })
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    }
 }

@@ -44,9 +44,6 @@ pub const EPISODE_TOPIC: &str = "/demo/episode";
 /// Name of the metadata record.
 pub const META_NAME: &str = "advice.demo";
 
-const STEP_SCHEMA: &str = r#"{"title":"advice.DemoStep","type":"object","required":["episode","step","time","obs","action","reward","next_obs","done","success"],"properties":{"episode":{"type":"integer","minimum":0},"step":{"type":"integer","minimum":0},"time":{"type":"number"},"obs":{"type":"array","items":{"type":"number"}},"action":{"type":"array","items":{"type":"number","minimum":-1,"maximum":1}},"reward":{"type":"number"},"next_obs":{"type":"array","items":{"type":"number"}},"done":{"type":"boolean"},"success":{"type":"boolean"}}}"#;
-const EPISODE_SCHEMA: &str = r#"{"title":"advice.Episode","type":"object","required":["episode","return","success","length"],"properties":{"episode":{"type":"integer","minimum":0},"return":{"type":"number"},"success":{"type":"boolean"},"length":{"type":"integer","minimum":0},"first_success":{"type":["integer","null"]}}}"#;
-
 /// What can go wrong recording or reading demonstrations.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -192,18 +189,12 @@ impl DemoWriter {
             .library("advice")
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
-        let step_schema = writer
-            .add_schema("advice.DemoStep", "jsonschema", STEP_SCHEMA.as_bytes())
-            .map_err(mcap_err)?;
-        let episode_schema = writer
-            .add_schema("advice.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes())
-            .map_err(mcap_err)?;
-        let step_channel = writer
-            .add_channel(step_schema, STEP_TOPIC, "json", &BTreeMap::new())
-            .map_err(mcap_err)?;
-        let episode_channel = writer
-            .add_channel(episode_schema, EPISODE_TOPIC, "json", &BTreeMap::new())
-            .map_err(mcap_err)?;
+        let channels = crate::proto::add_channels(
+            &mut writer,
+            &[(STEP_TOPIC, "DemoStep"), (EPISODE_TOPIC, "Episode")],
+        )
+        .map_err(mcap_err)?;
+        let (step_channel, episode_channel) = (channels[STEP_TOPIC], channels[EPISODE_TOPIC]);
         writer
             .write_metadata(&mcap::records::Metadata {
                 name: META_NAME.into(),
@@ -298,8 +289,18 @@ pub fn record(
         let mut rng = root.fork(episode);
         let mut on_step = |s: &Step| {
             if let (Some(w), None) = (writer.as_mut(), failed.as_ref()) {
-                let json = serde_json::to_vec(&DemoStepRef::from(s)).expect("step serializes");
-                if let Err(e) = w.write(w.step_channel, s.time, &json) {
+                let mut buf = Vec::with_capacity(64 + 16 * (s.obs.len() + s.action.len()));
+                crate::proto::Enc(&mut buf)
+                    .u64(1, s.episode)
+                    .u64(2, s.step as u64)
+                    .f64(3, s.time)
+                    .f64s(4, s.obs)
+                    .f64s(5, s.action)
+                    .f64(6, s.reward)
+                    .f64s(7, s.next_obs)
+                    .bool(8, s.done)
+                    .bool(9, s.success);
+                if let Err(e) = w.write(w.step_channel, s.time, &buf) {
                     failed = Some(e);
                 }
             }
@@ -309,10 +310,17 @@ pub fn record(
             return Err(e);
         }
         if let Some(w) = writer.as_mut() {
-            let json =
-                serde_json::to_vec(&DemoEpisode::from(&summary)).expect("episode serializes");
+            let mut buf = Vec::with_capacity(64);
+            let mut e = crate::proto::Enc(&mut buf);
+            e.u64(1, summary.episode)
+                .f64(2, summary.ret)
+                .bool(3, summary.success)
+                .u64(4, summary.length as u64);
+            if let Some(first) = summary.first_success {
+                e.u64(5, first as u64);
+            }
             let time = runner.driver.read().map(|s| s.time).unwrap_or_default();
-            w.write(w.episode_channel, time, &json)?;
+            w.write(w.episode_channel, time, &buf)?;
         }
         progress(&summary);
         summaries.push(summary);
@@ -327,36 +335,6 @@ pub fn record(
     Ok(DemoReport {
         episodes: summaries,
     })
-}
-
-/// Borrowing twin of [`DemoStep`] for writing without copies.
-#[derive(Serialize)]
-struct DemoStepRef<'a> {
-    episode: u64,
-    step: usize,
-    time: f64,
-    obs: &'a [f64],
-    action: &'a [f64],
-    reward: f64,
-    next_obs: &'a [f64],
-    done: bool,
-    success: bool,
-}
-
-impl<'a> From<&Step<'a>> for DemoStepRef<'a> {
-    fn from(s: &Step<'a>) -> Self {
-        Self {
-            episode: s.episode,
-            step: s.step,
-            time: s.time,
-            obs: s.obs,
-            action: s.action,
-            reward: s.reward,
-            next_obs: s.next_obs,
-            done: s.done,
-            success: s.success,
-        }
-    }
 }
 
 /// A demonstration file read back.
@@ -403,19 +381,27 @@ pub fn read(path: &Path) -> Result<Demos, DemoError> {
         )));
     }
     let (mut steps, mut episodes) = (Vec::new(), Vec::new());
+    let mut decoders = BTreeMap::new();
     for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
         let message = message.map_err(mcap_err)?;
         let topic = message.channel.topic.as_str();
-        let at =
-            |e: serde_json::Error| invalid(format!("message {} on {topic}: {e}", message.sequence));
-        match topic {
-            STEP_TOPIC => {
-                steps.push(serde_json::from_slice::<DemoStep>(&message.data).map_err(at)?)
+        if topic != STEP_TOPIC && topic != EPISODE_TOPIC {
+            continue;
+        }
+        let at = |e: String| invalid(format!("message {} on {topic}: {e}", message.sequence));
+        let decoder = match decoders.entry(message.channel.id) {
+            std::collections::btree_map::Entry::Occupied(d) => d.into_mut(),
+            std::collections::btree_map::Entry::Vacant(slot) => {
+                slot.insert(crate::proto::MessageDecoder::of(&message.channel).map_err(at)?)
             }
-            EPISODE_TOPIC => {
-                episodes.push(serde_json::from_slice::<DemoEpisode>(&message.data).map_err(at)?)
-            }
-            _ => {}
+        };
+        // A file from before the protobuf encoding is JSON: the same fields.
+        let value = decoder.decode(&message.data).map_err(at)?;
+        let typed = |e: serde_json::Error| at(e.to_string());
+        if topic == STEP_TOPIC {
+            steps.push(serde_json::from_value::<DemoStep>(value).map_err(typed)?);
+        } else {
+            episodes.push(serde_json::from_value::<DemoEpisode>(value).map_err(typed)?);
         }
     }
     if steps.is_empty() {

@@ -1,0 +1,174 @@
+//! The live view: a Foxglove WebSocket server (the Foxglove SDK's) that streams the log's
+//! channels while the run goes on.
+//!
+//! The log writer hands it encoded messages through a bounded channel with `try_send`, so
+//! neither the loop nor the writer ever waits for it: a slow, stalled or dead viewer costs
+//! them nothing, and what it misses is counted, not queued. The robot state and `/tf` go out
+//! at `log.live_hz`; the policy-rate and episode topics go out whole. The URDF and the scene
+//! are sent again every two seconds, so a viewer that connects late draws the arm.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+
+use super::channel::LogError;
+
+/// One message for the viewer: its topic, log time (ns) and bytes.
+pub(crate) type LiveMessage = (&'static str, u64, Vec<u8>);
+
+/// The writer's end of the live view.
+pub(crate) struct Live {
+    tx: Sender<LiveMessage>,
+    /// Messages the live thread could not take (its queue was full).
+    pub(crate) dropped: Arc<AtomicU64>,
+    /// Seconds between two states (and `/tf`) sent.
+    pub(crate) period: f64,
+    /// Log time the next state is due at (s).
+    pub(crate) next_state: f64,
+    thread: Option<std::thread::JoinHandle<()>>,
+    /// The port it listens on (the configured one, or the one the OS chose for port 0).
+    pub port: u16,
+}
+
+impl Live {
+    /// Binds `address` (`host:port`; port 0 takes a free one) and starts the server with
+    /// `channels` (topic, schema name, schema encoding, message encoding, schema data) and the
+    /// messages to repeat for late viewers.
+    pub(crate) fn start(
+        address: &str,
+        hz: f64,
+        channels: Vec<(&'static str, String, &'static str, &'static str, Vec<u8>)>,
+        repeat: Vec<LiveMessage>,
+    ) -> Result<Self, LogError> {
+        let err = |message: String| LogError::Io {
+            path: format!("log.live = \"{address}\"").into(),
+            message,
+        };
+        let (host, port) = address
+            .rsplit_once(':')
+            .and_then(|(h, p)| Some((h.trim_matches(['[', ']']).to_string(), p.parse().ok()?)))
+            .ok_or_else(|| err("not host:port (e.g. 127.0.0.1:8765)".into()))?;
+        if !(hz.is_finite() && hz > 0.0) {
+            return Err(err(format!("log.live_hz = {hz}: must be above 0")));
+        }
+        // One worker thread: the viewer's work stays off the second core the learner uses.
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("advice-live")
+            .enable_all()
+            .build()
+            .map_err(|e| err(format!("starting its runtime: {e}")))?;
+        let ctx = foxglove::Context::new();
+        let server = foxglove::WebSocketServer::new()
+            .name("advice")
+            .context(&ctx)
+            .bind(host, port)
+            .tokio_runtime(runtime.handle())
+            .start_blocking()
+            .map_err(|e| err(format!("binding the Foxglove WebSocket server: {e}")))?;
+        let port = server.port();
+        let mut raw = BTreeMap::new();
+        for (topic, name, schema_encoding, message_encoding, data) in channels {
+            let channel = ctx
+                .channel_builder(topic)
+                .message_encoding(message_encoding)
+                .schema(foxglove::Schema::new(name, schema_encoding, data))
+                .build_raw()
+                .map_err(|e| err(format!("channel {topic}: {e}")))?;
+            raw.insert(topic, channel);
+        }
+        let (tx, rx) = crossbeam_channel::bounded::<LiveMessage>(1024);
+        let thread = std::thread::Builder::new()
+            .name("advice-live-feed".into())
+            .spawn(move || {
+                // The context owns the channels: it lives as long as the feed.
+                let _ctx = ctx;
+                feed(rx, raw, repeat, server, runtime)
+            })
+            .map_err(|e| err(format!("starting its thread: {e}")))?;
+        Ok(Self {
+            tx,
+            dropped: Arc::default(),
+            period: 1.0 / hz,
+            next_state: f64::NEG_INFINITY,
+            thread: Some(thread),
+            port,
+        })
+    }
+
+    /// Offers one message; never waits.
+    pub(crate) fn offer(&self, topic: &'static str, time: f64, bytes: &[u8]) {
+        let t = (time.max(0.0) * 1e9) as u64;
+        if let Err(TrySendError::Full(_)) = self.tx.try_send((topic, t, bytes.to_vec())) {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Whether a state at log time `time` is due (and if so, counts it as sent): on a grid of
+    /// `period`, so the rate is `live_hz` on average at any tick rate.
+    pub(crate) fn state_due(&mut self, time: f64) -> bool {
+        let tolerance = 1e-9;
+        if time + tolerance >= self.next_state {
+            self.next_state += self.period;
+            if self.next_state <= time {
+                // The first state, or after a pause: start the grid here.
+                self.next_state = time + self.period;
+            }
+            return true;
+        }
+        if time < self.next_state - 2.0 * self.period {
+            // A clock that started over (a resumed run's new file): start the grid there.
+            self.next_state = time + self.period;
+            return true;
+        }
+        false
+    }
+}
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        // Closing the channel ends the feed thread, which stops the server.
+        let (tx, _) = crossbeam_channel::bounded(1);
+        drop(std::mem::replace(&mut self.tx, tx));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn feed(
+    rx: Receiver<LiveMessage>,
+    channels: BTreeMap<&'static str, Arc<foxglove::RawChannel>>,
+    repeat: Vec<LiveMessage>,
+    server: foxglove::WebSocketServerHandle,
+    runtime: tokio::runtime::Runtime,
+) {
+    let every = Duration::from_secs(2);
+    let mut last_repeat: Option<Instant> = None;
+    let mut now_ns = 0u64;
+    loop {
+        if last_repeat.is_none_or(|t| t.elapsed() >= every) {
+            for (topic, _, bytes) in &repeat {
+                if let Some(c) = channels.get(topic) {
+                    c.log_with_meta(bytes, foxglove::PartialMetadata::with_log_time(now_ns));
+                }
+            }
+            last_repeat = Some(Instant::now());
+        }
+        match rx.recv_timeout(every) {
+            Ok((topic, t, bytes)) => {
+                now_ns = t;
+                if let Some(c) = channels.get(topic) {
+                    c.log_with_meta(&bytes, foxglove::PartialMetadata::with_log_time(t));
+                }
+            }
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    let _ = server.stop();
+    runtime.shutdown_timeout(Duration::from_secs(1));
+}
