@@ -61,11 +61,19 @@ fn demonstration_file_decodes_with_the_python_mcap_reader() {
     assert_eq!(report["topics"]["/demo/step"], 80);
     assert_eq!(report["topics"]["/demo/episode"], 2);
     assert_eq!(report["metadata"][0], "advice.demo");
+    assert_eq!(report["schemas"]["/demo/step"], "advice.DemoStep");
+    assert_eq!(report["schemas"]["/demo/episode"], "advice.Episode");
     // And the Rust reader agrees.
     let demos = advice_runtime::tasks::demo::read(&out).unwrap();
     assert_eq!(demos.steps.len(), 80);
     assert_eq!(demos.meta["task"], "pick_and_place");
     assert_eq!(demos.steps[0].obs.len(), 16);
+    let first = &report["first"]["/demo/step"][0];
+    assert_eq!(
+        serde_json::to_value(&demos.steps[0]).unwrap(),
+        *first,
+        "Python and Rust decode the first step differently"
+    );
 }
 
 #[test]
@@ -626,4 +634,112 @@ fn log_review_commands_refuse_bad_input_and_leave_no_partial_output() {
     assert!(info.status.success(), "{t}");
     assert!(t.contains("did not decode against their schema: 1"), "{t}");
     assert!(t.contains("message 2 on /robot/state"), "{t}");
+}
+
+#[test]
+fn every_topic_and_field_of_the_foxglove_layout_is_in_a_log() {
+    let dir = expert_log("layout");
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(workspace().join("configs/foxglove/advice.json")).unwrap(),
+    )
+    .unwrap();
+    let panels = layout["configById"].as_object().unwrap();
+    let mut paths = Vec::new();
+    let mut topics = Vec::new();
+    for (id, panel) in panels {
+        if id.starts_with("Plot!") {
+            for p in panel["paths"].as_array().unwrap() {
+                paths.push(p["value"].as_str().unwrap().to_string());
+            }
+        } else if id.starts_with("3D!") {
+            topics.extend(panel["topics"].as_object().unwrap().keys().cloned());
+            for layer in panel["layers"].as_object().unwrap().values() {
+                if let Some(t) = layer["topic"].as_str() {
+                    topics.push(t.to_string());
+                }
+            }
+        }
+    }
+    assert!(paths.len() >= 15, "{paths:?}");
+    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+    for topic in &topics {
+        assert!(
+            info.counts.contains_key(topic),
+            "3D topic {topic} not in the log"
+        );
+    }
+    // Foxglove's message paths (`/robot/state.ee_position[0]`) resolve in a logged message.
+    for path in &paths {
+        let (topic, fields) = path.split_once('.').unwrap();
+        let fields = fields.replace('[', ".").replace(']', "");
+        let message = info
+            .messages
+            .iter()
+            .find(|(t, _, _)| t == topic)
+            .unwrap_or_else(|| panic!("{path}: no {topic} in the log"));
+        let value = fields
+            .split('.')
+            .try_fold(&message.2, |v, key| match key.parse::<usize>() {
+                Ok(i) => v.get(i),
+                Err(_) => v.get(key),
+            });
+        assert!(
+            value.is_some_and(|v| v.is_number()),
+            "{path}: no number in {}",
+            message.2
+        );
+    }
+}
+
+#[test]
+fn the_object_to_pick_is_drawn_where_it_is_at_every_policy_step() {
+    let dir = temp("pick-scene");
+    let o = advice(&[
+        "control",
+        "--task",
+        "pick_and_place",
+        "--set",
+        "control.initial_policy=expert",
+        "--set",
+        "control.episodes=1",
+        "--set",
+        "control.ipc=false",
+        "--set",
+        &format!("control.log_dir=\"{}\"", dir.display()),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+    let scenes: Vec<&serde_json::Value> = info
+        .messages
+        .iter()
+        .filter(|(t, _, _)| t == "/scene")
+        .map(|(_, _, v)| v)
+        .collect();
+    let ids: Vec<&str> = scenes[0]["entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, ["table", "goal"]);
+    let at: Vec<[f64; 3]> = scenes[1..]
+        .iter()
+        .map(|s| {
+            let e = &s["entities"][0];
+            assert_eq!(e["id"], "object");
+            let p = &e["cubes"][0]["pose"]["position"];
+            ["x", "y", "z"].map(|c| p[c].as_f64().unwrap())
+        })
+        .collect();
+    assert_eq!(
+        at.len() as u64,
+        info.counts["/control/command"],
+        "one per policy step"
+    );
+    let moved = (0..3)
+        .map(|i| (at[0][i] - at[at.len() - 1][i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(moved > 0.05, "the expert carried it {moved} m");
+    assert!(info.episodes[0].1, "the expert placed it");
 }

@@ -481,6 +481,31 @@ fn the_log_decodes_with_the_python_mcap_reader_and_lockstep_runs_repeat() {
             "{report}"
         );
         let info = advice_runtime::log::read_log(&file, true).unwrap();
+        // Foxglove's schemas where they exist, the advice ones for the rest; the Python
+        // decoding of the first messages equals the Rust reader's.
+        for (topic, schema) in [
+            ("/robot/state", "advice.RobotState"),
+            ("/tf", "foxglove.FrameTransforms"),
+            ("/scene", "foxglove.SceneUpdate"),
+            ("/control/transition", "advice.Transition"),
+            ("/control/episode", "advice.EpisodeRecord"),
+            ("/control/timing", "advice.LoopTiming"),
+            ("/control/policy", "advice.PolicyEvent"),
+        ] {
+            assert_eq!(report["schemas"][topic], schema, "{topic}");
+            let rust: Vec<&serde_json::Value> = info
+                .messages
+                .iter()
+                .filter(|(t, _, _)| t == topic)
+                .take(3)
+                .map(|(_, _, v)| v)
+                .collect();
+            let python = report["first"][topic].as_array().unwrap();
+            assert_eq!(python.len(), rust.len(), "{topic}");
+            for (p, r) in python.iter().zip(rust) {
+                assert_eq!(p, r, "{topic}: Python and Rust decode differently");
+            }
+        }
         // The arm travels in the file: its URDF (the same in the attachment, read by Python
         // above) parses to the Panda's chain, and the scene holds the peg fixture.
         let urdf = info

@@ -6,7 +6,7 @@ mod common;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::{binary, summary, temp, text};
+use common::{binary, python, summary, temp, text, workspace};
 
 fn advice_spawn(args: &[&str]) -> Child {
     Command::new(binary())
@@ -96,7 +96,32 @@ fn control_and_learner_train_in_lockstep() {
     let log = advice_runtime::log::read_log(&metrics_file, true).unwrap();
     assert!(log.complete);
     assert_eq!(log.counts["/learn/metrics"], 4);
-    assert_eq!(log.messages[3].2["charts/replay"], 160);
+    // The metrics line as an `advice.LearnMetrics`: the same numbers, nested by group.
+    let logged = &log.messages[3].2;
+    assert_eq!(logged["charts"]["replay"], 160);
+    assert_eq!(logged["episode"], m[3]["episode"]);
+    assert_eq!(logged["charts"]["updates"], m[3]["charts/updates"]);
+    assert_eq!(logged["losses"]["critic"], m[3]["losses/critic"]);
+    assert_eq!(logged["charts"]["transitions_by_actor"][0]["received"], 160);
+    // And the Python mcap reader decodes it against the schema in the file.
+    let check = Command::new(python())
+        .arg(workspace().join("tests/python/check_mcap.py"))
+        .arg(&metrics_file)
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{}", text(&check));
+    let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    assert_eq!(report["topics"]["/learn/metrics"], 4, "{report}");
+    assert_eq!(report["schemas"]["/learn/metrics"], "advice.LearnMetrics");
+    let first = &report["first"]["/learn/metrics"][0];
+    assert_eq!(
+        first["charts"]["replay"],
+        log.messages[0].2["charts"]["replay"]
+    );
+    assert_eq!(
+        first["losses"]["actor"],
+        log.messages[0].2["losses"]["actor"]
+    );
 }
 
 #[test]

@@ -108,6 +108,10 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
             meta,
             urdf,
             scene: crate::log::scene_update(&task.scene(), goal, &chain.base, &chain.tip),
+            object_side: match task.scene() {
+                advice_drivers::Scene::PickPlace(p) => Some(p.object_side),
+                _ => None,
+            },
         };
         let mut base = Path::new(&c.log_dir).join("control.mcap");
         if let Some(point) = &setup.resume {

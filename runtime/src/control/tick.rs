@@ -333,6 +333,12 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             desired: self.desired,
             filtered: self.safety.velocity(),
         });
+        if let Some((position, _)) = self.driver.object() {
+            self.log.send(LogRecord::Object {
+                time: state.time,
+                position,
+            });
+        }
         Ok(waited)
     }
 

@@ -95,6 +95,13 @@ pub enum LogRecord {
         /// evaluation): a resumed run continues them from here.
         noise: [[u64; 4]; 2],
     },
+    /// Where the scene's free object is (pick and place), every policy step.
+    Object {
+        /// Driver time.
+        time: f64,
+        /// Its centre in the base frame (m).
+        position: [f64; 3],
+    },
     /// New weights accepted or refused.
     Policy {
         /// Driver time.

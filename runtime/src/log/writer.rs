@@ -70,6 +70,8 @@ pub struct FileHeader {
     pub urdf: String,
     /// The scene's `foxglove.SceneUpdate` ([`scene_update`]); none without entities.
     pub scene: SceneUpdate,
+    /// The side of the scene's free object (m), drawn at every `LogRecord::Object`.
+    pub object_side: Option<f64>,
 }
 
 impl FileWriter {
@@ -303,9 +305,17 @@ impl LogWriter {
 }
 
 /// Encodes `record` into `buf`; returns its topic and log time.
-fn encode(record: &LogRecord, buf: &mut Vec<u8>) -> (&'static str, f64) {
+fn encode(record: &LogRecord, object_side: f64, buf: &mut Vec<u8>) -> (&'static str, f64) {
     let mut e = Enc(buf);
     match record {
+        LogRecord::Object { time, position } => {
+            let scene = SceneUpdate {
+                deletions: Vec::new(),
+                entities: vec![object_entity(*time, *position, object_side)],
+            };
+            foxglove::Encode::encode(&scene, e.0).expect("a Vec grows");
+            ("/scene", *time)
+        }
         LogRecord::State { tick, state: s } => {
             use proto::state::*;
             e.u64(TICK, *tick)
@@ -529,7 +539,16 @@ fn writer_thread(
             last_time = record_time(r);
         }
         let time = last_time;
-        let step = write_record(f, record, config, chain, &mut buf, live.as_mut()).and_then(|()| {
+        let step = write_record(
+            f,
+            record,
+            config,
+            chain,
+            &mut buf,
+            live.as_mut(),
+            header.object_side.unwrap_or(0.05),
+        )
+        .and_then(|()| {
             if last_flush.elapsed() < flush_every {
                 return Ok(());
             }
@@ -577,6 +596,7 @@ fn record_time(record: &LogRecord) -> f64 {
     match record {
         LogRecord::State { state, .. } => state.time,
         LogRecord::Command { time, .. }
+        | LogRecord::Object { time, .. }
         | LogRecord::Transition { time, .. }
         | LogRecord::Episode { time, .. }
         | LogRecord::Policy { time, .. }
@@ -594,6 +614,7 @@ fn write_record(
     chain: &Chain,
     buf: &mut Vec<u8>,
     mut live: Option<&mut Live>,
+    object_side: f64,
 ) -> Result<(), LogError> {
     let Some(record) = record else {
         return Ok(());
@@ -620,7 +641,7 @@ fn write_record(
         }
     }
     buf.clear();
-    let (topic, time) = encode(&record, buf);
+    let (topic, time) = encode(&record, object_side, buf);
     if to_file {
         file.write(topic, time, buf)?;
     }
@@ -659,17 +680,21 @@ fn flush_and_rotate(
     Ok(())
 }
 
-/// The task's objects as a `foxglove.SceneUpdate` in the arm's frames: the table, the peg
-/// fixture (four walls and the floor of its hole) and the peg in the hand (locked to the TCP
-/// frame of `/tf`), or the pick-and-place goal. The object to pick moves and is not drawn.
-pub fn scene_update(
-    scene: &advice_drivers::Scene,
-    goal: Option<[f64; 3]>,
-    base: &str,
-    tcp: &str,
-) -> SceneUpdate {
-    use foxglove::messages::{Color, CubePrimitive, Pose, Quaternion, SceneEntity, Vector3};
-    let cube = |c: [f64; 3], size: [f64; 3], rgba: [f64; 4]| CubePrimitive {
+/// The free object (pick and place) at `position`, a cube of `side` in the base frame.
+fn object_entity(time: f64, position: [f64; 3], side: f64) -> foxglove::messages::SceneEntity {
+    let mut e = scene_entity(
+        "object",
+        advice_urdf::PANDA_BASE,
+        false,
+        vec![cube(position, [side; 3], [0.2, 0.35, 0.85, 1.0])],
+    );
+    e.timestamp = Some(timestamp(time));
+    e
+}
+
+fn cube(c: [f64; 3], size: [f64; 3], rgba: [f64; 4]) -> foxglove::messages::CubePrimitive {
+    use foxglove::messages::{Color, CubePrimitive, Pose, Quaternion, Vector3};
+    CubePrimitive {
         pose: Some(Pose {
             position: Some(Vector3 {
                 x: c[0],
@@ -694,8 +719,16 @@ pub fn scene_update(
             b: rgba[2],
             a: rgba[3],
         }),
-    };
-    let entity = |id: &str, frame: &str, locked: bool, cubes: Vec<CubePrimitive>| SceneEntity {
+    }
+}
+
+fn scene_entity(
+    id: &str,
+    frame: &str,
+    locked: bool,
+    cubes: Vec<foxglove::messages::CubePrimitive>,
+) -> foxglove::messages::SceneEntity {
+    foxglove::messages::SceneEntity {
         timestamp: Some(timestamp(0.0)),
         frame_id: frame.into(),
         id: id.into(),
@@ -703,7 +736,20 @@ pub fn scene_update(
         frame_locked: locked,
         cubes,
         ..Default::default()
-    };
+    }
+}
+
+/// The task's objects as a `foxglove.SceneUpdate` in the arm's frames: the table, the peg
+/// fixture (four walls and the floor of its hole) and the peg in the hand (locked to the TCP
+/// frame of `/tf`), or the pick-and-place goal. The object to pick moves: it is drawn at every
+/// policy step (`LogRecord::Object`).
+pub fn scene_update(
+    scene: &advice_drivers::Scene,
+    goal: Option<[f64; 3]>,
+    base: &str,
+    tcp: &str,
+) -> SceneUpdate {
+    let entity = scene_entity;
     let grey = [0.55, 0.55, 0.6, 1.0];
     let mut entities = vec![entity(
         "table",
