@@ -218,6 +218,11 @@ enum Command {
         /// Stop after this many seconds (0: at Ctrl-C only).
         #[arg(long, default_value_t = 0.0)]
         seconds: f64,
+        /// A live view of the robot side (`host:port`, e.g. 127.0.0.1:8766; port 0 picks one):
+        /// a Foxglove WebSocket server streaming the state it serves at `log.live_hz`, also
+        /// logged to `control.log_dir/sim-robot/sim-robot.mcap`.
+        #[arg(long, value_name = "ADDRESS")]
+        live: Option<String>,
     },
     /// `advice control` at 1 kHz wall clock with `advice learn` for many minutes, watched from
     /// outside: memory, open files and threads of both, /dev/shm, log size, and the loop's tick
@@ -900,6 +905,7 @@ fn run(cli: Cli) -> Result<()> {
             fci_version,
             address,
             seconds,
+            live,
         } => {
             let mut extra = Vec::new();
             if let Some(v) = fci_version {
@@ -910,7 +916,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             let cfg = config.load(&extra)?;
             advice_runtime::rt::install_signal_handlers();
-            sim_robot(&cfg, seconds)
+            sim_robot(&cfg, seconds, live)
         }
         Command::Soak {
             config,
@@ -934,7 +940,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 /// `advice sim-robot`: serves until Ctrl-C (or `seconds`), then prints what it served.
-fn sim_robot(cfg: &Config, seconds: f64) -> Result<()> {
+fn sim_robot(cfg: &Config, seconds: f64, live: Option<String>) -> Result<()> {
     use std::sync::atomic::{AtomicBool, Ordering};
     let task = Task::new(cfg.task.clone());
     let arm = advice_drivers::SimArm::from_config(cfg.sim.clone(), task.scene())?;
@@ -944,7 +950,40 @@ fn sim_robot(cfg: &Config, seconds: f64) -> Result<()> {
         std::fs::read_to_string(&cfg.sim.urdf)
             .with_context(|| format!("reading {}", cfg.sim.urdf))?
     };
-    let mut robot = advice_drivers::SimRobot::new(arm, cfg.sim_robot.clone(), urdf)?;
+    let mut robot = advice_drivers::SimRobot::new(arm, cfg.sim_robot.clone(), urdf.clone())?;
+    let writer = match live {
+        Some(address) => {
+            use advice_runtime::log;
+            let mut config = cfg.log.clone();
+            config.live = address;
+            let dir = std::path::Path::new(&cfg.control.log_dir).join("sim-robot");
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            let chain = advice_urdf::RobotModel::from_str(&urdf, "the served URDF")?
+                .chain(advice_urdf::PANDA_BASE, advice_urdf::PANDA_TCP)?;
+            let goal = (task.config.kind == advice_runtime::tasks::TaskKind::PickAndPlace)
+                .then_some(task.config.pick.goal);
+            let header = log::FileHeader {
+                meta: std::collections::BTreeMap::from([
+                    ("task".to_string(), task.name().to_string()),
+                    ("run".to_string(), "sim-robot".to_string()),
+                    ("config".to_string(), cfg.to_toml()),
+                ]),
+                urdf,
+                scene: log::scene_update(&task.scene(), goal, &chain.base, &chain.tip),
+                object_side: None,
+            };
+            let (tx, w) =
+                log::LogWriter::start(&dir.join("sim-robot.mcap"), &config, header, chain)?;
+            robot.observe(move |cycle, state| {
+                tx.send(log::LogRecord::State {
+                    tick: cycle,
+                    state: *state,
+                })
+            });
+            Some(w)
+        }
+        None => None,
+    };
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     std::thread::spawn(move || {
@@ -976,6 +1015,17 @@ fn sim_robot(cfg: &Config, seconds: f64) -> Result<()> {
     );
     for r in &summary.refused {
         println!("sim-robot: refused: {r}");
+    }
+    // The observer holds the log's sender: the writer finishes once the robot is gone.
+    drop(robot);
+    if let Some(w) = writer {
+        let written = w.finish();
+        for f in &written.files {
+            println!("sim-robot: log: {}", f.display());
+        }
+        if let Some(failure) = written.failure {
+            println!("sim-robot: log: {failure}");
+        }
     }
     Ok(())
 }

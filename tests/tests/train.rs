@@ -8,50 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{binary, temp, text};
-
-/// A tiny peg2d run: small networks, few steps; `extra` are more `--set`s.
-fn tiny(method: &str, episodes: u64, extra: &[&str]) -> Vec<String> {
-    let mut sets = vec![
-        format!("train.method=\"{method}\""),
-        format!("train.episodes={episodes}"),
-        "train.demo_episodes=3".into(),
-        "control.eval_every=2".into(),
-        "control.eval_episodes=2".into(),
-        "learn.warmup=40".into(),
-        "learn.updates_per_episode=5".into(),
-        "learn.td3.hidden=[16, 16]".into(),
-        "learn.td3.pretrain_steps=10".into(),
-        "potential.gan.hidden=[16, 16]".into(),
-        "potential.gan.steps=10".into(),
-        "potential.flow.hidden=16".into(),
-        "potential.flow.layers=2".into(),
-        "potential.flow.steps=10".into(),
-        "log.state_every=20".into(),
-    ];
-    sets.extend(extra.iter().map(|s| s.to_string()));
-    let mut args = vec!["train".to_string(), "--task".into(), "peg2d".into()];
-    for s in sets {
-        args.push("--set".into());
-        args.push(s);
-    }
-    args
-}
-
-fn train(args: &[String], out: &Path) -> std::process::Output {
-    Command::new(binary())
-        .args(args)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .expect("run advice train")
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("summary.json"))
-        .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
-    serde_json::from_str(&text).unwrap()
-}
+use common::{binary, summary_json as summary, temp, text, tiny, train};
 
 /// The learner's loss values, in order.
 fn losses(dir: &Path) -> Vec<f64> {
@@ -603,48 +560,6 @@ fn every_study_of_the_repository_resolves_to_valid_configs() {
         studies += 1;
     }
     assert!(studies >= 4, "{studies} studies in {}", dir.display());
-}
-
-#[test]
-fn a_hardware_in_the_loop_run_trains_through_fci() {
-    let out = temp("hil-run");
-    let mut args = tiny(
-        "gan",
-        2,
-        &["control.eval_every=1", "control.eval_episodes=1"],
-    );
-    args.push("--hil".into());
-    let o = train(&args, &out);
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
-    let s = summary(&out);
-    assert_eq!(s["episodes"], 2, "{t}");
-    assert_eq!(s["stop_reason"], "episode count reached", "{t}");
-    assert_eq!(s["eval"]["episodes"], serde_json::json!([1, 2]));
-    // The control process drove the sim-robot over FCI, in wall time.
-    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
-    assert!(
-        config.contains("kind = \"fci\"") && config.contains("clock = \"wall\""),
-        "{config}"
-    );
-    let control = std::fs::read_to_string(out.join("control.txt")).unwrap();
-    let cs: serde_json::Value = serde_json::from_str(
-        control
-            .lines()
-            .find_map(|l| l.strip_prefix("summary: "))
-            .unwrap(),
-    )
-    .unwrap();
-    assert!(cs["command_success_rate"].as_f64().unwrap() > 0.8, "{cs}");
-    let robot = std::fs::read_to_string(out.join("robot.txt")).unwrap();
-    assert!(
-        robot.contains("sim-robot: FR3 (FCI 10) on 127.0.0.1:"),
-        "{robot}"
-    );
-    assert!(
-        robot.contains("reflexes: []"),
-        "the robot stopped cleanly: {robot}"
-    );
 }
 
 /// The learner's metric lines (those of an episode).

@@ -71,3 +71,48 @@ pub fn summary(stdout: &str) -> serde_json::Value {
         .unwrap_or_else(|| panic!("no summary in\n{stdout}"));
     serde_json::from_str(line).unwrap()
 }
+
+/// A tiny peg2d run: small networks, few steps; `extra` are more `--set`s.
+pub fn tiny(method: &str, episodes: u64, extra: &[&str]) -> Vec<String> {
+    let mut sets = vec![
+        format!("train.method=\"{method}\""),
+        format!("train.episodes={episodes}"),
+        "train.demo_episodes=3".into(),
+        "control.eval_every=2".into(),
+        "control.eval_episodes=2".into(),
+        "learn.warmup=40".into(),
+        "learn.updates_per_episode=5".into(),
+        "learn.td3.hidden=[16, 16]".into(),
+        "learn.td3.pretrain_steps=10".into(),
+        "potential.gan.hidden=[16, 16]".into(),
+        "potential.gan.steps=10".into(),
+        "potential.flow.hidden=16".into(),
+        "potential.flow.layers=2".into(),
+        "potential.flow.steps=10".into(),
+        "log.state_every=20".into(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    let mut args = vec!["train".to_string(), "--task".into(), "peg2d".into()];
+    for s in sets {
+        args.push("--set".into());
+        args.push(s);
+    }
+    args
+}
+
+/// `advice ARGS --out OUT` to completion.
+pub fn train(args: &[String], out: &Path) -> std::process::Output {
+    Command::new(binary())
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run advice train")
+}
+
+/// A run folder's `summary.json`.
+pub fn summary_json(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
+    serde_json::from_str(&text).unwrap()
+}

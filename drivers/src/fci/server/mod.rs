@@ -203,6 +203,9 @@ pub struct SimRobot {
     dynamics: advice_urdf::Dynamics,
     /// Last cycle's joint velocities (for the accelerations).
     last_dq: Option<[f64; 7]>,
+    /// Called with every cycle's state (its cycle number, the arm's state with the torques
+    /// served): a log or a live view of the robot side. Must not block.
+    observer: Option<Box<dyn FnMut(u64, &crate::RobotState) + Send>>,
 }
 
 mod gripper;
@@ -246,7 +249,14 @@ impl SimRobot {
             pending_final: None,
             dynamics,
             last_dq: None,
+            observer: None,
         })
+    }
+
+    /// Calls `observer` with every cycle's state (its cycle number and the arm's state, with
+    /// the measured torques served); it runs in the 1 kHz loop and must not block.
+    pub fn observe(&mut self, observer: impl FnMut(u64, &crate::RobotState) + Send + 'static) {
+        self.observer = Some(Box::new(observer));
     }
 
     /// The settings clients stored (Set* commands), in order, as their raw payloads.
@@ -530,6 +540,11 @@ impl SimRobot {
         self.dynamics
             .inverse_dynamics(&s.q, &s.dq, &ddq, advice_urdf::GRAVITY, &mut tau);
         self.dynamics.gravity(&s.q, &mut gravity);
+        if let Some(observe) = self.observer.as_mut() {
+            let mut served = s;
+            served.tau = tau;
+            observe(self.state.message_id, &served);
+        }
         let st = &mut self.state;
         st.dtau_j = std::array::from_fn(|i| (tau[i] - st.tau_j[i]) / 0.001);
         st.tau_j = tau;
