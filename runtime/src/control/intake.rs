@@ -49,6 +49,7 @@ pub(super) fn spawn_policy_intake(
     std::thread::Builder::new()
         .name("advice-policy-intake".into())
         .spawn(move || {
+            crate::rt::helper_thread();
             let Ok(inbox) = PolicyInbox::create(&run) else {
                 return;
             };

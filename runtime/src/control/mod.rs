@@ -42,6 +42,8 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
     if obs_dim > MAX_OBS || act_dim > MAX_ACT {
         return Err(ControlError::TooBig(obs_dim, act_dim));
     }
+    // Before any thread starts: the helper threads keep off the loop's CPU.
+    crate::rt::reserve_loop_cpu(setup.realtime.cpu);
     // The services first: a control process whose actor id is taken stops before it touches
     // an arm or a log.
     let c = setup.control;

@@ -76,6 +76,7 @@ fn spawn_file_writer() -> (Sender<FileJob>, std::thread::JoinHandle<()>) {
     let thread = std::thread::Builder::new()
         .name("advice-eval-files".into())
         .spawn(move || {
+            crate::rt::helper_thread();
             use std::io::Write;
             for job in rx {
                 let (path, result) = match job {

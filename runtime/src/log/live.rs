@@ -58,6 +58,7 @@ impl Live {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .thread_name("advice-live")
+            .on_thread_start(crate::rt::helper_thread)
             .enable_all()
             .build()
             .map_err(|e| err(format!("starting its runtime: {e}")))?;
@@ -84,6 +85,7 @@ impl Live {
         let thread = std::thread::Builder::new()
             .name("advice-live-feed".into())
             .spawn(move || {
+                crate::rt::helper_thread();
                 // The context owns the channels: it lives as long as the feed.
                 let _ctx = ctx;
                 feed(rx, raw, repeat, server, runtime)

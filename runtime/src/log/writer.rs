@@ -269,7 +269,10 @@ impl LogWriter {
         let flag = failed.clone();
         let thread = std::thread::Builder::new()
             .name("advice-log".into())
-            .spawn(move || writer_thread(first, rx, &base, &config, &header, &chain, &flag, live))
+            .spawn(move || {
+                crate::rt::helper_thread();
+                writer_thread(first, rx, &base, &config, &header, &chain, &flag, live)
+            })
             .map_err(|e| LogError::Io {
                 path: PathBuf::from("<thread>"),
                 message: e.to_string(),

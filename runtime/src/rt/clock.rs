@@ -104,6 +104,44 @@ pub struct RealtimeConfig {
     pub cpu: i32,
 }
 
+/// The CPU the control loop is pinned to (-1: none), for the helper threads to keep off.
+static LOOP_CPU: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(-1);
+
+/// Reserves `cpu` for the control loop before any thread starts: the helper threads
+/// ([`helper_thread`]) keep off it. -1 reserves none.
+pub fn reserve_loop_cpu(cpu: i32) {
+    LOOP_CPU.store(cpu, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Called first in every thread of the control process that is not the loop (log writer,
+/// live view, policy intake, evaluation files): the default scheduler, whatever the thread
+/// that started it had (a thread inherits `SCHED_FIFO`), and every allowed CPU but the loop's
+/// (if the loop is pinned and another CPU is allowed). Best effort: a refusal leaves the
+/// thread as it was.
+pub fn helper_thread() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: valid sched_param for the calling thread.
+    let _ = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    let cpu = LOOP_CPU.load(std::sync::atomic::Ordering::Relaxed);
+    if cpu < 0 {
+        return;
+    }
+    // Every CPU of the machine but the loop's (the thread that started this one may be pinned
+    // to the loop's already); the kernel keeps the thread within the process's cpuset.
+    // SAFETY: sysconf has no preconditions; cpu_set_t is plain data and CPU_SET stays within
+    // it for indices below CPU_SETSIZE.
+    unsafe {
+        let n = libc::sysconf(libc::_SC_NPROCESSORS_CONF).clamp(1, libc::CPU_SETSIZE as i64);
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for c in (0..n as usize).filter(|&c| c != cpu as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::CPU_COUNT(&set) > 0 {
+            let _ = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+}
+
 /// Applies `config` to the calling thread; returns one warning per setting the OS refused.
 pub fn apply_realtime(config: &RealtimeConfig) -> Vec<String> {
     let mut warnings = Vec::new();

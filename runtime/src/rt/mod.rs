@@ -5,7 +5,10 @@ pub mod safety;
 pub mod signal;
 pub mod timing;
 
-pub use clock::{Clock, RealtimeConfig, RobotClock, SimClock, WallClock, apply_realtime};
+pub use clock::{
+    Clock, RealtimeConfig, RobotClock, SimClock, WallClock, apply_realtime, helper_thread,
+    reserve_loop_cpu,
+};
 pub use safety::{Phase, SafetyConfig, SafetyFilter};
 pub use signal::{install_signal_handlers, terminate_requested};
 pub use timing::{Histogram, LoopStats, WindowFigures};
