@@ -205,8 +205,11 @@ pub struct SimRobot {
     last_dq: Option<[f64; 7]>,
     /// Called with every cycle's state (its cycle number, the arm's state with the torques
     /// served): a log or a live view of the robot side. Must not block.
-    observer: Option<Box<dyn FnMut(u64, &crate::RobotState) + Send>>,
+    observer: Option<Observer>,
 }
+
+/// What [`SimRobot::observe`] calls every cycle.
+type Observer = Box<dyn FnMut(u64, &crate::RobotState) + Send>;
 
 mod gripper;
 mod model;
