@@ -10,6 +10,8 @@ use super::channel::LogError;
 pub struct LogInfo {
     /// Messages by topic.
     pub counts: BTreeMap<String, u64>,
+    /// Encoded bytes by topic (the messages' own bytes, before the chunks' compression).
+    pub bytes: BTreeMap<String, u64>,
     /// First and last log time (s).
     pub span: Option<(f64, f64)>,
     /// Whether the file ended cleanly (summary and end magic present).
@@ -81,6 +83,7 @@ fn read(path: &Path, keep: impl Fn(&str) -> bool, decode_all: bool) -> Result<Lo
         info.span = Some(info.span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
         let topic = message.channel.topic.clone();
         *info.counts.entry(topic.clone()).or_default() += 1;
+        *info.bytes.entry(topic.clone()).or_default() += message.data.len() as u64;
         if !info.schemas.contains_key(&topic) {
             let name = message
                 .channel
@@ -175,10 +178,11 @@ pub fn print_info(path: &Path, info: &LogInfo) {
             info.meta.get("run").map_or("?", |s| s.as_str())
         );
     }
-    println!("  channels:");
+    println!("  channels (messages, their mean encoded size before compression, schema):");
     for (topic, n) in &info.counts {
         let schema = info.schemas.get(topic).map_or("", String::as_str);
-        println!("    {topic:<22} {n:>9} messages  {schema}");
+        let mean = info.bytes.get(topic).copied().unwrap_or(0) as f64 / (*n).max(1) as f64;
+        println!("    {topic:<22} {n:>9} messages {mean:>8.0} B  {schema}");
     }
     let n = info.episodes.len();
     if n > 0 {
@@ -267,6 +271,9 @@ pub fn merge_info(infos: Vec<LogInfo>) -> LogInfo {
     for (k, info) in infos.into_iter().enumerate() {
         for (topic, n) in info.counts {
             *all.counts.entry(topic).or_default() += n;
+        }
+        for (topic, n) in info.bytes {
+            *all.bytes.entry(topic).or_default() += n;
         }
         all.span = match (all.span, info.span) {
             (Some((a, b)), Some((c, d))) => Some((a.min(c), b.max(d))),
