@@ -3,6 +3,7 @@
 
 mod common;
 
+use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -747,7 +748,6 @@ fn a_log_that_cannot_be_written_stops_the_arm_or_is_left_behind_as_configured() 
 
 #[test]
 fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_file_log_nothing() {
-    use std::io::BufRead;
     let run = run_name("live");
     let dir = temp("live");
     let mut control = spawn_control(
@@ -768,10 +768,7 @@ fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_fi
     let (tx, rx) = std::sync::mpsc::channel();
     let reader = std::thread::spawn(move || {
         let mut all = String::new();
-        for line in std::io::BufReader::new(stdout)
-            .lines()
-            .map_while(Result::ok)
-        {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             let _ = tx.send(line.clone());
             all.push_str(&line);
             all.push('\n');
@@ -952,4 +949,51 @@ fn cpu_list(list: &str) -> Vec<usize> {
             None => vec![p.parse().unwrap()],
         })
         .collect()
+}
+
+#[test]
+fn the_sim_robot_streams_its_state_to_a_live_viewer_and_logs_it() {
+    let dir = temp("sim-robot-live");
+    let mut robot = Command::new(binary())
+        .args(["sim-robot", "--task", "peg_insertion", "--seconds", "6"])
+        .args(["--address", "127.0.0.31", "--live", "127.0.0.1:0"])
+        .arg("--set")
+        .arg(format!("control.log_dir=\"{}\"", dir.display()))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(robot.stdout.take().unwrap());
+    let mut line = String::new();
+    let url = loop {
+        line.clear();
+        assert!(
+            stdout.read_line(&mut line).unwrap() > 0,
+            "no live view line"
+        );
+        if let Some(at) = line.find("ws://") {
+            break line[at..].split_whitespace().next().unwrap().to_string();
+        }
+    };
+    let viewer = Command::new(python())
+        .arg(workspace().join("tests/python/live_client.py"))
+        .args([&url, "--topics", "/robot/state", "/tf", "--seconds", "2"])
+        .output()
+        .unwrap();
+    assert!(viewer.status.success(), "{}", text(&viewer));
+    let got: serde_json::Value = serde_json::from_slice(&viewer.stdout).unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut rest).unwrap();
+    assert!(robot.wait().unwrap().success(), "{rest}");
+    // 30 Hz of the robot's 1 kHz cycles, for about 2 s.
+    let states = got["received"]["/robot/state"].as_u64().unwrap();
+    assert!((30..=90).contains(&states), "{states} states: {got}");
+    let ticks = got["ticks"].as_array().unwrap();
+    let gap = ticks[1].as_u64().unwrap() - ticks[0].as_u64().unwrap();
+    assert!((33..=34).contains(&gap), "cycles between two states: {gap}");
+    let log = dir.join("sim-robot/sim-robot.mcap");
+    assert!(rest.contains(&log.display().to_string()), "{rest}");
+    let info = advice_runtime::log::read_log(&log, false).unwrap();
+    assert!(info.complete);
+    assert!(info.counts["/robot/state"] > 5000, "{:?}", info.counts);
 }
