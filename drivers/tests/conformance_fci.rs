@@ -12,9 +12,16 @@ use advice_urdf::{PANDA_BASE, PANDA_TCP, PANDA_URDF, RobotModel};
 pub struct Hil {
     arm: FciArm,
     _robot: RobotThread,
+    /// One robot-and-client pair at a time: each is two 1 kHz wall-clock loops, and a dozen
+    /// of them on two cores lose 20 commands in a row (the robot's reflex), as a real robot
+    /// would. Dropped last.
+    _serial: std::sync::MutexGuard<'static, ()>,
 }
 
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 pub fn hil(version: u16) -> Hil {
+    let serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let sim = SimArm::panda(SimConfig::default(), Scene::Empty).unwrap();
     let config = SimRobotConfig {
         port: 0,
@@ -34,7 +41,11 @@ pub fn hil(version: u16) -> Hil {
         chain,
     )
     .unwrap();
-    Hil { arm, _robot: robot }
+    Hil {
+        arm,
+        _robot: robot,
+        _serial: serial,
+    }
 }
 
 impl ArmDriver for Hil {

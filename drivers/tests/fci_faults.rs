@@ -51,8 +51,17 @@ fn drive(arm: &mut FciArm, periods: usize) -> Result<(), DriverError> {
     Ok(())
 }
 
+/// One robot-and-client pair at a time (each test holds this): two 1 kHz wall-clock loops
+/// per test, and many of them on two cores lose commands the faults did not inject.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
+    let _serial = serial();
     let robot = robot(
         10,
         Faults {
@@ -78,6 +87,7 @@ fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
 
 #[test]
 fn lost_states_are_cycles_the_client_cannot_answer() {
+    let _serial = serial();
     let robot = robot(
         10,
         Faults {
@@ -108,6 +118,7 @@ fn lost_states_are_cycles_the_client_cannot_answer() {
 
 #[test]
 fn twenty_lost_commands_stop_the_motion_with_the_communication_reflex_then_recovery_works() {
+    let _serial = serial();
     let faults = Faults {
         burst_at: 0.3,
         burst_length: 25,
@@ -149,6 +160,7 @@ fn twenty_lost_commands_stop_the_motion_with_the_communication_reflex_then_recov
 
 #[test]
 fn a_user_stop_and_a_collision_end_the_motion_with_their_reason() {
+    let _serial = serial();
     let robot_u = robot(
         5,
         Faults {
@@ -188,6 +200,7 @@ fn a_user_stop_and_a_collision_end_the_motion_with_their_reason() {
 
 #[test]
 fn a_robot_that_stops_sending_is_lost_within_the_bound() {
+    let _serial = serial();
     let robot = robot(10, Faults::default());
     let mut arm = arm(&robot);
     arm.start().unwrap();
@@ -207,6 +220,7 @@ fn a_robot_that_stops_sending_is_lost_within_the_bound() {
 
 #[test]
 fn the_model_is_the_bundled_urdf_on_fci_10_and_refused_on_fci_5() {
+    let _serial = serial();
     let r10 = robot(10, Faults::default());
     let mut a = arm(&r10);
     let urdf = a.robot_model().unwrap();
@@ -255,6 +269,7 @@ fn raw_connect(robot: &RobotThread, version: u16) -> (TcpStream, UdpSocket, Vec<
 
 #[test]
 fn bad_input_is_refused_and_nothing_crashes() {
+    let _serial = serial();
     let robot = robot(10, Faults::default());
     // A wrong version: refused with the robot's own version.
     let (_, _, body) = raw_connect(&robot, 7);
@@ -321,6 +336,7 @@ fn bad_input_is_refused_and_nothing_crashes() {
 
 #[test]
 fn the_driver_refuses_datagrams_of_the_wrong_size() {
+    let _serial = serial();
     // A fake robot that sends one state of the wrong size, then proper ones.
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap();
@@ -371,6 +387,7 @@ fn the_driver_refuses_datagrams_of_the_wrong_size() {
 
 #[test]
 fn measured_torques_are_the_models_inverse_dynamics() {
+    let _serial = serial();
     let robot = robot(10, Faults::default());
     let mut arm = arm(&robot);
     let dynamics = RobotModel::panda().dynamics(PANDA_BASE, PANDA_TCP).unwrap();
@@ -413,6 +430,7 @@ fn measured_torques_are_the_models_inverse_dynamics() {
 
 #[test]
 fn a_twist_beyond_the_robots_limit_is_a_reflex_unless_the_driver_limits_it() {
+    let _serial = serial();
     let drive_fast = |rate_limit: bool| -> Result<(), DriverError> {
         let robot = robot(5, Faults::default());
         let chain = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
@@ -441,6 +459,7 @@ fn a_twist_beyond_the_robots_limit_is_a_reflex_unless_the_driver_limits_it() {
 
 #[test]
 fn the_gripper_answers_a_move_it_cannot_do_with_fail() {
+    let _serial = serial();
     use advice_drivers::fci::wire::{GRIPPER_VERSION, GripperHeader, put_f64s};
     let sim = SimArm::panda(SimConfig::default(), Scene::Empty).unwrap();
     let config = SimRobotConfig {

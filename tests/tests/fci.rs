@@ -80,8 +80,17 @@ fn stop(robot: Robot) -> String {
     format!("{}{}", robot.out.join().unwrap(), text(&out))
 }
 
+/// One robot-and-client pair at a time (each test holds this): a 1 kHz robot and a 1 kHz
+/// client per test, and several on two cores lose the cycles the tests count.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn the_control_process_runs_the_task_through_fci_as_on_the_sim_arm() {
+    let _serial = serial();
     let (robot, addr, gport) = sim_robot(&[]);
     let log = temp("hil-log");
     let out = control(
@@ -109,6 +118,7 @@ fn the_control_process_runs_the_task_through_fci_as_on_the_sim_arm() {
 
 #[test]
 fn twenty_lost_commands_stop_the_run_with_the_reflex_on_both_sides() {
+    let _serial = serial();
     let (robot, addr, gport) = sim_robot(&[
         "sim_robot.faults.burst_at=1.0",
         "sim_robot.faults.burst_length=30",
@@ -137,6 +147,7 @@ fn twenty_lost_commands_stop_the_run_with_the_reflex_on_both_sides() {
 
 #[test]
 fn a_killed_robot_is_noticed_the_arm_stopped_and_the_log_complete() {
+    let _serial = serial();
     let (robot, addr, gport) = sim_robot(&[]);
     let mut robot = robot.child;
     let log = temp("kill-log");
@@ -203,6 +214,7 @@ fn libfranka_against(client: &str, ip: &str, version: &str) -> (serde_json::Valu
 
 #[test]
 fn official_libfranka_for_the_fr3_drives_the_sim_robot() {
+    let _serial = serial();
     let (r, robot) = libfranka_against("pylibfranka", "127.0.0.21", "10");
     assert!(r.get("error").is_none(), "{r}");
     // The settings it sent were taken and reported.
@@ -228,6 +240,7 @@ fn official_libfranka_for_the_fr3_drives_the_sim_robot() {
 
 #[test]
 fn libfranka_0_9_for_the_panda_drives_the_sim_robot() {
+    let _serial = serial();
     let (r, _) = libfranka_against("panda_py", "127.0.0.22", "5");
     assert!(r.get("error").is_none(), "{r}");
     assert_eq!(r["robot_mode_start"], "RobotMode.kIdle");
