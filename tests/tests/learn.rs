@@ -140,6 +140,10 @@ fn a_learner_crash_and_restart_is_survived_by_both() {
         &log_set,
         "--set",
         "control.clock=\"wall\"",
+        // The learner's updates take both cores at times: a stall of the shared machine must
+        // not stop the arm in a test about the learner's restart.
+        "--set",
+        "control.max_consecutive_misses=1000",
         "--set",
         "control.episodes=0",
         "--set",
