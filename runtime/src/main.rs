@@ -960,18 +960,7 @@ fn sim_robot(cfg: &Config, seconds: f64, live: Option<String>) -> Result<()> {
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let chain = advice_urdf::RobotModel::from_str(&urdf, "the served URDF")?
                 .chain(advice_urdf::PANDA_BASE, advice_urdf::PANDA_TCP)?;
-            let goal = (task.config.kind == advice_runtime::tasks::TaskKind::PickAndPlace)
-                .then_some(task.config.pick.goal);
-            let header = log::FileHeader {
-                meta: std::collections::BTreeMap::from([
-                    ("task".to_string(), task.name().to_string()),
-                    ("run".to_string(), "sim-robot".to_string()),
-                    ("config".to_string(), cfg.to_toml()),
-                ]),
-                urdf,
-                scene: log::scene_update(&task.scene(), goal, &chain.base, &chain.tip),
-                object_side: None,
-            };
+            let header = log::FileHeader::for_task(&task, "sim-robot", cfg.to_toml(), urdf, &chain);
             let (tx, w) =
                 log::LogWriter::start(&dir.join("sim-robot.mcap"), &config, header, chain)?;
             robot.observe(move |cycle, state| {

@@ -545,7 +545,7 @@ impl Decoder {
                 let mut body = take(&mut bytes, len)?;
                 let mut values = Vec::new();
                 while !body.is_empty() {
-                    values.push(scalar(ty, &mut body, wire_of(ty))?);
+                    values.push(scalar(ty, &mut body)?);
                 }
                 values
             } else if wire == 2 {
@@ -574,7 +574,7 @@ impl Decoder {
                         ty
                     ));
                 }
-                vec![scalar(ty, &mut bytes, wire)?]
+                vec![scalar(ty, &mut bytes)?]
             };
             let slot = out.get_mut(fd.name()).expect("inserted above");
             match slot {
@@ -647,14 +647,13 @@ fn skip(bytes: &mut &[u8], wire: u8) -> Result<(), String> {
     }
 }
 
-fn scalar(ty: Type, bytes: &mut &[u8], wire: u8) -> Result<Value, String> {
+fn scalar(ty: Type, bytes: &mut &[u8]) -> Result<Value, String> {
     let fixed8 = |b: &mut &[u8]| -> Result<[u8; 8], String> {
         Ok(take(b, 8)?.try_into().expect("eight bytes"))
     };
     let fixed4 = |b: &mut &[u8]| -> Result<[u8; 4], String> {
         Ok(take(b, 4)?.try_into().expect("four bytes"))
     };
-    let _ = wire;
     Ok(match ty {
         Type::Double => Value::from(f64::from_le_bytes(fixed8(bytes)?)),
         Type::Float => Value::from(f64::from(f32::from_le_bytes(fixed4(bytes)?))),
@@ -727,6 +726,22 @@ impl MessageDecoder {
             Self::Json => serde_json::from_slice(data).map_err(|e| e.to_string()),
             Self::Protobuf(d) => d.decode(data),
         }
+    }
+}
+
+/// The decoders of a file's channels, each built from its schema the first time it is asked.
+#[derive(Debug, Default)]
+pub struct Decoders(BTreeMap<u16, MessageDecoder>);
+
+impl Decoders {
+    /// The decoder of `channel`'s messages (an error if its schema is unusable).
+    pub fn of(&mut self, channel: &mcap::Channel<'_>) -> Result<&MessageDecoder, String> {
+        Ok(match self.0.entry(channel.id) {
+            std::collections::btree_map::Entry::Occupied(d) => d.into_mut(),
+            std::collections::btree_map::Entry::Vacant(slot) => {
+                slot.insert(MessageDecoder::of(channel)?)
+            }
+        })
     }
 }
 

@@ -51,13 +51,7 @@ fn demonstration_file_decodes_with_the_python_mcap_reader() {
         out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
-    let check = Command::new(python())
-        .arg(workspace().join("tests/python/check_mcap.py"))
-        .arg(&out)
-        .output()
-        .expect("run python");
-    assert!(check.status.success(), "{}", text(&check));
-    let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    let report = common::check_mcap(&out);
     assert_eq!(report["topics"]["/demo/step"], 80);
     assert_eq!(report["topics"]["/demo/episode"], 2);
     assert_eq!(report["metadata"][0], "advice.demo");

@@ -454,13 +454,7 @@ fn the_log_decodes_with_the_python_mcap_reader_and_lockstep_runs_repeat() {
         let (s, log) = finish(control);
         assert_eq!(s["episodes"], 4, "{log}");
         let file = dir.join("control.mcap");
-        let check = Command::new(python())
-            .arg(workspace().join("tests/python/check_mcap.py"))
-            .arg(&file)
-            .output()
-            .unwrap();
-        assert!(check.status.success(), "{}", text(&check));
-        let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+        let report = common::check_mcap(&file);
         for topic in [
             "/robot/state",
             "/tf",
@@ -779,8 +773,8 @@ fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_fi
         let line = rx
             .recv_timeout(Duration::from_secs(30))
             .expect("no live view line from advice control");
-        if let Some(at) = line.find("ws://") {
-            break line[at..].split_whitespace().next().unwrap().to_string();
+        if let Some(url) = common::ws_url(&line) {
+            break url;
         }
     };
     let client = |args: &[&str]| {
@@ -971,8 +965,8 @@ fn the_sim_robot_streams_its_state_to_a_live_viewer_and_logs_it() {
             stdout.read_line(&mut line).unwrap() > 0,
             "no live view line"
         );
-        if let Some(at) = line.find("ws://") {
-            break line[at..].split_whitespace().next().unwrap().to_string();
+        if let Some(url) = common::ws_url(&line) {
+            break url;
         }
     };
     let viewer = Command::new(python())

@@ -6,7 +6,7 @@ mod common;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use common::{binary, python, summary, temp, text, workspace};
+use common::{binary, summary, temp, text};
 
 fn advice_spawn(args: &[&str]) -> Child {
     Command::new(binary())
@@ -104,13 +104,7 @@ fn control_and_learner_train_in_lockstep() {
     assert_eq!(logged["losses"]["critic"], m[3]["losses/critic"]);
     assert_eq!(logged["charts"]["transitions_by_actor"][0]["received"], 160);
     // And the Python mcap reader decodes it against the schema in the file.
-    let check = Command::new(python())
-        .arg(workspace().join("tests/python/check_mcap.py"))
-        .arg(&metrics_file)
-        .output()
-        .unwrap();
-    assert!(check.status.success(), "{}", text(&check));
-    let report: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    let report = common::check_mcap(&metrics_file);
     assert_eq!(report["topics"]["/learn/metrics"], 4, "{report}");
     assert_eq!(report["schemas"]["/learn/metrics"], "advice.LearnMetrics");
     let first = &report["first"]["/learn/metrics"][0];

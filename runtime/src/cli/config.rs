@@ -636,12 +636,10 @@ impl Config {
         range("log.timing_every", l.timing_every, 1, 100_000_000)?;
         range("log.live_hz", l.live_hz, 0.1, 1000.0)?;
         if !l.live.is_empty()
-            && l.live
-                .rsplit_once(':')
-                .is_none_or(|(host, port)| host.is_empty() || port.parse::<u16>().is_err())
+            && let Err(e) = crate::log::parse_live_address(&l.live)
         {
             return Err(ConfigError::Invalid(format!(
-                "log.live = \"{}\": not host:port (e.g. \"127.0.0.1:8765\")",
+                "log.live = \"{}\": {e}",
                 l.live
             )));
         }

@@ -22,7 +22,6 @@ pub mod tick;
 pub use setup::{ClockKind, ControlConfig, ControlSetup, DriverConfig, DriverKind, InitialPolicy};
 pub use summary::{ControlError, ControlSummary};
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -94,27 +93,13 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
             path: PathBuf::from(&c.log_dir),
             message: e.to_string(),
         })?;
-        let meta = BTreeMap::from([
-            ("task".to_string(), task.name().to_string()),
-            ("run".to_string(), c.run.clone()),
-            ("config".to_string(), setup.snapshot.clone()),
-        ]);
         let urdf = if setup.sim.urdf.is_empty() {
             advice_urdf::PANDA_URDF.to_string()
         } else {
             std::fs::read_to_string(&setup.sim.urdf).unwrap_or_default()
         };
-        let goal = (task.config.kind == crate::tasks::TaskKind::PickAndPlace)
-            .then_some(task.config.pick.goal);
-        let header = crate::log::FileHeader {
-            meta,
-            urdf,
-            scene: crate::log::scene_update(&task.scene(), goal, &chain.base, &chain.tip),
-            object_side: match task.scene() {
-                advice_drivers::Scene::PickPlace(p) => Some(p.object_side),
-                _ => None,
-            },
-        };
+        let header =
+            crate::log::FileHeader::for_task(&task, &c.run, setup.snapshot.clone(), urdf, &chain);
         let mut base = Path::new(&c.log_dir).join("control.mcap");
         if let Some(point) = &setup.resume {
             // A resumed run adds its own file; the earlier ones stay as they are.

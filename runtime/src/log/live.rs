@@ -3,54 +3,59 @@
 //!
 //! The log writer hands it encoded messages through a bounded channel with `try_send`, so
 //! neither the loop nor the writer ever waits for it: a slow, stalled or dead viewer costs
-//! them nothing, and what it misses is counted, not queued. The robot state and `/tf` go out
+//! them nothing, and what does not fit in the queue it misses (the file has it). The robot state and `/tf` go out
 //! at `log.live_hz`; the policy-rate and episode topics go out whole. The URDF and the scene
 //! are sent again every two seconds, so a viewer that connects late draws the arm.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{Receiver, Sender, TrySendError};
+use crossbeam_channel::{Receiver, Sender};
 
 use super::channel::LogError;
+use super::writer::ChannelSpec;
+
+/// `host:port` as the live view binds it (`[::1]:8765` too; port 0 takes a free one).
+pub fn parse_live_address(address: &str) -> Result<(String, u16), String> {
+    address
+        .rsplit_once(':')
+        .map(|(h, p)| (h.trim_matches(['[', ']']), p))
+        .filter(|(h, _)| !h.is_empty())
+        .and_then(|(h, p)| Some((h.to_string(), p.parse().ok()?)))
+        .ok_or_else(|| "not host:port (e.g. 127.0.0.1:8765)".to_string())
+}
 
 /// One message for the viewer: its topic, log time (ns) and bytes.
 pub(crate) type LiveMessage = (&'static str, u64, Vec<u8>);
 
 /// The writer's end of the live view.
 pub(crate) struct Live {
-    tx: Sender<LiveMessage>,
-    /// Messages the live thread could not take (its queue was full).
-    pub(crate) dropped: Arc<AtomicU64>,
+    /// To the feed thread; taken (closed) when the view stops.
+    tx: Option<Sender<LiveMessage>>,
     /// Seconds between two states (and `/tf`) sent.
-    pub(crate) period: f64,
+    period: f64,
     /// Log time the next state is due at (s).
-    pub(crate) next_state: f64,
+    next_state: f64,
     thread: Option<std::thread::JoinHandle<()>>,
     /// The port it listens on (the configured one, or the one the OS chose for port 0).
     pub port: u16,
 }
 
 impl Live {
-    /// Binds `address` (`host:port`; port 0 takes a free one) and starts the server with
-    /// `channels` (topic, schema name, schema encoding, message encoding, schema data) and the
+    /// Binds `address` ([`parse_live_address`]) and starts the server with `channels` and the
     /// messages to repeat for late viewers.
     pub(crate) fn start(
         address: &str,
         hz: f64,
-        channels: Vec<(&'static str, String, &'static str, &'static str, Vec<u8>)>,
+        channels: Vec<ChannelSpec>,
         repeat: Vec<LiveMessage>,
     ) -> Result<Self, LogError> {
         let err = |message: String| LogError::Io {
             path: format!("log.live = \"{address}\"").into(),
             message,
         };
-        let (host, port) = address
-            .rsplit_once(':')
-            .and_then(|(h, p)| Some((h.trim_matches(['[', ']']).to_string(), p.parse().ok()?)))
-            .ok_or_else(|| err("not host:port (e.g. 127.0.0.1:8765)".into()))?;
+        let (host, port) = parse_live_address(address).map_err(err)?;
         if !(hz.is_finite() && hz > 0.0) {
             return Err(err(format!("log.live_hz = {hz}: must be above 0")));
         }
@@ -72,14 +77,18 @@ impl Live {
             .map_err(|e| err(format!("binding the Foxglove WebSocket server: {e}")))?;
         let port = server.port();
         let mut raw = BTreeMap::new();
-        for (topic, name, schema_encoding, message_encoding, data) in channels {
+        for c in channels {
             let channel = ctx
-                .channel_builder(topic)
-                .message_encoding(message_encoding)
-                .schema(foxglove::Schema::new(name, schema_encoding, data))
+                .channel_builder(c.topic)
+                .message_encoding(c.message_encoding)
+                .schema(foxglove::Schema::new(
+                    c.schema_name,
+                    c.schema_encoding,
+                    c.schema,
+                ))
                 .build_raw()
-                .map_err(|e| err(format!("channel {topic}: {e}")))?;
-            raw.insert(topic, channel);
+                .map_err(|e| err(format!("channel {}: {e}", c.topic)))?;
+            raw.insert(c.topic, channel);
         }
         let (tx, rx) = crossbeam_channel::bounded::<LiveMessage>(1024);
         let thread = std::thread::Builder::new()
@@ -92,8 +101,7 @@ impl Live {
             })
             .map_err(|e| err(format!("starting its thread: {e}")))?;
         Ok(Self {
-            tx,
-            dropped: Arc::default(),
+            tx: Some(tx),
             period: 1.0 / hz,
             next_state: f64::NEG_INFINITY,
             thread: Some(thread),
@@ -101,11 +109,11 @@ impl Live {
         })
     }
 
-    /// Offers one message; never waits.
+    /// Offers one message; never waits (a full queue drops it for the viewer).
     pub(crate) fn offer(&self, topic: &'static str, time: f64, bytes: &[u8]) {
         let t = (time.max(0.0) * 1e9) as u64;
-        if let Err(TrySendError::Full(_)) = self.tx.try_send((topic, t, bytes.to_vec())) {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
+        if let Some(tx) = &self.tx {
+            let _ = tx.try_send((topic, t, bytes.to_vec()));
         }
     }
 
@@ -133,8 +141,7 @@ impl Live {
 impl Drop for Live {
     fn drop(&mut self) {
         // Closing the channel ends the feed thread, which stops the server.
-        let (tx, _) = crossbeam_channel::bounded(1);
-        drop(std::mem::replace(&mut self.tx, tx));
+        drop(self.tx.take());
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }

@@ -31,6 +31,7 @@ mod resume;
 mod writer;
 
 pub use channel::{LogConfig, LogError, LogRecord, LogSender, OnLogError};
+pub use live::parse_live_address;
 pub use reader::{
     EpisodeRow, LogInfo, check_log, episode_row, episodes, is_episode_topic, log_files,
     log_segments, merge_info, print_episodes, print_info, read_log, read_log_with, resumed_base,

@@ -70,7 +70,7 @@ fn read(path: &Path, keep: impl Fn(&str) -> bool, decode_all: bool) -> Result<Lo
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
-    let mut decoders = BTreeMap::new();
+    let mut decoders = crate::proto::Decoders::default();
     for message in stream {
         let message = match message {
             Ok(m) => m,
@@ -98,17 +98,12 @@ fn read(path: &Path, keep: impl Fn(&str) -> bool, decode_all: bool) -> Result<Lo
         if !(episode || decode_all || keep(&topic)) {
             continue;
         }
-        let decoder = match decoders.entry(message.channel.id) {
-            std::collections::btree_map::Entry::Occupied(d) => d.into_mut(),
-            std::collections::btree_map::Entry::Vacant(slot) => {
-                slot.insert(crate::proto::MessageDecoder::of(&message.channel).map_err(
-                    |message| LogError::Io {
-                        path: path.to_path_buf(),
-                        message,
-                    },
-                )?)
-            }
-        };
+        let decoder = decoders
+            .of(&message.channel)
+            .map_err(|message| LogError::Io {
+                path: path.to_path_buf(),
+                message,
+            })?;
         let value = match decoder.decode(&message.data) {
             Ok(v) => v,
             Err(e) => {

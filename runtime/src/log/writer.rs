@@ -52,6 +52,67 @@ const TOPICS: [(&str, Schema); 10] = [
 const DESCRIPTION_SCHEMA: &str =
     r#"{"type":"object","required":["data"],"properties":{"data":{"type":"string"}}}"#;
 
+/// One channel of the log, as the file and the live view declare it.
+#[derive(Debug, Clone)]
+pub(crate) struct ChannelSpec {
+    pub(crate) topic: &'static str,
+    pub(crate) schema_name: String,
+    pub(crate) schema_encoding: &'static str,
+    pub(crate) message_encoding: &'static str,
+    pub(crate) schema: Vec<u8>,
+}
+
+/// Every channel of a control log: [`TOPICS`] in protobuf, then `/robot_description` in JSON.
+fn channel_specs() -> Vec<ChannelSpec> {
+    let advice = proto::descriptor_set();
+    let mut specs: Vec<ChannelSpec> = TOPICS
+        .iter()
+        .map(|(topic, schema)| {
+            let (schema_name, schema) = match schema {
+                Schema::Advice(name) => (format!("{}.{name}", proto::PACKAGE), advice.clone()),
+                Schema::Foxglove(schema) => schema(),
+            };
+            ChannelSpec {
+                topic,
+                schema_name,
+                schema_encoding: "protobuf",
+                message_encoding: "protobuf",
+                schema,
+            }
+        })
+        .collect();
+    specs.push(ChannelSpec {
+        topic: "/robot_description",
+        schema_name: "std_msgs/String".into(),
+        schema_encoding: "jsonschema",
+        message_encoding: "json",
+        schema: DESCRIPTION_SCHEMA.as_bytes().to_vec(),
+    });
+    specs
+}
+
+/// What every file of a log is opened with: its header and its channels.
+struct Head {
+    header: FileHeader,
+    specs: Vec<ChannelSpec>,
+}
+
+/// The `/robot_description` message of `urdf`.
+fn description_message(urdf: &str) -> Vec<u8> {
+    serde_json::to_vec(&json!({ "data": urdf })).expect("json")
+}
+
+/// The `/scene` message of `scene`, its entities stamped at `time`.
+fn scene_message(scene: &SceneUpdate, time: f64) -> Vec<u8> {
+    let mut scene = scene.clone();
+    for e in &mut scene.entities {
+        e.timestamp = Some(timestamp(time));
+    }
+    let mut buf = Vec::new();
+    foxglove::Encode::encode(&scene, &mut buf).expect("a Vec grows");
+    buf
+}
+
 struct FileWriter {
     writer: mcap::Writer<BufWriter<File>>,
     path: PathBuf,
@@ -74,8 +135,39 @@ pub struct FileHeader {
     pub object_side: Option<f64>,
 }
 
+impl FileHeader {
+    /// The header of a log of `task`'s runs on the arm `chain` (its URDF `urdf`): the run's
+    /// name and config snapshot as metadata, the task's scene (with the pick-and-place goal)
+    /// and the side of its free object.
+    pub fn for_task(
+        task: &crate::tasks::Task,
+        run: &str,
+        config: String,
+        urdf: String,
+        chain: &Chain,
+    ) -> Self {
+        let goal = (task.config.kind == crate::tasks::TaskKind::PickAndPlace)
+            .then_some(task.config.pick.goal);
+        let scene = task.scene();
+        Self {
+            meta: BTreeMap::from([
+                ("task".to_string(), task.name().to_string()),
+                ("run".to_string(), run.to_string()),
+                ("config".to_string(), config),
+            ]),
+            urdf,
+            scene: scene_update(&scene, goal, &chain.base, &chain.tip),
+            object_side: match scene {
+                advice_drivers::Scene::PickPlace(p) => Some(p.object_side),
+                _ => None,
+            },
+        }
+    }
+}
+
 impl FileWriter {
-    fn create(path: &Path, header: &FileHeader, time: f64) -> Result<Self, LogError> {
+    fn create(path: &Path, head: &Head, time: f64) -> Result<Self, LogError> {
+        let header = &head.header;
         let meta = &header.meta;
         let io = |e: &dyn std::fmt::Display| LogError::Io {
             path: path.to_path_buf(),
@@ -89,35 +181,17 @@ impl FileWriter {
             .create(BufWriter::new(file))
             .map_err(|e| io(&e))?;
         let mut channels = BTreeMap::new();
-        let advice = proto::descriptor_set();
-        for (topic, schema) in TOPICS {
-            let (name, data) = match schema {
-                Schema::Advice(name) => (format!("{}.{name}", proto::PACKAGE), advice.clone()),
-                Schema::Foxglove(schema) => schema(),
-            };
+        for c in &head.specs {
             let id = writer
-                .add_schema(&name, "protobuf", &data)
+                .add_schema(&c.schema_name, c.schema_encoding, &c.schema)
                 .map_err(|e| io(&e))?;
             channels.insert(
-                topic,
+                c.topic,
                 writer
-                    .add_channel(id, topic, "protobuf", &BTreeMap::new())
+                    .add_channel(id, c.topic, c.message_encoding, &BTreeMap::new())
                     .map_err(|e| io(&e))?,
             );
         }
-        let id = writer
-            .add_schema(
-                "std_msgs/String",
-                "jsonschema",
-                DESCRIPTION_SCHEMA.as_bytes(),
-            )
-            .map_err(|e| io(&e))?;
-        channels.insert(
-            "/robot_description",
-            writer
-                .add_channel(id, "/robot_description", "json", &BTreeMap::new())
-                .map_err(|e| io(&e))?,
-        );
         writer
             .write_metadata(&mcap::records::Metadata {
                 name: "advice.run".into(),
@@ -143,17 +217,14 @@ impl FileWriter {
             sequence: 0,
         };
         if !header.urdf.is_empty() {
-            let text = serde_json::to_vec(&json!({ "data": header.urdf })).expect("json");
-            file.write("/robot_description", time, &text)?;
+            file.write(
+                "/robot_description",
+                time,
+                &description_message(&header.urdf),
+            )?;
         }
         if !header.scene.entities.is_empty() {
-            let mut scene = header.scene.clone();
-            for e in &mut scene.entities {
-                e.timestamp = Some(timestamp(time));
-            }
-            let mut buf = Vec::new();
-            foxglove::Encode::encode(&scene, &mut buf).expect("a Vec grows");
-            file.write("/scene", time, &buf)?;
+            file.write("/scene", time, &scene_message(&header.scene, time))?;
         }
         file.writer.flush().map_err(|e| io(&e))?;
         Ok(file)
@@ -206,8 +277,6 @@ pub struct Written {
     pub failure: Option<LogFailure>,
     /// Records that came after the failure (not written).
     pub lost: u64,
-    /// Messages the live view could not take (a slow or absent viewer; the file has them).
-    pub live_dropped: u64,
 }
 
 /// The log could not be written.
@@ -250,11 +319,15 @@ impl LogWriter {
         header: FileHeader,
         chain: Chain,
     ) -> Result<(LogSender, Self), LogError> {
-        let first = FileWriter::create(base, &header, 0.0)?;
+        let head = Head {
+            header,
+            specs: channel_specs(),
+        };
+        let first = FileWriter::create(base, &head, 0.0)?;
         let live = if config.live.is_empty() {
             None
         } else {
-            let live = start_live(config, &header)?;
+            let live = start_live(config, &head)?;
             crate::say!(
                 "live view: Foxglove WebSocket server on ws://{}:{} (Foxglove: Open connection)",
                 config.live.rsplit_once(':').map_or("", |(h, _)| h),
@@ -271,7 +344,7 @@ impl LogWriter {
             .name("advice-log".into())
             .spawn(move || {
                 crate::rt::helper_thread();
-                writer_thread(first, rx, &base, &config, &header, &chain, &flag, live)
+                writer_thread(first, rx, &base, &config, &head, &chain, &flag, live)
             })
             .map_err(|e| LogError::Io {
                 path: PathBuf::from("<thread>"),
@@ -477,33 +550,16 @@ pub fn frame_transforms(chain: &Chain, time: f64, q: &[f64]) -> FrameTransforms 
 }
 
 /// Starts the live view on `config.live` with the log's channels.
-fn start_live(config: &LogConfig, header: &FileHeader) -> Result<Live, LogError> {
-    let advice = proto::descriptor_set();
-    let mut channels = vec![(
-        "/robot_description",
-        "std_msgs/String".to_string(),
-        "jsonschema",
-        "json",
-        DESCRIPTION_SCHEMA.as_bytes().to_vec(),
-    )];
-    for (topic, schema) in TOPICS {
-        let (name, data) = match schema {
-            Schema::Advice(name) => (format!("{}.{name}", proto::PACKAGE), advice.clone()),
-            Schema::Foxglove(schema) => schema(),
-        };
-        channels.push((topic, name, "protobuf", "protobuf", data));
-    }
+fn start_live(config: &LogConfig, head: &Head) -> Result<Live, LogError> {
+    let header = &head.header;
     let mut repeat = Vec::new();
     if !header.urdf.is_empty() {
-        let text = serde_json::to_vec(&json!({ "data": header.urdf })).expect("json");
-        repeat.push(("/robot_description", 0, text));
+        repeat.push(("/robot_description", 0, description_message(&header.urdf)));
     }
     if !header.scene.entities.is_empty() {
-        let mut buf = Vec::new();
-        foxglove::Encode::encode(&header.scene, &mut buf).expect("a Vec grows");
-        repeat.push(("/scene", 0, buf));
+        repeat.push(("/scene", 0, scene_message(&header.scene, 0.0)));
     }
-    Live::start(&config.live, config.live_hz, channels, repeat)
+    Live::start(&config.live, config.live_hz, head.specs.clone(), repeat)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -512,7 +568,7 @@ fn writer_thread(
     rx: Receiver<LogRecord>,
     base: &Path,
     config: &LogConfig,
-    header: &FileHeader,
+    head: &Head,
     chain: &Chain,
     failed: &std::sync::atomic::AtomicBool,
     mut live: Option<Live>,
@@ -549,14 +605,14 @@ fn writer_thread(
             chain,
             &mut buf,
             live.as_mut(),
-            header.object_side.unwrap_or(0.05),
+            head.header.object_side.unwrap_or(0.05),
         )
         .and_then(|()| {
             if last_flush.elapsed() < flush_every {
                 return Ok(());
             }
             last_flush = Instant::now();
-            flush_and_rotate(&mut file, base, config, header, time, &mut written.files)
+            flush_and_rotate(&mut file, base, config, head, time, &mut written.files)
         });
         if let Err(e) = step {
             let (path, message) = match &e {
@@ -578,9 +634,8 @@ fn writer_thread(
             failed.store(true, std::sync::atomic::Ordering::Relaxed);
         }
     }
-    if let Some(l) = live.take() {
-        written.live_dropped = l.dropped.load(std::sync::atomic::Ordering::Relaxed);
-    }
+    // The live view stops here, before the file closes.
+    drop(live);
     if let Some(mut f) = file.take()
         && let Err(e) = f.writer.finish()
     {
@@ -660,7 +715,7 @@ fn flush_and_rotate(
     file: &mut Option<FileWriter>,
     base: &Path,
     config: &LogConfig,
-    header: &FileHeader,
+    head: &Head,
     time: f64,
     files: &mut Vec<PathBuf>,
 ) -> Result<(), LogError> {
@@ -677,7 +732,7 @@ fn flush_and_rotate(
         let mut done = file.take().expect("checked above");
         done.writer.finish().map_err(|e| io(&done.path, &e))?;
         let next = rotated_path(base, files.len() as u32);
-        *file = Some(FileWriter::create(&next, header, time)?);
+        *file = Some(FileWriter::create(&next, head, time)?);
         files.push(next);
     }
     Ok(())

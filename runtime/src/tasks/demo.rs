@@ -381,7 +381,7 @@ pub fn read(path: &Path) -> Result<Demos, DemoError> {
         )));
     }
     let (mut steps, mut episodes) = (Vec::new(), Vec::new());
-    let mut decoders = BTreeMap::new();
+    let mut decoders = crate::proto::Decoders::default();
     for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
         let message = message.map_err(mcap_err)?;
         let topic = message.channel.topic.as_str();
@@ -389,12 +389,7 @@ pub fn read(path: &Path) -> Result<Demos, DemoError> {
             continue;
         }
         let at = |e: String| invalid(format!("message {} on {topic}: {e}", message.sequence));
-        let decoder = match decoders.entry(message.channel.id) {
-            std::collections::btree_map::Entry::Occupied(d) => d.into_mut(),
-            std::collections::btree_map::Entry::Vacant(slot) => {
-                slot.insert(crate::proto::MessageDecoder::of(&message.channel).map_err(at)?)
-            }
-        };
+        let decoder = decoders.of(&message.channel).map_err(at)?;
         // A file from before the protobuf encoding is JSON: the same fields.
         let value = decoder.decode(&message.data).map_err(at)?;
         let typed = |e: serde_json::Error| at(e.to_string());

@@ -47,6 +47,24 @@ pub fn python() -> PathBuf {
         .unwrap_or_else(|| workspace().join(".venv/bin/python"))
 }
 
+/// `tests/python/check_mcap.py FILE`: the Python `mcap` reader's report on every message of
+/// the file (it fails the test if any does not decode against its schema).
+pub fn check_mcap(file: &Path) -> serde_json::Value {
+    let check = Command::new(python())
+        .arg(workspace().join("tests/python/check_mcap.py"))
+        .arg(file)
+        .output()
+        .expect("run python");
+    assert!(check.status.success(), "{}", text(&check));
+    serde_json::from_slice(&check.stdout).unwrap()
+}
+
+/// The `ws://...` address in a line the live view prints at start.
+pub fn ws_url(line: &str) -> Option<String> {
+    let at = line.find("ws://")?;
+    line[at..].split_whitespace().next().map(str::to_string)
+}
+
 /// A fresh path in this test process's temporary folder.
 pub fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("advice-e2e-{}", std::process::id()));
