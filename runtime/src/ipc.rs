@@ -57,7 +57,7 @@ fn err<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcErro
 }
 
 /// One robot state sample.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("advice.StateMsg")]
 pub struct StateMsg {
@@ -105,7 +105,7 @@ impl StateMsg {
 }
 
 /// One transition `(obs, action, reward, next_obs, done)`.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("advice.TransitionMsg")]
 pub struct TransitionMsg {
@@ -176,7 +176,7 @@ impl TransitionMsg {
 }
 
 /// One finished episode.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("advice.EpisodeMsg")]
 pub struct EpisodeMsg {
@@ -495,7 +495,13 @@ pub struct LearnerClient {
 impl LearnerClient {
     /// Attaches to (or creates) the services of run `run`.
     pub fn attach(run: &str) -> Result<Self, IpcError> {
-        let node = node(&format!("advice-learner-{run}"))?;
+        Self::attach_as(run, &format!("advice-learner-{run}"))
+    }
+
+    /// [`attach`](Self::attach) with a node name of its own (the robot side of `advice bridge`
+    /// stands in for the learner under another name).
+    pub fn attach_as(run: &str, node_name: &str) -> Result<Self, IpcError> {
+        let node = node(node_name)?;
         node.try_cleanup_dead_nodes();
         let transitions = open_pubsub::<TransitionMsg>(&node, run, "transitions")?
             .subscriber_builder()
@@ -593,5 +599,124 @@ impl LearnerClient {
     /// Removes the resources of crashed peers so a restarted process can attach.
     pub fn cleanup_dead_peers(&self) {
         self.node.try_cleanup_dead_nodes();
+    }
+}
+
+/// Whether a live control process of `run` is actor `actor` on this host.
+pub fn actor_running(run: &str, actor: u32) -> Result<bool, IpcError> {
+    Ok(live_nodes_named(&format!("advice-control-{run}-{actor}"))? > 0)
+}
+
+/// The robot state stream of a run, read by another process (the robot side of `advice
+/// bridge`, which forwards it at a decimated rate).
+pub struct StateTap {
+    _node: Node<ipc::Service>,
+    subscriber: Subscriber<ipc::Service, StateMsg, ()>,
+}
+
+impl StateTap {
+    /// Subscribes to the state service of `run`.
+    pub fn attach(run: &str) -> Result<Self, IpcError> {
+        let node = node(&format!("advice-state-tap-{run}"))?;
+        let subscriber = open_pubsub::<StateMsg>(&node, run, "state")?
+            .subscriber_builder()
+            .buffer_size(TRANSITION_BUFFER)
+            .create()
+            .map_err(err("state subscriber"))?;
+        Ok(Self {
+            _node: node,
+            subscriber,
+        })
+    }
+
+    /// Calls `each` on every state sample received since the last call; returns how many.
+    pub fn recv(&self, mut each: impl FnMut(&StateMsg)) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(sample) = self.subscriber.receive().map_err(err("receiving states"))? {
+            each(sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Republishes the streams of control processes on another host (the learner side of `advice
+/// bridge`): every message as it was sent, its actor id and sequence number kept, so the
+/// learner here counts per actor what the way lost.
+pub struct RelayLink {
+    _node: Node<ipc::Service>,
+    state: Publisher<ipc::Service, StateMsg, ()>,
+    transitions: Publisher<ipc::Service, TransitionMsg, ()>,
+    episodes: Publisher<ipc::Service, EpisodeMsg, ()>,
+    wake: Notifier<ipc::Service>,
+    /// Send failures (never blocking; counted).
+    pub send_errors: u64,
+}
+
+fn send_copy<T: std::fmt::Debug + ZeroCopySend + Copy>(
+    publisher: &Publisher<ipc::Service, T, ()>,
+    msg: &T,
+) -> bool {
+    publisher
+        .loan_uninit()
+        .map(|s| s.write_payload(*msg))
+        .map_err(|_| ())
+        .and_then(|s| s.send().map_err(|_| ()))
+        .is_ok()
+}
+
+impl RelayLink {
+    /// Creates (or joins) the services of run `run` as their relay.
+    pub fn create(run: &str) -> Result<Self, IpcError> {
+        let node = node(&format!("advice-bridge-relay-{run}"))?;
+        let publisher = |leaf: &'static str| err(format!("{leaf} relay publisher"));
+        let state = open_pubsub::<StateMsg>(&node, run, "state")?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(publisher("state"))?;
+        let transitions = open_pubsub::<TransitionMsg>(&node, run, "transitions")?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(publisher("transition"))?;
+        let episodes = open_pubsub::<EpisodeMsg>(&node, run, "episodes")?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(publisher("episode"))?;
+        let wake = open_wake(&node, run)?
+            .notifier_builder()
+            .create()
+            .map_err(err("wake notifier"))?;
+        open_blobs(&node, run)?;
+        Ok(Self {
+            _node: node,
+            state,
+            transitions,
+            episodes,
+            wake,
+            send_errors: 0,
+        })
+    }
+
+    /// Republishes one state sample as it is.
+    pub fn state(&mut self, msg: &StateMsg) {
+        self.send_errors += u64::from(!send_copy(&self.state, msg));
+    }
+
+    /// Republishes one transition as it is.
+    pub fn transition(&mut self, msg: &TransitionMsg) {
+        self.send_errors += u64::from(!send_copy(&self.transitions, msg));
+    }
+
+    /// Republishes one episode record as it is.
+    pub fn episode(&mut self, msg: &EpisodeMsg) {
+        self.send_errors += u64::from(!send_copy(&self.episodes, msg));
+    }
+
+    /// Wakes the learners (after a batch).
+    pub fn wake(&self) {
+        let _ = self.wake.notify();
     }
 }

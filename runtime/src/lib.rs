@@ -4,6 +4,7 @@
 //! |---|---|
 //! | [`control`] | `advice control`, the real-time process: the loop core (one tick), its episode and evaluation schedule, policy intake |
 //! | [`learn`] | `advice learn`, the learner process (TD3 on the shaped reward), and the shaping potentials it loads |
+//! | [`bridge`] | `advice bridge`, a run's streams between hosts over Zenoh (one process on each side) |
 //! | [`ipc`] | the iceoryx2 services between the two processes, both ends |
 //! | [`tasks`] | the paper's tasks, scripted demonstrators, the episode runner, demonstration files |
 //! | [`log`] | the run log: MCAP writer thread, live view and reader |
@@ -11,7 +12,7 @@
 //! | [`rt`] | real-time plumbing: clocks, loop timing, the safety filter, the stop signal |
 //! | [`cli`] | the resolved config and the tools built on the processes: train, experiment, bench, probe, plots |
 //!
-//! Dependencies point down this list's layers: `cli` -> {`control`, `learn`} -> {`ipc`,
+//! Dependencies point down this list's layers: `cli` -> {`control`, `learn`, `bridge`} -> {`ipc`,
 //! `tasks`, `log`, `rt`, `proto`} (and `log` -> `proto`); nothing below `cli` sees the whole config.
 //!
 //! ```no_run
@@ -38,6 +39,7 @@ macro_rules! say {
     }};
 }
 
+pub mod bridge;
 pub mod cli;
 pub mod control;
 pub mod ipc;

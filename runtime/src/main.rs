@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 
+use advice_runtime::bridge;
 use advice_runtime::cli::config::{self, Config};
 use advice_runtime::cli::{bench, experiment, probe, train};
 use advice_runtime::control::{self, ControlSummary};
@@ -89,6 +90,10 @@ enum Command {
         /// evaluations on the first): `train.actors`.
         #[arg(long, value_name = "N")]
         actors: Option<u32>,
+        /// The learner behind `advice bridge` over Zenoh on loopback, as if on another host
+        /// (`train.bridge = true`).
+        #[arg(long)]
+        bridge: bool,
         /// One seed for the whole run: initial states, exploration, demonstrations, learner
         /// and potential (as `advice experiment` seeds its runs) [default: the config's].
         #[arg(long)]
@@ -96,7 +101,7 @@ enum Command {
         /// Go on with the interrupted run in DIR (its control process, learner, supervisor or
         /// machine died, or it was stopped) on the config it ran, to its episode budget; in
         /// lockstep simulation it ends exactly as an unbroken run would.
-        #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "hil", "actors", "seed", "task", "config", "sets"])]
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "hil", "actors", "bridge", "seed", "task", "config", "sets"])]
         resume: Option<PathBuf>,
     },
     /// Record scripted demonstrations to MCAP and print the demonstrator's success rate.
@@ -149,6 +154,15 @@ enum Command {
         /// updates from the same seeds instead of loading a checkpoint (exact for a lockstep run).
         #[arg(long, requires = "from_logs", conflicts_with = "resume")]
         replay: bool,
+    },
+    /// Carry a run's streams between hosts over Zenoh: `robot` beside the control processes,
+    /// `learner` beside the learner (`[bridge]`: endpoints, key, mode; docs/bridge.md).
+    Bridge {
+        /// Which host this is: `robot` or `learner`.
+        #[arg(value_enum)]
+        side: BridgeSide,
+        #[command(flatten)]
+        config: ConfigArgs,
     },
     /// Train a shaping potential offline from a demonstration MCAP (`advice demo --out`).
     Potential {
@@ -255,6 +269,12 @@ enum Command {
         #[command(subcommand)]
         what: ConfigCommand,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum BridgeSide {
+    Robot,
+    Learner,
 }
 
 #[derive(Subcommand)]
@@ -514,6 +534,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             hil,
             actors,
+            bridge,
             seed,
             resume: None,
         } => {
@@ -523,6 +544,9 @@ fn run(cli: Cli) -> Result<()> {
             }
             if let Some(n) = actors {
                 extra.push(format!("train.actors={n}"));
+            }
+            if bridge {
+                extra.push("train.bridge=true".into());
             }
             let cfg = config.load(&extra)?;
             let out = out.unwrap_or_else(|| train::default_out(&cfg));
@@ -757,6 +781,20 @@ fn run(cli: Cli) -> Result<()> {
                 },
             };
             learn::run(&cfg.learn_setup(), start)
+        }
+        Command::Bridge { side, config } => {
+            let cfg = config.load(&[])?;
+            advice_runtime::rt::install_signal_handlers();
+            let side = match side {
+                BridgeSide::Robot => bridge::Side::Robot,
+                BridgeSide::Learner => bridge::Side::Learner,
+            };
+            let summary = bridge::run(&cfg.bridge_setup(side))?;
+            advice_runtime::say!(
+                "bridge summary: {}",
+                serde_json::to_string(&summary).expect("serializes")
+            );
+            Ok(())
         }
         Command::Probe {
             run,

@@ -254,7 +254,7 @@ fn folders_keep_their_layers() {
     // neighbours' layers only downwards.
     let layer = |top: &str| match top {
         "cli" => 3,
-        "control" | "learn" => 2,
+        "control" | "learn" | "bridge" => 2,
         "log" => 1,
         "ipc" | "tasks" | "rt" | "proto" => 0,
         other => {
@@ -282,7 +282,7 @@ fn folders_keep_their_layers() {
         "folders in a cycle: {folders:?}"
     );
     // The processes never see the whole config.
-    for process in ["control", "learn", "tasks", "log", "rt", "ipc"] {
+    for process in ["control", "learn", "bridge", "tasks", "log", "rt", "ipc"] {
         assert!(
             !folders.get(process).is_some_and(|d| d.contains("cli")),
             "{process} depends on cli"

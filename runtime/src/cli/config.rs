@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
 
 use super::train::settings::TrainConfig;
+use crate::bridge::{BridgeConfig, BridgeSetup, Side};
 use crate::control::{ClockKind, ControlConfig, ControlSetup, DriverConfig, DriverKind};
 use crate::learn::potential::{PotentialConfig, PotentialSetup};
 use crate::learn::{LearnConfig, LearnSetup};
@@ -126,6 +127,8 @@ pub struct Config {
     pub log: LogConfig,
     /// The learner.
     pub learn: LearnConfig,
+    /// `advice bridge`: the run's streams between hosts over Zenoh.
+    pub bridge: BridgeConfig,
     /// Training of shaping potentials (`advice potential`).
     pub potential: PotentialConfig,
     /// One training run (`advice train`).
@@ -165,6 +168,15 @@ impl Config {
             task: &self.task,
             learn: &self.learn,
             run: &self.control.run,
+        }
+    }
+
+    /// The sections `advice bridge` runs on.
+    pub fn bridge_setup(&self, side: Side) -> BridgeSetup<'_> {
+        BridgeSetup {
+            bridge: &self.bridge,
+            run: &self.control.run,
+            side,
         }
     }
 
@@ -315,6 +327,9 @@ fn coerce(old: &Value, new: Value) -> Option<Value> {
             .map(|n| coerce(&o[0], n))
             .collect::<Option<Vec<_>>>()
             .map(Value::Array),
+        // An empty list (e.g. endpoints) takes any list; its items' type is checked when
+        // deserialised.
+        (Value::Array(o), Value::Array(n)) if o.is_empty() => Some(Value::Array(n)),
         (Value::Array(_), _) | (Value::Table(_), _) => None,
         (o, n) if std::mem::discriminant(o) == std::mem::discriminant(&n) => Some(n),
         _ => None,
@@ -643,6 +658,7 @@ impl Config {
                 l.live
             )));
         }
+        self.bridge.validate().map_err(ConfigError::Invalid)?;
         let g = &self.learn.gail;
         widths("learn.gail.hidden", &g.hidden)?;
         range("learn.gail.lr", g.lr, 1e-7, 1.0)?;

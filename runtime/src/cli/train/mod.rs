@@ -191,6 +191,53 @@ pub(crate) fn spawn(exe: &Path, args: &[&str], stdout: Stdio) -> Result<Child> {
         .with_context(|| format!("starting {} {}", exe.display(), args.join(" ")))
 }
 
+/// Starts the bridge pair of a run whose learner is on "another host" (`train.bridge`): the
+/// learner side on `far_set`'s run, listening on a free loopback port, and the robot side on
+/// the run's own, connected to it. Their output goes to `bridge-learner.txt` and
+/// `bridge-robot.txt`.
+fn start_bridges(
+    exe: &Path,
+    config: &str,
+    snap: &Config,
+    far_set: &str,
+    out: &Path,
+) -> Result<[Child; 2]> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .context("finding a free loopback port for the bridge")?
+        .port();
+    let key = format!("bridge.key=\"{}\"", snap.bridge.prefix(&snap.control.run));
+    let listen = format!("bridge.listen=[\"tcp/127.0.0.1:{port}\"]");
+    let connect = format!("bridge.connect=[\"tcp/127.0.0.1:{port}\"]");
+    let file = |name: &str| -> Result<Stdio> {
+        let path = out.join(name);
+        Ok(std::fs::File::create(&path)
+            .with_context(|| format!("creating {}", path.display()))?
+            .into())
+    };
+    let far = spawn(
+        exe,
+        &[
+            "bridge", "learner", "--config", config, "--set", far_set, "--set", &key, "--set",
+            &listen,
+        ],
+        file("bridge-learner.txt")?,
+    )?;
+    std::thread::sleep(Duration::from_millis(300));
+    let near = spawn(
+        exe,
+        &[
+            "bridge", "robot", "--config", config, "--set", &key, "--set", &connect,
+        ],
+        file("bridge-robot.txt")?,
+    )?;
+    // The robot side's start: its Zenoh session and iceoryx2 ports, before the control
+    // process publishes its first transition.
+    std::thread::sleep(Duration::from_millis(700));
+    eprintln!("advice train: the learner is behind a Zenoh bridge on tcp/127.0.0.1:{port}");
+    Ok([far, near])
+}
+
 /// Starts `advice sim-robot` on the run's config (free ports) and reads where it listens;
 /// the rest of its output goes to `log`.
 fn start_sim_robot(exe: &Path, config: &str, log: &Path) -> Result<(Child, String, u16)> {
@@ -431,6 +478,12 @@ pub fn resume(out: &Path, exe: &Path) -> Result<Summary> {
     }
     let mut snap = crate::cli::config::load(None, Some(&config_path), &[])
         .with_context(|| format!("reading the run's config {}", config_path.display()))?;
+    if snap.train.bridge {
+        bail!(
+            "{} ran its learner behind a Zenoh bridge (train.bridge): resuming such a run is not supported yet",
+            out.display()
+        );
+    }
     if snap.train.actors > 1 {
         bail!(
             "{} ran {} actors: resuming a run of several actors is not supported yet (rerun it; the log folders log/ and log-actor*/ hold what ran)",
@@ -537,8 +590,18 @@ fn supervise(
     } else {
         None
     };
+    // The learner behind Zenoh: its own run name, reached only through the bridge pair.
+    let far_set = format!("control.run=\"{}-far\"", snap.control.run);
+    let bridges = if t.bridge {
+        Some(start_bridges(exe, &cfg_arg, &snap, &far_set, out)?)
+    } else {
+        None
+    };
     let progress = Arc::new(Progress::default());
     let mut learn_args = vec!["learn", "--config", &cfg_arg];
+    if t.bridge {
+        learn_args.extend(["--set", &far_set]);
+    }
     let mut control_args = vec!["control", "--config", &cfg_arg];
     if let Some(r) = &resumption {
         progress.episodes.store(r.point.trained, Ordering::Relaxed);
@@ -649,6 +712,9 @@ fn supervise(
             // Let the control log's writer flush what the learner missed.
             std::thread::sleep(Duration::from_secs_f64(snap.log.flush_seconds + 0.5));
             let mut args = vec!["learn", "--config", &cfg_arg];
+            if t.bridge {
+                args.extend(["--set", &far_set]);
+            }
             args.extend(["--from-logs", &logs]);
             if out.join("learn.safetensors").exists() {
                 args.push("--resume");
@@ -684,6 +750,13 @@ fn supervise(
         }
     }
     let _ = learner.wait();
+    for mut bridge in bridges.into_iter().flatten() {
+        interrupt(&bridge);
+        if wait_timeout(&mut bridge, Duration::from_secs(5))?.is_none() {
+            let _ = bridge.kill();
+        }
+        let _ = bridge.wait();
+    }
     // Every line the learners printed is in learn.jsonl and in `progress` from here on.
     for f in followers {
         let _ = f.join();

@@ -69,6 +69,11 @@ pub struct TrainConfig {
     /// the first also runs the evaluations (`advice train --actors N`).
     #[serde(default = "one")]
     pub actors: u32,
+    /// The learner behind a Zenoh bridge pair on loopback (`advice bridge learner` and
+    /// `advice bridge robot`): it runs on another run name, so it sees the control processes
+    /// only through Zenoh, as on a host of its own (`advice train --bridge`).
+    #[serde(default)]
+    pub bridge: bool,
 }
 
 fn one() -> u32 {
