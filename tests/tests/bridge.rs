@@ -363,3 +363,45 @@ fn an_unreachable_endpoint_is_a_clear_error() {
         text(&out)
     );
 }
+
+#[test]
+fn a_lockstep_run_behind_the_bridge_ends_bit_for_bit_as_one_without() {
+    let _one = serial();
+    let run = |bridge: bool, name: &str| {
+        let mut args = common::tiny("gan", 6, &["control.lockstep_timeout=60"]);
+        args.extend(["--seed".into(), "3".into()]);
+        if bridge {
+            args.push("--bridge".into());
+        }
+        let out = temp(name);
+        let o = common::train(&args, &out);
+        assert!(o.status.success(), "{}", text(&o));
+        out
+    };
+    let (plain, bridged) = (run(false, "zplain"), run(true, "zbridged"));
+    let mut a = common::summary_json(&plain);
+    let mut b = common::summary_json(&bridged);
+    for s in [&mut a, &mut b] {
+        s.as_object_mut().unwrap().remove("wall_seconds");
+    }
+    assert_eq!(a, b, "the summaries differ beyond wall_seconds");
+    for file in ["eval.jsonl", "actor.advw", "actor_best.advw"] {
+        assert_eq!(
+            std::fs::read(plain.join(file)).unwrap(),
+            std::fs::read(bridged.join(file)).unwrap(),
+            "{file} differs"
+        );
+    }
+    // It did go through Zenoh: both sides forwarded every transition and episode.
+    for side in ["robot", "learner"] {
+        let log = std::fs::read_to_string(bridged.join(format!("bridge-{side}.txt"))).unwrap();
+        let line = log
+            .lines()
+            .find_map(|l| l.strip_prefix("bridge summary: "))
+            .unwrap_or_else(|| panic!("{log}"));
+        let s: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(s["episodes"], a["episodes"], "{side}: {s}");
+        assert_eq!(s["transitions"], a["env_steps"], "{side}: {s}");
+        assert!(s["blobs"].as_u64().unwrap() >= 6, "{side}: {s}");
+    }
+}

@@ -558,3 +558,67 @@ fn relay_frame(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> BridgeConfig {
+        BridgeConfig {
+            key: String::new(),
+            mode: "peer".into(),
+            listen: vec![],
+            connect: vec![],
+            connect_timeout: 10.0,
+            multicast: false,
+            state_hz: 10.0,
+            zenoh_config: String::new(),
+        }
+    }
+
+    #[test]
+    fn the_section_is_refused_where_zenoh_would_fail_later() {
+        assert_eq!(config().validate(), Ok(()));
+        let with = |f: &dyn Fn(&mut BridgeConfig)| {
+            let mut c = config();
+            f(&mut c);
+            c.validate().unwrap_err()
+        };
+        assert!(with(&|c| c.mode = "router".into()).contains("bridge.mode"));
+        assert!(with(&|c| c.connect_timeout = 0.0).contains("bridge.connect_timeout"));
+        assert!(with(&|c| c.state_hz = -1.0).contains("bridge.state_hz"));
+        assert!(
+            with(&|c| c.listen = vec!["0.0.0.0:7447".into()])
+                .contains("bridge.listen: `0.0.0.0:7447` is not a Zenoh endpoint")
+        );
+        assert!(with(&|c| c.mode = "client".into()).contains("needs bridge.connect"));
+    }
+
+    #[test]
+    fn the_zenoh_configuration_is_the_sections() {
+        let mut c = config();
+        assert_eq!(c.prefix("r1"), "advice/r1");
+        c.key = "lab/arm2/".into();
+        assert_eq!(c.prefix("r1"), "lab/arm2");
+        c.connect = vec!["tcp/10.0.0.2:7447".into()];
+        c.connect_timeout = 2.5;
+        let z = c.zenoh().unwrap();
+        assert_eq!(z.get_json("mode").unwrap(), "\"peer\"");
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(z.get_json("connect/timeout_ms").unwrap(), "2500");
+        assert!(
+            z.get_json("connect/endpoints")
+                .unwrap()
+                .contains("tcp/10.0.0.2:7447")
+        );
+        assert_eq!(z.get_json("listen/endpoints").unwrap(), "[]");
+        // A Zenoh file that is not there is named.
+        c.zenoh_config = "/nonexistent/zenoh.json5".into();
+        assert!(
+            c.zenoh()
+                .unwrap_err()
+                .to_string()
+                .contains("bridge.zenoh_config `/nonexistent/zenoh.json5`")
+        );
+    }
+}

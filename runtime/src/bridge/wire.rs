@@ -354,7 +354,10 @@ mod tests {
         };
         s.q[6] = 0.785;
         s.ee_orientation = [1.0, 0.0, 0.0, 0.0];
-        assert_eq!(decode(&state(6, &s)).unwrap(), (6, Frame::State(Box::new(s))));
+        assert_eq!(
+            decode(&state(6, &s)).unwrap(),
+            (6, Frame::State(Box::new(s)))
+        );
         let e = EpisodeMsg {
             seq: 3,
             actor: 2,
