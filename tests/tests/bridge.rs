@@ -405,3 +405,71 @@ fn a_lockstep_run_behind_the_bridge_ends_bit_for_bit_as_one_without() {
         assert!(s["blobs"].as_u64().unwrap() >= 6, "{side}: {s}");
     }
 }
+
+#[test]
+fn a_stream_of_another_task_through_the_bridge_is_refused_and_the_other_actor_trains_on() {
+    let _one = serial();
+    let hosts = Hosts::new("ztask");
+    let far = hosts.learner_bridge();
+    let learn = learner(
+        &hosts.learner,
+        &["learn.episodes=2", "learn.idle_timeout=30"],
+    );
+    let near = hosts.robot_bridge(&hosts.robot);
+    std::thread::sleep(Duration::from_millis(1500));
+    let control = |task: &str, sets: &[&str], dir: &str| {
+        let mut v = vec![
+            "control".to_string(),
+            "--task".into(),
+            task.into(),
+            "--set".into(),
+            format!("control.run=\"{}\"", hosts.robot),
+            "--set".into(),
+            format!("control.log_dir=\"{}\"", temp(dir).display()),
+            "--set".into(),
+            "control.eval_every=0".into(),
+        ];
+        for s in sets {
+            v.extend(["--set".to_string(), s.to_string()]);
+        }
+        let o = Command::new(binary()).args(&v).output().unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+    };
+    // A peg_insertion control process (6 observations, 3 actions) on the peg2d run's robot host.
+    control(
+        "peg_insertion",
+        &[
+            "control.actor_id=1",
+            "control.episodes=1",
+            "control.lockstep_episodes=0",
+        ],
+        "ztask-wrong",
+    );
+    control(
+        "peg2d",
+        &[
+            "control.episodes=2",
+            "control.lockstep_episodes=1",
+            "control.lockstep_timeout=60",
+        ],
+        "ztask-right",
+    );
+    let l = learn.wait_with_output().unwrap();
+    assert!(l.status.success(), "{}", text(&l));
+    let out = String::from_utf8_lossy(&l.stdout);
+    let refusal = out
+        .lines()
+        .find(|line| line.contains("\"refused\""))
+        .unwrap_or_else(|| panic!("no refusal printed:\n{out}"));
+    assert!(
+        refusal.contains("actor 1") && refusal.contains("6 observations"),
+        "{refusal}"
+    );
+    let m = metrics(&out);
+    assert_eq!(m.len(), 2, "only the peg2d actor's episodes trained: {out}");
+    assert_eq!(m[1]["charts/transitions_refused"], 40);
+    assert_eq!(m[1]["charts/transitions_by_actor"]["0"], 80);
+    assert_eq!(m[1]["charts/transitions_missed"], 0);
+    stop_bridge(near);
+    stop_bridge(far);
+}

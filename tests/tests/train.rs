@@ -585,9 +585,27 @@ fn control_summary(file: &Path) -> serde_json::Value {
 
 #[test]
 fn four_control_processes_feed_one_learner_and_follow_its_policy() {
-    let dir = temp("train-actors");
+    four_actors(false);
+}
+
+#[test]
+fn four_control_processes_feed_one_learner_behind_the_zenoh_bridge() {
+    four_actors(true);
+}
+
+/// Four actors and one learner, over iceoryx2 or (`bridge`) with the learner behind the Zenoh
+/// bridge pair on loopback.
+fn four_actors(bridge: bool) {
+    let dir = temp(if bridge {
+        "train-actors-bridge"
+    } else {
+        "train-actors"
+    });
     let mut args = tiny("td3", 12, &[]);
     args.extend(["--actors".to_string(), "4".into()]);
+    if bridge {
+        args.push("--bridge".into());
+    }
     let o = train(&args, &dir);
     assert!(o.status.success(), "{}", text(&o));
     let s = summary(&dir);
@@ -664,6 +682,24 @@ fn four_control_processes_feed_one_learner_and_follow_its_policy() {
     assert_eq!(curve.len(), evals.len());
     for (x, e) in curve.iter().zip(&evals) {
         assert_eq!(x, &e["policy_version"]);
+    }
+    if bridge {
+        for side in ["robot", "learner"] {
+            let log = std::fs::read_to_string(dir.join(format!("bridge-{side}.txt"))).unwrap();
+            let line = log
+                .lines()
+                .find_map(|l| l.strip_prefix("bridge summary: "))
+                .unwrap_or_else(|| panic!("{log}"));
+            let b: serde_json::Value = serde_json::from_str(line).unwrap();
+            assert_eq!(b["transitions"], 12 * steps, "{side}: {b}");
+            assert_eq!(b["episodes"], 12, "{side}: {b}");
+            assert_eq!(b["refused_duplicate"], 0, "{side}: {b}");
+            assert_eq!(
+                b["upstream_missed"],
+                serde_json::json!([0, 0]),
+                "{side}: {b}"
+            );
+        }
     }
 }
 
