@@ -87,6 +87,35 @@ pub fn save(
     save_layers(path, &layers, vectors, meta)
 }
 
+/// Writes the hand-written networks `nets` (`name.layers.{i}.weight` `[in, out]` and
+/// `name.layers.{i}.bias`, the names and layout [`save`] writes for the same networks as burn
+/// modules), `vectors` and `meta` to `path`, straight from their parameters: a learner that
+/// checkpoints every few episodes builds no burn modules (whose tensors, built and dropped at
+/// each checkpoint, grew the learner's resident memory by about 64 kB a checkpoint).
+pub fn save_dense(
+    path: &Path,
+    nets: &[(&str, &crate::dense::Dense)],
+    vectors: &[(&str, &[f32])],
+    meta: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, net) in nets {
+        for l in 0..net.depth() {
+            let (w, b) = net.layer(l);
+            owned.push((
+                format!("{name}.layers.{l}.weight"),
+                vec![net.sizes[l], net.sizes[l + 1]],
+                bytes(w),
+            ));
+            owned.push((format!("{name}.layers.{l}.bias"), vec![b.len()], bytes(b)));
+        }
+    }
+    for (name, v) in vectors {
+        owned.push((name.to_string(), vec![v.len()], bytes(v)));
+    }
+    write_owned(path, &owned, meta)
+}
+
 /// Writes single layers (`name.weight`, `name.bias`), `vectors` and `meta` to `path`.
 pub fn save_layers(
     path: &Path,
@@ -112,6 +141,16 @@ pub fn save_layers(
     for (name, v) in vectors {
         owned.push((name.to_string(), vec![v.len()], bytes(v)));
     }
+    write_owned(path, &owned, meta)
+}
+
+/// Serialises `owned` (name, shape, little-endian f32 bytes) with `meta` to `path` through a
+/// temporary file.
+fn write_owned(
+    path: &Path,
+    owned: &[(String, Vec<usize>, Vec<u8>)],
+    meta: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
     let views: Vec<(String, TensorView)> = owned
         .iter()
         .map(|(n, s, b)| {
@@ -292,5 +331,63 @@ impl Checkpoint {
             });
         }
         Ok(Mlp { layers })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The direct writer stores what the burn-module writer stores for the same networks:
+    /// every tensor's name, shape and bytes, and the metadata.
+    #[test]
+    fn dense_networks_save_as_their_burn_modules_do() {
+        let mut rng = crate::Rng::new(3);
+        let a = crate::dense::Dense::new(&[5, 8, 8, 2], &mut rng);
+        let b = crate::dense::Dense::new(&[7, 4, 1], &mut rng);
+        let dir = std::env::temp_dir().join(format!("advice-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (direct, burn) = (dir.join("direct.safetensors"), dir.join("burn.safetensors"));
+        let meta = HashMap::from([("kind".to_string(), "td3".to_string())]);
+        let v = [0.5f32, -1.25];
+        save_dense(
+            &direct,
+            &[("actor", &a), ("critic1", &b)],
+            &[("v", &v)],
+            meta.clone(),
+        )
+        .unwrap();
+        let d = Device::flex().autodiff();
+        let (ma, mb) = (Mlp::from_dense(&a, &d), Mlp::from_dense(&b, &d));
+        save(
+            &burn,
+            &[("actor", &ma), ("critic1", &mb)],
+            &[("v", &v)],
+            meta,
+        )
+        .unwrap();
+        let (x, y) = (
+            Checkpoint::open(&direct).unwrap(),
+            Checkpoint::open(&burn).unwrap(),
+        );
+        let (tx, ty) = (
+            SafeTensors::deserialize(&x.bytes).unwrap(),
+            SafeTensors::deserialize(&y.bytes).unwrap(),
+        );
+        let mut names = tx.names();
+        names.sort();
+        let mut other = ty.names();
+        other.sort();
+        assert_eq!(names, other);
+        assert_eq!(names.len(), 3 * 2 + 2 * 2 + 1);
+        for n in names {
+            let (p, q) = (tx.tensor(n).unwrap(), ty.tensor(n).unwrap());
+            assert_eq!(p.shape(), q.shape(), "{n}");
+            assert_eq!(p.data(), q.data(), "{n}");
+        }
+        assert_eq!(x.meta("kind").unwrap(), "td3");
+        let back = x.mlp("actor", &[5, 8, 8, 2], &d).unwrap().to_dense();
+        assert_eq!(back.params, a.params);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -19,7 +19,7 @@ use burn::tensor::{Device, Tensor};
 
 use crate::Rng;
 use crate::dense::{Adam, Dense, Tape, concat_columns};
-use crate::nets::{Mlp, RunningNorm, tensor2, values};
+use crate::nets::{RunningNorm, tensor2, values};
 use crate::replay::Batch;
 
 /// A state-action potential `Phi(s, a)` for shaping. `obs` are raw observations.
@@ -729,19 +729,6 @@ impl Td3 {
         self.actor.eval(&s, 1).iter().map(|v| v.tanh()).collect()
     }
 
-    /// The networks as burn modules: actor, critic 1, critic 2, and their targets.
-    fn modules(&self) -> [Mlp; 6] {
-        let d = Device::flex().autodiff();
-        [
-            Mlp::from_dense(&self.actor, &d),
-            Mlp::from_dense(&self.critics[0], &d),
-            Mlp::from_dense(&self.critics[1], &d),
-            Mlp::from_dense(&self.actor_target, &d),
-            Mlp::from_dense(&self.critics_target[0], &d),
-            Mlp::from_dense(&self.critics_target[1], &d),
-        ]
-    }
-
     /// Writes the actor, both critics, their targets and the observation statistics to `path`
     /// (safetensors: `actor.layers.{i}.weight` `[in, out]`, ..., `critic1`, `critic2`,
     /// `actor_target`, `critic1_target`, `critic2_target`, `norm.mean`, `norm.m2`; metadata
@@ -764,16 +751,15 @@ impl Td3 {
         meta.insert("updates".into(), self.updates.to_string());
         meta.insert("norm_count".into(), self.norm.count().to_string());
         let (mean, m2) = self.norm.moments();
-        let [actor, q1, q2, actor_target, q1_target, q2_target] = self.modules();
-        crate::checkpoint::save(
+        crate::checkpoint::save_dense(
             path,
             &[
-                ("actor", &actor),
-                ("critic1", &q1),
-                ("critic2", &q2),
-                ("actor_target", &actor_target),
-                ("critic1_target", &q1_target),
-                ("critic2_target", &q2_target),
+                ("actor", &self.actor),
+                ("critic1", &self.critics[0]),
+                ("critic2", &self.critics[1]),
+                ("actor_target", &self.actor_target),
+                ("critic1_target", &self.critics_target[0]),
+                ("critic2_target", &self.critics_target[1]),
             ],
             &[("norm.mean", &mean), ("norm.m2", &m2)],
             meta,
