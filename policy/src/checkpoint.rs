@@ -90,8 +90,7 @@ pub fn save(
 /// Writes the hand-written networks `nets` (`name.layers.{i}.weight` `[in, out]` and
 /// `name.layers.{i}.bias`, the names and layout [`save`] writes for the same networks as burn
 /// modules), `vectors` and `meta` to `path`, straight from their parameters: a learner that
-/// checkpoints every few episodes builds no burn modules (whose tensors, built and dropped at
-/// each checkpoint, grew the learner's resident memory by about 64 kB a checkpoint).
+/// checkpoints every few episodes builds no burn modules for it.
 pub fn save_dense(
     path: &Path,
     nets: &[(&str, &crate::dense::Dense)],
