@@ -1022,6 +1022,12 @@ fn sim_robot(cfg: &Config, seconds: f64, live: Option<String>) -> Result<()> {
         }
         flag.store(true, Ordering::Relaxed);
     });
+    // The robot it stands in for is a real-time controller: its loop (this thread) takes the
+    // run's `[realtime]` settings, as the control loop does, so that a loaded host does not
+    // starve it into a communication reflex the real robot would not have.
+    for warning in advice_runtime::rt::apply_realtime(&cfg.realtime) {
+        eprintln!("sim-robot: {warning}");
+    }
     let version = cfg.sim_robot.version;
     let summary = robot.serve(&stop, |addr, gripper| {
         println!(

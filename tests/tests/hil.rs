@@ -12,7 +12,13 @@ fn a_hardware_in_the_loop_run_trains_through_fci() {
     let mut args = tiny(
         "gan",
         2,
-        &["control.eval_every=1", "control.eval_episodes=1"],
+        // The control loop and the sim-robot at SCHED_FIFO where the host allows it, as on a
+        // real rig (elsewhere both warn and run with the default scheduler).
+        &[
+            "control.eval_every=1",
+            "control.eval_episodes=1",
+            "realtime.fifo_priority=80",
+        ],
     );
     args.push("--hil".into());
     let o = train(&args, &out);
