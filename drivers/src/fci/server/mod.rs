@@ -336,12 +336,8 @@ impl SimRobot {
                 std::thread::sleep(next - now);
             }
             next += period;
-            if Instant::now() > next + period * 2 {
-                // This process stalled (a loaded host), which the real robot does not: go on
-                // from now instead of catching up in a burst of states sent back to back,
-                // which no client could answer in time (20 unanswered in a row end the motion
-                // with a communication reflex the real robot would not have raised).
-                next = Instant::now() + period;
+            if Instant::now() > next + period * 50 {
+                next = Instant::now() + period; // a long stall: do not catch up in a burst
             }
         }
         Ok(self.summary.clone())
