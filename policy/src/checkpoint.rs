@@ -109,10 +109,7 @@ pub fn save_dense(
             owned.push((format!("{name}.layers.{l}.bias"), vec![b.len()], bytes(b)));
         }
     }
-    for (name, v) in vectors {
-        owned.push((name.to_string(), vec![v.len()], bytes(v)));
-    }
-    write_owned(path, &owned, meta)
+    write_owned(path, owned, vectors, meta)
 }
 
 /// Writes single layers (`name.weight`, `name.bias`), `vectors` and `meta` to `path`.
@@ -137,19 +134,20 @@ pub fn save_layers(
             ));
         }
     }
+    write_owned(path, owned, vectors, meta)
+}
+
+/// Serialises the tensors `owned` (name, shape, little-endian f32 bytes), then `vectors`, with
+/// `meta` to `path` through a temporary file.
+fn write_owned(
+    path: &Path,
+    mut owned: Vec<(String, Vec<usize>, Vec<u8>)>,
+    vectors: &[(&str, &[f32])],
+    meta: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
     for (name, v) in vectors {
         owned.push((name.to_string(), vec![v.len()], bytes(v)));
     }
-    write_owned(path, &owned, meta)
-}
-
-/// Serialises `owned` (name, shape, little-endian f32 bytes) with `meta` to `path` through a
-/// temporary file.
-fn write_owned(
-    path: &Path,
-    owned: &[(String, Vec<usize>, Vec<u8>)],
-    meta: HashMap<String, String>,
-) -> Result<(), CheckpointError> {
     let views: Vec<(String, TensorView)> = owned
         .iter()
         .map(|(n, s, b)| {
