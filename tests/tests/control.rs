@@ -834,8 +834,26 @@ fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_fi
     let mut gaps: Vec<u64> = ticks.windows(2).map(|w| w[1] - w[0]).collect();
     gaps.sort_unstable();
     assert_eq!(gaps[gaps.len() / 2], 20, "median tick gap: {gaps:?}");
+    // A frame message with every state: the same stamps on both channels, but for the one
+    // message the viewer's own deadline may cut between the two of a tick.
+    let stamps = |topic: &str| -> Vec<u64> {
+        got["stamps"][topic]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t.as_u64().unwrap())
+            .collect()
+    };
+    let (state, tf) = (stamps("/robot/state"), stamps("/tf"));
+    let both = state.len().min(tf.len());
+    assert!(both >= 50, "{got}");
+    assert!(
+        state.len().abs_diff(tf.len()) <= 1,
+        "a frame message with every state: {got}"
+    );
     assert_eq!(
-        got["received"]["/tf"], got["received"]["/robot/state"],
+        state[..both],
+        tf[..both],
         "a frame message with every state: {got}"
     );
     // Nothing was dropped from the file log, which holds every tick, and what the viewer got
