@@ -6,6 +6,10 @@
 //!   state-action advice; `a'` is the target policy's smoothed action)
 //! - `y = r~ + gamma * (1 - done_cut) * min(Q1'(s', a'), Q2'(s', a'))`, where `done_cut` is
 //!   `done` unless `bootstrap_on_timeout` (episodes end by a time limit, not a terminal state)
+//! - with `n_step = n > 1` a row spans `k <= n` steps ([`crate::replay::NStep`]): `r` is their
+//!   discounted reward, `s'` the state after them, and `gamma^k` replaces `gamma` in both the
+//!   shaping term and the bootstrap (the intermediate shaping terms telescope); the shaping is
+//!   then cut only at a terminal state, not at a time limit one bootstraps through
 //! - critics minimise `(Q1(s, a) - y)^2 + (Q2(s, a) - y)^2`
 //! - every `policy_delay` updates the actor maximises `Q1(s, pi(s)) + Phi(s, pi(s))` over the
 //!   batch's states and a batch of demonstration states, minus `action_l2 * pi(s)^2`; then the
@@ -117,6 +121,10 @@ pub struct Td3Config {
     /// checkpointed policy then moves smoothly between updates.
     #[serde(default)]
     pub act_with_target: bool,
+    /// Steps per TD target (1: TD3's one-step target). The learner folds each actor's
+    /// transitions into rows of up to this many steps ([`crate::replay::NStep`]).
+    #[serde(default = "one")]
+    pub n_step: usize,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -141,9 +149,14 @@ impl Default for Td3Config {
             q_filter: false,
             pretrain_steps: 0,
             act_with_target: false,
+            n_step: 1,
             seed: 1,
         }
     }
+}
+
+fn one() -> usize {
+    1
 }
 
 /// The actor's objective.
@@ -432,6 +445,21 @@ impl Td3 {
             concat_columns(&sc.obs, n, &batch.action, m, b, &mut sc.x);
         }
 
+        // The discount of each row's step span: `gamma` for one-step rows.
+        let gamma = c.gamma as f32;
+        let discount: Vec<f32> = (0..b)
+            .map(|r| batch.steps.get(r).map_or(gamma, |&k| gamma.powi(k as i32)))
+            .collect();
+        // One-step rows cut the shaping at every episode end, as the method writes it; n-step
+        // rows only at a terminal state.
+        let cut_shaping = |r: usize| {
+            if c.n_step > 1 && c.bootstrap_on_timeout {
+                0.0
+            } else {
+                batch.done[r]
+            }
+        };
+
         // Shaped reward.
         let mut shaped = batch.reward.clone();
         if let Some(p) = potential {
@@ -439,7 +467,7 @@ impl Td3 {
             let phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
             let (mut shaping_sum, mut phi_sum) = (0.0f32, 0.0f32);
             for r in 0..b {
-                let shaping = (phi_next[r] * c.gamma as f32 - phi_now[r]) * (1.0 - batch.done[r]);
+                let shaping = (phi_next[r] * discount[r] - phi_now[r]) * (1.0 - cut_shaping(r));
                 shaping_sum += shaping;
                 phi_sum += phi_now[r];
                 shaped[r] += shaping;
@@ -456,7 +484,6 @@ impl Td3 {
             || t1.forward(x_next, b, tape1, 1),
             || t2.forward(x_next, b, tape2, 1),
         );
-        let gamma = c.gamma as f32;
         let y: Vec<f32> = (0..b)
             .map(|r| {
                 let continuing = if c.bootstrap_on_timeout {
@@ -464,7 +491,7 @@ impl Td3 {
                 } else {
                     1.0 - batch.done[r]
                 };
-                shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * gamma)
+                shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * discount[r])
             })
             .collect();
 

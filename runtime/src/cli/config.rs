@@ -675,6 +675,12 @@ impl Config {
         range("learn.td3.target_noise", td3.target_noise, 0.0, 2.0)?;
         range("learn.td3.noise_clip", td3.noise_clip, 0.0, 2.0)?;
         range("learn.td3.action_l2", td3.action_l2, 0.0, 100.0)?;
+        range("learn.td3.n_step", td3.n_step, 1, 1000)?;
+        if td3.n_step > 1 && g.enabled {
+            return Err(ConfigError::Invalid(
+                "learn.td3.n_step > 1 with GAIL (train.method = \"gail\"): its discriminator rewards single steps; set n_step = 1".into(),
+            ));
+        }
         range(
             "learn.replay_capacity",
             self.learn.replay_capacity,

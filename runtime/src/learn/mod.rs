@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use advice_policy::Rng;
-use advice_policy::replay::ReplayBuffer;
+use advice_policy::replay::{NStep, ReplayBuffer};
 use advice_policy::td3::{Td3, Td3Config, UpdateStats};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
@@ -191,6 +191,8 @@ struct Learner<'a> {
     config: &'a LearnConfig,
     td3: Td3,
     buffer: ReplayBuffer,
+    /// Each actor's stream folded into `learn.td3.n_step`-step rows before the buffer.
+    folds: std::collections::BTreeMap<u32, NStep>,
     rng: Rng,
     gail: Option<advice_policy::gail::Gail>,
     potential: Option<potential::LoadedPotential>,
@@ -207,9 +209,21 @@ struct EpisodeTraining {
 }
 
 impl Learner<'_> {
-    fn push(&mut self, obs: &[f64], action: &[f64], reward: f64, next_obs: &[f64], done: bool) {
+    fn push(
+        &mut self,
+        actor: u32,
+        obs: &[f64],
+        action: &[f64],
+        reward: f64,
+        next_obs: &[f64],
+        done: bool,
+    ) {
         self.td3.norm.update(obs);
-        self.buffer.push(obs, action, reward, next_obs, done);
+        let td3 = &self.config.td3;
+        self.folds
+            .entry(actor)
+            .or_insert_with(|| NStep::new(td3.n_step, td3.gamma))
+            .push(obs, action, reward, next_obs, done, &mut self.buffer);
     }
 
     /// The training after an episode: the discriminator (GAIL), then the TD3 updates.
@@ -291,7 +305,7 @@ fn load_logs(dir: &Path, learner: &mut Learner<'_>) -> Result<(usize, u64, u64)>
                 .all(|x| x.is_finite())
                 && reward.is_finite()
             {
-                learner.push(obs, action, *reward, next_obs, *done);
+                learner.push(0, obs, action, *reward, next_obs, *done);
                 n += 1;
             }
         }
@@ -354,6 +368,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         config: l,
         td3,
         buffer: ReplayBuffer::new(n, m, l.replay_capacity),
+        folds: Default::default(),
         rng: Rng::new(l.td3.seed.wrapping_add(17)),
         gail: None,
         potential,
@@ -417,7 +432,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         let (point, episodes) = crate::log::read_resume(logs, true)?;
         for e in &episodes {
             for (obs, action, reward, next_obs, done) in &e.transitions {
-                learner.push(obs, action, *reward, next_obs, *done);
+                learner.push(0, obs, action, *reward, next_obs, *done);
             }
             learner.train_episode();
             received += 1;
@@ -464,7 +479,14 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         }
         for t in &transitions {
             if intake.accepts(t) {
-                learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+                learner.push(
+                    t.actor,
+                    t.obs(),
+                    t.action(),
+                    t.reward,
+                    t.next_obs(),
+                    t.done == 1,
+                );
             }
         }
         for e in &episodes {
@@ -473,7 +495,14 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
             client.recv_transitions(&mut transitions)?;
             for t in &transitions {
                 if intake.accepts(t) {
-                    learner.push(t.obs(), t.action(), t.reward, t.next_obs(), t.done == 1);
+                    learner.push(
+                        t.actor,
+                        t.obs(),
+                        t.action(),
+                        t.reward,
+                        t.next_obs(),
+                        t.done == 1,
+                    );
                 }
             }
             if intake.refused.contains_key(&e.actor) {
