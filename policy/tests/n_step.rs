@@ -53,7 +53,10 @@ fn a_row_of_k_steps_is_discounted_by_gamma_to_the_k() {
     let as_one_step = losses(config(0.81, 1), &batch(1.0, 0.0), None);
     let one_step = losses(config(0.9, 1), &batch(1.0, 0.0), None);
     for (a, b) in two_steps.iter().zip(&as_one_step) {
-        assert!((a - b).abs() <= 1e-5 * a.abs().max(1.0), "{two_steps:?} vs {as_one_step:?}");
+        assert!(
+            (a - b).abs() <= 1e-5 * a.abs().max(1.0),
+            "{two_steps:?} vs {as_one_step:?}"
+        );
     }
     assert!(
         two_steps
@@ -71,9 +74,21 @@ fn n_step_rows_keep_the_shaping_at_the_time_limit_and_one_step_rows_cut_it() {
         let mut td3 = Td3::new(config(0.9, n_step), N, M);
         td3.update(&batch(1.0, done), Some(&phi), None).shaping_mean
     };
-    assert_eq!(shaping(1, 1.0), 0.0, "one-step rows: no shaping at an episode's end");
+    assert_eq!(
+        shaping(1, 1.0),
+        0.0,
+        "one-step rows: no shaping at an episode's end"
+    );
     let kept = shaping(3, 1.0);
     assert!(kept != 0.0);
-    assert_eq!(kept, shaping(3, 0.0), "n-step rows: the same shaping at the end as elsewhere");
-    assert_eq!(shaping(1, 0.0), kept, "and the same as a one-step row's inside an episode");
+    assert_eq!(
+        kept,
+        shaping(3, 0.0),
+        "n-step rows: the same shaping at the end as elsewhere"
+    );
+    assert_eq!(
+        shaping(1, 0.0),
+        kept,
+        "and the same as a one-step row's inside an episode"
+    );
 }
