@@ -731,6 +731,9 @@ fn flush_and_rotate(
     if size >= config.rotate_bytes {
         let mut done = file.take().expect("checked above");
         done.writer.finish().map_err(|e| io(&done.path, &e))?;
+        // The finished file's buffers and chunk index go before the next file's are made, so
+        // the two never take memory at once (the loop's memory is locked where configured).
+        drop(done);
         let next = rotated_path(base, files.len() as u32);
         *file = Some(FileWriter::create(&next, head, time)?);
         files.push(next);
