@@ -244,10 +244,17 @@ fn comparable(mut s: serde_json::Value) -> serde_json::Value {
 fn a_run_killed_three_ways_resumes_to_the_unbroken_runs_result() {
     let root = temp("train-resume");
     std::fs::create_dir_all(&root).unwrap();
+    // The log flushed every 0.1 s: the runs are killed a few episodes in, well under a
+    // second, and the default 1 s could leave a killed run's log without one finished episode
+    // (a case of its own: `Schedule::resumed` with none starts over).
     let args = tiny(
         "td3",
         12,
-        &["control.eval_every=4", "learn.updates_per_episode=8"],
+        &[
+            "control.eval_every=4",
+            "learn.updates_per_episode=8",
+            "log.flush_seconds=0.1",
+        ],
     );
     let unbroken = root.join("unbroken");
     let o = train(&args, &unbroken);

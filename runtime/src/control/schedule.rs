@@ -102,7 +102,9 @@ impl Schedule {
     pub fn resumed(config: ScheduleConfig, trained: u64, evaluated: bool) -> Self {
         let mut s = Self::new(config);
         s.trained = trained;
-        s.resume_eval = Some(trained > 0 && !evaluated && s.eval_due());
+        // A run whose log kept no finished episode (killed before its first flush) starts
+        // over as a new one: there is nothing the learner could answer a wait with.
+        s.resume_eval = (trained > 0).then(|| !evaluated && s.eval_due());
         s
     }
 
@@ -337,6 +339,12 @@ mod tests {
         // A fresh run starts with episode 0.
         assert_eq!(
             Schedule::new(config(6, 2, 1)).first(0),
+            Next::Train { episode: 0 }
+        );
+        // So does a resumed one whose log held no finished episode, without a wait in
+        // lockstep (the learner has nothing newer to send).
+        assert_eq!(
+            Schedule::resumed(config(6, 2, 1), 0, false).first(0),
             Next::Train { episode: 0 }
         );
     }
