@@ -204,16 +204,14 @@ impl NStep {
         if done {
             self.flush(buffer);
         } else if self.window.len() == self.n {
-            self.emit_front(buffer);
-            self.window.pop_front();
+            self.emit_oldest(buffer);
         }
     }
 
     /// Writes the rows of every transition still held (each spanning what follows it).
     pub fn flush(&mut self, buffer: &mut ReplayBuffer) {
         while !self.window.is_empty() {
-            self.emit_front(buffer);
-            self.window.pop_front();
+            self.emit_oldest(buffer);
         }
     }
 
@@ -222,7 +220,8 @@ impl NStep {
         self.window.len()
     }
 
-    fn emit_front(&self, buffer: &mut ReplayBuffer) {
+    /// Writes the row of the oldest transition held, spanning the window, and drops it.
+    fn emit_oldest(&mut self, buffer: &mut ReplayBuffer) {
         let (Some(first), Some(last)) = (self.window.front(), self.window.back()) else {
             return;
         };
@@ -238,6 +237,7 @@ impl NStep {
             last.done,
             self.window.len(),
         );
+        self.window.pop_front();
     }
 }
 

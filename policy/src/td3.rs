@@ -447,9 +447,7 @@ impl Td3 {
 
         // The discount of each row's step span: `gamma` for one-step rows.
         let gamma = c.gamma as f32;
-        let discount: Vec<f32> = (0..b)
-            .map(|r| batch.steps.get(r).map_or(gamma, |&k| gamma.powi(k as i32)))
-            .collect();
+        let discount = |r: usize| batch.steps.get(r).map_or(gamma, |&k| gamma.powi(k as i32));
         // One-step rows cut the shaping at every episode end, as the method writes it; n-step
         // rows only at a terminal state.
         let cut_shaping = |r: usize| {
@@ -467,7 +465,7 @@ impl Td3 {
             let phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
             let (mut shaping_sum, mut phi_sum) = (0.0f32, 0.0f32);
             for r in 0..b {
-                let shaping = (phi_next[r] * discount[r] - phi_now[r]) * (1.0 - cut_shaping(r));
+                let shaping = (phi_next[r] * discount(r) - phi_now[r]) * (1.0 - cut_shaping(r));
                 shaping_sum += shaping;
                 phi_sum += phi_now[r];
                 shaped[r] += shaping;
@@ -491,7 +489,7 @@ impl Td3 {
                 } else {
                     1.0 - batch.done[r]
                 };
-                shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * discount[r])
+                shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * discount(r))
             })
             .collect();
 

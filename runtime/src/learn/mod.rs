@@ -226,6 +226,18 @@ impl Learner<'_> {
             .push(obs, action, reward, next_obs, done, &mut self.buffer);
     }
 
+    /// [`Learner::push`] of a transition received from a control process.
+    fn push_msg(&mut self, t: &crate::ipc::TransitionMsg) {
+        self.push(
+            t.actor,
+            t.obs(),
+            t.action(),
+            t.reward,
+            t.next_obs(),
+            t.done == 1,
+        );
+    }
+
     /// The training after an episode: the discriminator (GAIL), then the TD3 updates.
     fn train_episode(&mut self) -> EpisodeTraining {
         let l = self.config;
@@ -479,14 +491,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         }
         for t in &transitions {
             if intake.accepts(t) {
-                learner.push(
-                    t.actor,
-                    t.obs(),
-                    t.action(),
-                    t.reward,
-                    t.next_obs(),
-                    t.done == 1,
-                );
+                learner.push_msg(t);
             }
         }
         for e in &episodes {
@@ -495,14 +500,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
             client.recv_transitions(&mut transitions)?;
             for t in &transitions {
                 if intake.accepts(t) {
-                    learner.push(
-                        t.actor,
-                        t.obs(),
-                        t.action(),
-                        t.reward,
-                        t.next_obs(),
-                        t.done == 1,
-                    );
+                    learner.push_msg(t);
                 }
             }
             if intake.refused.contains_key(&e.actor) {
