@@ -253,6 +253,10 @@ enum Command {
         /// Output folder [default: runs/soak-<unix time>].
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Only rewrite `soak.md` and `soak.json` of the finished soak in this folder, from
+        /// what it left there (its samples, log and summary), with this build's table.
+        #[arg(long, value_name = "DIR", conflicts_with = "out")]
+        report: Option<PathBuf>,
     },
     /// MCAP logs.
     Log {
@@ -961,7 +965,12 @@ fn run(cli: Cli) -> Result<()> {
             minutes,
             every,
             out,
+            report,
         } => {
+            if let Some(dir) = report {
+                print!("{}", advice_runtime::cli::soak::report(&dir)?);
+                return Ok(());
+            }
             let cfg = config.load(&[])?;
             let out = out.unwrap_or_else(advice_runtime::cli::soak::default_out);
             let exe = std::env::current_exe().context("locating the advice binary")?;

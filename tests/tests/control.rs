@@ -897,27 +897,7 @@ fn only_the_loop_runs_at_fifo_priority_on_its_cpu_and_its_helpers_keep_off_it() 
         ],
     );
     std::thread::sleep(Duration::from_millis(2000));
-    let pid = control.id();
-    let mut threads = Vec::new();
-    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
-        let task = task.unwrap().path();
-        let comm = std::fs::read_to_string(task.join("comm")).unwrap_or_default();
-        let sched = std::fs::read_to_string(task.join("sched")).unwrap_or_default();
-        let policy = sched
-            .lines()
-            .find(|l| l.starts_with("policy"))
-            .and_then(|l| l.split(':').nth(1))
-            .map(|p| p.trim().to_string())
-            .unwrap_or_default();
-        let status = std::fs::read_to_string(task.join("status")).unwrap_or_default();
-        let cpus_allowed = status
-            .lines()
-            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
-            .unwrap_or("")
-            .trim()
-            .to_string();
-        threads.push((comm.trim().to_string(), policy, cpus_allowed));
-    }
+    let threads = common::threads(control.id());
     let (s, log) = finish(control);
     assert_eq!(s["stop_reason"], "duration reached", "{log}");
     if log.contains("SCHED_FIFO priority 10 refused") {
@@ -942,25 +922,14 @@ fn only_the_loop_runs_at_fifo_priority_on_its_cpu_and_its_helpers_keep_off_it() 
             assert_eq!(policy, "0", "{name}: {threads:?}");
             if cpus > 1 {
                 assert!(
-                    !cpu_list(allowed).contains(&1),
+                    !allowed.contains(&1),
                     "{name} may run on the loop's CPU: {threads:?}"
                 );
             }
         }
     }
     let main = threads.iter().find(|(c, _, _)| c == "advice").unwrap();
-    assert_eq!(main.2, "1", "{threads:?}");
-}
-
-/// The CPUs of a `Cpus_allowed_list` ("0", "0-3", "0,2-3").
-fn cpu_list(list: &str) -> Vec<usize> {
-    list.split(',')
-        .filter(|p| !p.is_empty())
-        .flat_map(|p| match p.split_once('-') {
-            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
-            None => vec![p.parse().unwrap()],
-        })
-        .collect()
+    assert_eq!(main.2, [1], "{threads:?}");
 }
 
 #[test]

@@ -43,6 +43,17 @@ fn a_hardware_in_the_loop_run_trains_through_fci() {
     )
     .unwrap();
     assert!(cs["command_success_rate"].as_f64().unwrap() > 0.8, "{cs}");
+    // The run's summary carries the loop's timing and the link's success rate beside the
+    // result, the control process's figures.
+    let timing = &s["timing"];
+    assert_eq!(timing["ticks"], cs["ticks"], "{s}");
+    assert_eq!(timing["missed_deadlines"], cs["missed_deadlines"], "{s}");
+    assert_eq!(timing["jitter_us"], cs["jitter_us"], "{s}");
+    assert_eq!(
+        timing["command_success_rate"], cs["command_success_rate"],
+        "{s}"
+    );
+    assert!(timing["ticks"].as_u64().unwrap() > 1000, "{s}");
     let robot = std::fs::read_to_string(out.join("robot.txt")).unwrap();
     assert!(
         robot.contains("sim-robot: FR3 (FCI 10) on 127.0.0.1:"),

@@ -34,48 +34,62 @@ const SMALL: [&str; 6] = [
     "learn.updates_per_episode=10",
 ];
 
+/// `advice learn` on peg2d with the small networks, on `run`, writing its metrics to
+/// `metrics`, expecting `episodes` episodes, with more `--set`s.
+fn spawn_learner(run: &str, metrics: &std::path::Path, episodes: u64, sets: &[&str]) -> Child {
+    let mut args = vec![
+        "learn".to_string(),
+        "--task".into(),
+        "peg2d".into(),
+        "--set".into(),
+        format!("control.run=\"{run}\""),
+        "--set".into(),
+        format!("learn.log_file=\"{}\"", metrics.display()),
+        "--set".into(),
+        format!("learn.episodes={episodes}"),
+    ];
+    for s in SMALL.iter().skip(1).step_by(2).chain(sets) {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    advice_spawn(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
+/// `advice control` on peg2d for 4 episodes in lockstep with a learner on `run`, its log in
+/// `dir`, with more `--set`s; waits for it and returns its summary.
+fn lockstep_control(run: &str, dir: &std::path::Path, sets: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "control".to_string(),
+        "--task".into(),
+        "peg2d".into(),
+        "--set".into(),
+        format!("control.run=\"{run}\""),
+        "--set".into(),
+        format!("control.log_dir=\"{}\"", dir.display()),
+    ];
+    for s in [
+        "control.episodes=4",
+        "control.lockstep_episodes=1",
+        "control.eval_every=0",
+    ]
+    .iter()
+    .chain(sets)
+    {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    let control = advice_spawn(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let c = control.wait_with_output().unwrap();
+    assert!(c.status.success(), "{}", text(&c));
+    summary(&String::from_utf8_lossy(&c.stdout))
+}
+
 #[test]
 fn control_and_learner_train_in_lockstep() {
     let run = format!("t{}-lockstep-learn", std::process::id());
     let dir = temp("lockstep-learn");
-    let run_set = format!("control.run=\"{run}\"");
     let metrics_file = dir.join("learn.mcap");
-    let metrics_set = format!("learn.log_file=\"{}\"", metrics_file.display());
-    let mut learn_args = vec![
-        "learn",
-        "--task",
-        "peg2d",
-        "--set",
-        &run_set,
-        "--set",
-        "learn.episodes=4",
-        "--set",
-        "learn.idle_timeout=20",
-        "--set",
-        &metrics_set,
-    ];
-    learn_args.extend(SMALL);
-    let learner = advice_spawn(&learn_args);
+    let learner = spawn_learner(&run, &metrics_file, 4, &["learn.idle_timeout=20"]);
     std::thread::sleep(Duration::from_millis(300));
-    let log_set = format!("control.log_dir=\"{}\"", dir.display());
-    let control = advice_spawn(&[
-        "control",
-        "--task",
-        "peg2d",
-        "--set",
-        &run_set,
-        "--set",
-        &log_set,
-        "--set",
-        "control.episodes=4",
-        "--set",
-        "control.lockstep_episodes=1",
-        "--set",
-        "control.eval_every=0",
-    ]);
-    let c = control.wait_with_output().unwrap();
-    assert!(c.status.success(), "{}", text(&c));
-    let s = summary(&String::from_utf8_lossy(&c.stdout));
+    let s = lockstep_control(&run, &dir, &[]);
     assert_eq!(s["episodes"], 4);
     assert_eq!(
         s["policy_version"], 3,
@@ -116,6 +130,36 @@ fn control_and_learner_train_in_lockstep() {
         first["losses"]["actor"],
         log.messages[0].2["losses"]["actor"]
     );
+}
+
+/// With the loop pinned (`realtime.cpu`), the learner on the same machine keeps every thread
+/// off the loop's CPU, its update threads too (they start with the first update and inherit
+/// the mask), so its bursts never share the loop's core.
+#[test]
+fn a_learner_keeps_its_threads_off_the_pinned_loops_cpu() {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cpus < 2 {
+        eprintln!("one CPU here: nothing to keep off");
+        return;
+    }
+    let run = format!("t{}-learn-cpu", std::process::id());
+    let dir = temp("learn-cpu");
+    // Five episodes expected, four sent: after the fourth the learner has updated and waits.
+    let sets = ["realtime.cpu=1", "learn.idle_timeout=30"];
+    let mut learner = spawn_learner(&run, &dir.join("learn.mcap"), 5, &sets);
+    std::thread::sleep(Duration::from_millis(300));
+    let s = lockstep_control(&run, &dir, &["realtime.cpu=1"]);
+    assert_eq!(s["policy_version"], 3, "the learner did not train: {s}");
+    let threads = common::threads(learner.id());
+    learner.kill().unwrap();
+    learner.wait().unwrap();
+    assert!(!threads.is_empty());
+    for (name, _, allowed) in &threads {
+        assert!(
+            !allowed.is_empty() && !allowed.contains(&1),
+            "learner thread {name} may run on the loop's CPU 1: {threads:?}"
+        );
+    }
 }
 
 #[test]

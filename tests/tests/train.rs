@@ -81,6 +81,8 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
         best["policy_version"].as_u64().unwrap(),
         "actor_best.advw is not the evaluated policy"
     );
+    // On the simulated clock the loop waits for no time: no timing in the summary.
+    assert!(sa.get("timing").is_none(), "{sa}");
     let strip = |mut v: serde_json::Value| {
         v.as_object_mut().unwrap().remove("wall_seconds");
         v

@@ -168,6 +168,7 @@ impl Config {
             task: &self.task,
             learn: &self.learn,
             run: &self.control.run,
+            loop_cpu: self.realtime.cpu,
         }
     }
 

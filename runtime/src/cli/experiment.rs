@@ -566,6 +566,36 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
             .collect();
         md.push_str(&format!("- {}: {}\n", r.label, per.join(", ")));
     }
+    // Runs on the wall clock (HIL, a robot): the loop and the robot's link beside the result.
+    let mut timing = String::new();
+    for m in &study.methods {
+        for s in seeds {
+            let Some(t) =
+                read_summary(&out.join(&m.key).join(format!("seed{s}"))).and_then(|x| x.timing)
+            else {
+                continue;
+            };
+            let j = |i: usize| t.jitter_us.get(i).copied().unwrap_or(f64::NAN);
+            timing.push_str(&format!(
+                "| {} | {s} | {} | {:.0} / {:.0} / {:.0} / {:.0} | {} ({}) | {:.4} |\n",
+                m.label,
+                t.ticks,
+                j(0),
+                j(1),
+                j(2),
+                j(3),
+                t.missed_deadlines,
+                t.worst_consecutive_missed,
+                t.command_success_rate
+            ));
+        }
+    }
+    if !timing.is_empty() {
+        md.push_str(
+            "\nThe control loop over each run (its last part if resumed):\n\n             | method | seed | ticks | jitter p50 / p99 / p99.9 / max (us) | missed deadlines (longest run) | command success rate |\n             |---|---|---|---|---|---|\n",
+        );
+        md.push_str(&timing);
+    }
     std::fs::write(out.join("results.md"), md)?;
     std::fs::write(
         out.join("results.json"),

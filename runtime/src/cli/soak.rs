@@ -17,7 +17,8 @@ use crate::cli::train::{interrupt, spawn, wait_timeout};
 use crate::control::ClockKind;
 
 /// One look at both processes and the machine's shared memory.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct Sample {
     /// Seconds since the control process started.
     pub seconds: f64,
@@ -44,6 +45,12 @@ pub struct Sample {
     pub shm_bytes: u64,
     /// Bytes of the control log so far.
     pub log_bytes: u64,
+    /// CPU time the hypervisor gave to other guests while this machine's CPUs wanted to run
+    /// (`steal` in `/proc/stat`, all CPUs, ms since boot): the time a virtual machine's loop
+    /// can lose whatever its own scheduling.
+    pub steal_ms: u64,
+    /// CPU time of the learner so far (user + system, ms).
+    pub learn_cpu_ms: u64,
 }
 
 /// One minute of the loop, from a `/control/timing` record's window.
@@ -65,9 +72,29 @@ pub struct Minute {
     pub compute_p99_us: f64,
     /// Log records dropped since the start.
     pub log_dropped: u64,
+    /// Steal time in the minute, all CPUs (ms; see [`Sample::steal_ms`]).
+    pub steal_ms: u64,
+    /// CPU time the learner used in the minute (ms).
+    pub learn_cpu_ms: u64,
     /// The sample taken closest to the minute's end.
     pub sample: Sample,
 }
+
+/// The minutes whose steal time fell in one band.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct StealBand {
+    /// Lower and upper bound of the band, in % of the CPUs' time in the minute.
+    pub steal_percent: (f64, f64),
+    /// Minutes in the band.
+    pub minutes: u64,
+    /// Jitter p99 of those minutes: smallest, median, largest (us).
+    pub jitter_p99_us: (f64, f64, f64),
+    /// Missed deadlines in those minutes.
+    pub missed: u64,
+}
+
+/// Bounds of the steal bands, % of the CPUs' time.
+const STEAL_BANDS: [f64; 7] = [0.0, 0.25, 0.5, 1.0, 2.5, 5.0, 100.0];
 
 /// What the soak found.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -93,6 +120,14 @@ pub struct Verdict {
     pub missed: u64,
     /// Jitter p99 per minute: smallest and largest (us).
     pub jitter_p99_range_us: (f64, f64),
+    /// Steal time over the run, all CPUs (ms): time the hypervisor ran other guests while this
+    /// machine's CPUs had work.
+    pub steal_ms: u64,
+    /// The minutes grouped by their steal time, with the loop's jitter p99 in each group: the
+    /// loop's own behaviour (the quietest band) apart from the host's.
+    pub by_steal: Vec<StealBand>,
+    /// Pearson correlation between a minute's steal and its jitter p99.
+    pub steal_jitter_correlation: f64,
     /// The control process's summary line.
     pub control_summary: serde_json::Value,
 }
@@ -106,6 +141,36 @@ fn proc_status(pid: u32) -> (u64, u64) {
             .unwrap_or(0)
     };
     (field("VmRSS:"), field("Threads:"))
+}
+
+/// Steal time of all CPUs since boot (ms), from the first line of `/proc/stat`.
+fn steal_ms() -> u64 {
+    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let jiffies: u64 = text
+        .lines()
+        .next()
+        .and_then(|l| l.split_whitespace().nth(8)?.parse().ok())
+        .unwrap_or(0);
+    jiffies * 1000 / clock_ticks()
+}
+
+fn clock_ticks() -> u64 {
+    // SAFETY: sysconf has no preconditions.
+    (unsafe { libc::sysconf(libc::_SC_CLK_TCK) }).max(1) as u64
+}
+
+/// User + system CPU time of process `pid` (ms), from `/proc/PID/stat`.
+fn cpu_ms(pid: u32) -> u64 {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // The fields after the command name (which may hold spaces) start after its last ')'.
+    let rest = text.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<u64> = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    f.iter().sum::<u64>() * 1000 / clock_ticks()
 }
 
 fn count_dir(dir: &Path) -> (u64, u64) {
@@ -146,6 +211,8 @@ fn sample(seconds: f64, control: &Child, learn: &Child, log_dir: &Path) -> Sampl
         shm_entries,
         shm_bytes,
         log_bytes: count_dir(log_dir).1,
+        steal_ms: steal_ms(),
+        learn_cpu_ms: cpu_ms(learn.id()),
     }
 }
 
@@ -276,6 +343,50 @@ pub fn run(
     Ok((minutes_rows, verdict))
 }
 
+/// Rewrites `soak.md` and `soak.json` of a finished soak in `dir` from what it left there
+/// (`config.toml`, `soak.jsonl`, `control.txt`, the log; the `/dev/shm` counts before and
+/// after from the old `soak.json`), with this build's table and verdict. Returns the table.
+pub fn report(dir: &Path) -> Result<String> {
+    let config_path = dir.join("config.toml");
+    let config = crate::cli::config::load(None, Some(&config_path), &[])
+        .with_context(|| format!("reading {}", config_path.display()))?;
+    let samples_path = dir.join("soak.jsonl");
+    let text = std::fs::read_to_string(&samples_path)
+        .with_context(|| format!("reading {}", samples_path.display()))?;
+    let samples = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str::<Sample>(l)
+                .with_context(|| format!("{}:{}: not a sample", samples_path.display(), i + 1))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let control = std::fs::read_to_string(dir.join("control.txt")).unwrap_or_default();
+    let control_summary = control
+        .lines()
+        .find_map(|l| l.strip_prefix("summary: "))
+        .and_then(|s| serde_json::from_str(s).ok())
+        .with_context(|| format!("no summary line in {}", dir.join("control.txt").display()))?;
+    let rows = read_minutes(&dir.join("log"), &samples, config.log.timing_every)?;
+    let mut verdict = verdict(&rows, &samples, control_summary);
+    let old: serde_json::Value = std::fs::read_to_string(dir.join("soak.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    for i in [0, 3] {
+        verdict.shm_entries[i] = old["verdict"]["shm_entries"][i].as_u64().unwrap_or(0);
+    }
+    let minutes = config.control.duration / 60.0;
+    let md = table(&rows, &verdict, &config, minutes);
+    std::fs::write(dir.join("soak.md"), &md)?;
+    std::fs::write(
+        dir.join("soak.json"),
+        serde_json::to_string_pretty(&serde_json::json!({"verdict": verdict, "minutes": rows}))?,
+    )?;
+    Ok(md)
+}
+
 /// The minute rows: each `/control/timing` record's window, with the sample closest to it (the
 /// record the loop writes as it stops covers less than a minute and is left out).
 fn read_minutes(log_dir: &Path, samples: &[Sample], full: u64) -> Result<Vec<Minute>> {
@@ -307,9 +418,18 @@ fn read_minutes(log_dir: &Path, samples: &[Sample], full: u64) -> Result<Vec<Min
                 jitter_max_us: f("jitter_max_us"),
                 compute_p99_us: f("compute_p99_us"),
                 log_dropped: v["log_dropped"].as_u64().unwrap_or(0),
+                steal_ms: 0,
+                learn_cpu_ms: 0,
                 sample: near,
             });
         }
+    }
+    // Per-minute differences of the cumulative counters (minute 1 from the first sample).
+    let mut prev = samples.first().cloned().unwrap_or_default();
+    for r in &mut rows {
+        r.steal_ms = r.sample.steal_ms.saturating_sub(prev.steal_ms);
+        r.learn_cpu_ms = r.sample.learn_cpu_ms.saturating_sub(prev.learn_cpu_ms);
+        prev = r.sample.clone();
     }
     Ok(rows)
 }
@@ -321,11 +441,64 @@ fn growth(first: u64, last: u64) -> f64 {
     100.0 * (last as f64 - first as f64) / first as f64
 }
 
+/// Pearson correlation of two equally long series (0 if either is constant).
+fn correlation(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len()) as f64;
+    if n < 2.0 {
+        return 0.0;
+    }
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx) * (a - mx);
+        syy += (b - my) * (b - my);
+    }
+    if sxx == 0.0 || syy == 0.0 {
+        0.0
+    } else {
+        sxy / (sxx * syy).sqrt()
+    }
+}
+
+fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
+    v.fold((f64::INFINITY, 0.0_f64), |(lo, hi), x| {
+        (lo.min(x), hi.max(x))
+    })
+}
+
 fn verdict(rows: &[Minute], samples: &[Sample], control_summary: serde_json::Value) -> Verdict {
     // Minute 1 is the warm-up (buffers, caches, the first networks); growth counts after it.
     let base = rows.first().map(|r| r.sample.clone()).unwrap_or_default();
     let last = samples.last().cloned().unwrap_or_default();
     let p99: Vec<f64> = rows.iter().map(|r| r.jitter_p99_us).collect();
+    let steal: Vec<f64> = rows.iter().map(|r| r.steal_ms as f64).collect();
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    // A minute's steal in % of the CPUs' time in it.
+    let percent = |r: &Minute| r.steal_ms as f64 / (600.0 * cpus);
+    let by_steal = STEAL_BANDS
+        .windows(2)
+        .filter_map(|b| {
+            let mut v: Vec<&Minute> = rows
+                .iter()
+                .filter(|r| percent(r) >= b[0] && percent(r) < b[1])
+                .collect();
+            if v.is_empty() {
+                return None;
+            }
+            v.sort_by(|x, y| x.jitter_p99_us.total_cmp(&y.jitter_p99_us));
+            Some(StealBand {
+                steal_percent: (b[0], b[1]),
+                minutes: v.len() as u64,
+                jitter_p99_us: (
+                    v[0].jitter_p99_us,
+                    v[v.len() / 2].jitter_p99_us,
+                    v[v.len() - 1].jitter_p99_us,
+                ),
+                missed: v.iter().map(|r| r.missed).sum(),
+            })
+        })
+        .collect();
     Verdict {
         minutes: rows.len() as u64,
         control_rss_growth_percent: growth(base.control_rss_kib, last.control_rss_kib),
@@ -337,10 +510,12 @@ fn verdict(rows: &[Minute], samples: &[Sample], control_summary: serde_json::Val
         learn_fds_change: last.learn_fds as i64 - base.learn_fds as i64,
         log_dropped: control_summary["log_dropped"].as_u64().unwrap_or(0),
         missed: control_summary["missed_deadlines"].as_u64().unwrap_or(0),
-        jitter_p99_range_us: (
-            p99.iter().copied().fold(f64::INFINITY, f64::min),
-            p99.iter().copied().fold(0.0, f64::max),
-        ),
+        jitter_p99_range_us: range(p99.iter().copied()),
+        steal_ms: last
+            .steal_ms
+            .saturating_sub(samples.first().map_or(0, |s| s.steal_ms)),
+        by_steal,
+        steal_jitter_correlation: correlation(&steal, &p99),
         control_summary,
     }
 }
@@ -348,14 +523,14 @@ fn verdict(rows: &[Minute], samples: &[Sample], control_summary: serde_json::Val
 fn table(rows: &[Minute], v: &Verdict, config: &Config, minutes: f64) -> String {
     let mut s = format!(
         "Soak: `advice soak --minutes {minutes} --task {}`: advice control at 1 kHz wall clock with advice learn.\n\n\
-         | minute | ticks | missed | jitter p99 (us) | p99.9 (us) | max (us) | compute p99 (us) | control RSS (MiB) | learner RSS (MiB) | fds c/l | shm c/l | log (MB) | dropped |\n\
-         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+         | minute | ticks | missed | jitter p99 (us) | p99.9 (us) | max (us) | compute p99 (us) | control RSS (MiB) | learner RSS (MiB) | fds c/l | shm c/l | log (MB) | dropped | steal (ms) | learner CPU (s) |\n\
+         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
         crate::tasks::Task::new(config.task.clone()).name()
     );
     for r in rows {
         let m = &r.sample;
         s += &format!(
-            "| {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.1} | {:.1} | {}/{} | {}/{} | {:.1} | {} |\n",
+            "| {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.1} | {:.1} | {}/{} | {}/{} | {:.1} | {} | {} | {:.1} |\n",
             r.minute,
             r.ticks,
             r.missed,
@@ -370,11 +545,13 @@ fn table(rows: &[Minute], v: &Verdict, config: &Config, minutes: f64) -> String 
             m.control_shm,
             m.learn_shm,
             m.log_bytes as f64 / 1e6,
-            r.log_dropped
+            r.log_dropped,
+            r.steal_ms,
+            r.learn_cpu_ms as f64 / 1e3
         );
     }
     s += &format!(
-        "\nAfter minute 1: control RSS {:+.2} %, learner RSS {:+.2} %; open files {:+} (control), {:+} (learner); shared-memory segments mapped {:+}; /dev/shm entries {} before the start, {} after minute 1, {} at the end, {} after both ended; jitter p99 per minute {:.0}-{:.0} us; {} missed deadlines; {} log records dropped.\n",
+        "\nAfter minute 1: control RSS {:+.2} %, learner RSS {:+.2} %; open files {:+} (control), {:+} (learner); shared-memory segments mapped {:+}; /dev/shm entries {} before the start, {} after minute 1, {} at the end, {} after both ended; jitter p99 per minute {:.0}-{:.0} us; {} missed deadlines; {} log records dropped. Steal time {:.1} s over the run; correlation of a minute's steal with its jitter p99 {:.2}.\n",
         v.control_rss_growth_percent,
         v.learn_rss_growth_percent,
         v.control_fds_change,
@@ -387,8 +564,25 @@ fn table(rows: &[Minute], v: &Verdict, config: &Config, minutes: f64) -> String 
         v.jitter_p99_range_us.0,
         v.jitter_p99_range_us.1,
         v.missed,
-        v.log_dropped
+        v.log_dropped,
+        v.steal_ms as f64 / 1e3,
+        v.steal_jitter_correlation
     );
+    s += "\nThe minutes by their steal time (the host running other guests on this machine's CPUs):\n\n\
+          | steal, % of the CPUs' time | minutes | jitter p99 min / median / max (us) | missed deadlines |\n\
+          |---|---:|---|---:|\n";
+    for b in &v.by_steal {
+        s += &format!(
+            "| {}-{} | {} | {:.0} / {:.0} / {:.0} | {} |\n",
+            b.steal_percent.0,
+            b.steal_percent.1,
+            b.minutes,
+            b.jitter_p99_us.0,
+            b.jitter_p99_us.1,
+            b.jitter_p99_us.2,
+            b.missed
+        );
+    }
     s
 }
 
@@ -401,4 +595,21 @@ pub fn default_out() -> PathBuf {
             .map(|d| d.as_secs())
             .unwrap_or(0)
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{correlation, range};
+
+    #[test]
+    fn steal_and_jitter_that_rise_together_correlate_and_a_flat_series_does_not() {
+        let steal = [100.0, 7000.0, 8000.0, 300.0, 90.0];
+        let p99 = [50.0, 1500.0, 1550.0, 80.0, 45.0];
+        assert!(correlation(&steal, &p99) > 0.99);
+        let reversed: Vec<f64> = p99.iter().rev().copied().collect();
+        assert!(correlation(&steal, &reversed) < 0.5);
+        assert_eq!(correlation(&steal, &[60.0; 5]), 0.0);
+        assert_eq!(correlation(&[1.0], &[2.0]), 0.0);
+        assert_eq!(range([3.0, 1.0, 2.0].into_iter()), (1.0, 3.0));
+    }
 }

@@ -27,6 +27,9 @@ pub struct LearnSetup<'a> {
     pub learn: &'a LearnConfig,
     /// The run name (`control.run`).
     pub run: &'a str,
+    /// The CPU the control loop is pinned to on this machine (`realtime.cpu`; -1: none). The
+    /// learner keeps all its threads off it, so its update bursts never share the loop's core.
+    pub loop_cpu: i32,
 }
 
 /// The `[learn]` section.
@@ -341,6 +344,10 @@ fn one_malloc_arena() {
 /// `start`.
 pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
     one_malloc_arena();
+    // Before the thread pool starts: its threads inherit this mask, and its size follows the
+    // CPUs left (one on a 2-core machine whose other core runs the loop).
+    crate::rt::reserve_loop_cpu(config.loop_cpu);
+    crate::rt::keep_off_loop_cpu();
     let l = config.learn;
     let task = Task::new(config.task.clone());
     let (n, m) = (task.obs_dim(), task.act_dim());

@@ -122,6 +122,14 @@ pub fn helper_thread() {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: valid sched_param for the calling thread.
     let _ = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    keep_off_loop_cpu();
+}
+
+/// Moves the calling thread to every CPU of the machine but the one [`reserve_loop_cpu`]
+/// reserved, if one is and another CPU is there; threads it starts afterwards inherit the mask.
+/// Best effort: a refusal leaves the thread as it was. Also the learner's first step, so that
+/// its update threads keep off a loop pinned on the same machine.
+pub fn keep_off_loop_cpu() {
     let cpu = LOOP_CPU.load(std::sync::atomic::Ordering::Relaxed);
     if cpu < 0 {
         return;

@@ -7,7 +7,7 @@ pub mod timing;
 
 pub use clock::{
     Clock, RealtimeConfig, RobotClock, SimClock, WallClock, apply_realtime, helper_thread,
-    reserve_loop_cpu,
+    keep_off_loop_cpu, reserve_loop_cpu,
 };
 pub use safety::{Phase, SafetyConfig, SafetyFilter};
 pub use signal::{install_signal_handlers, terminate_requested};

@@ -134,3 +134,37 @@ pub fn summary_json(dir: &Path) -> serde_json::Value {
         .unwrap_or_else(|e| panic!("{}: {e}", dir.join("summary.json").display()));
     serde_json::from_str(&text).unwrap()
 }
+
+/// The CPUs of a `Cpus_allowed_list` ("0", "0-3", "0,2-3").
+pub fn cpu_list(list: &str) -> Vec<usize> {
+    list.split(',')
+        .filter(|p| !p.is_empty())
+        .flat_map(|p| match p.split_once('-') {
+            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
+            None => vec![p.parse().unwrap()],
+        })
+        .collect()
+}
+
+/// Each thread of process `pid`: its name, its scheduling policy (`/proc/.../sched`: "0"
+/// normal, "1" `SCHED_FIFO`) and the CPUs it may run on.
+pub fn threads(pid: u32) -> Vec<(String, String, Vec<usize>)> {
+    let mut threads = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let task = task.unwrap().path();
+        let read = |f: &str| std::fs::read_to_string(task.join(f)).unwrap_or_default();
+        let policy = read("sched")
+            .lines()
+            .find(|l| l.starts_with("policy"))
+            .and_then(|l| l.split(':').nth(1))
+            .map(|p| p.trim().to_string())
+            .unwrap_or_default();
+        let allowed = read("status")
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .map(|l| cpu_list(l.trim()))
+            .unwrap_or_default();
+        threads.push((read("comm").trim().to_string(), policy, allowed));
+    }
+    threads
+}

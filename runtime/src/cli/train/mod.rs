@@ -32,7 +32,7 @@ pub mod settings;
 mod summary;
 
 pub use settings::{Method, TrainConfig};
-pub use summary::{EvalCurve, Summary, draw_curve, read_evals};
+pub use summary::{EvalCurve, LoopTiming, Summary, draw_curve, read_evals};
 
 use progress::{Progress, show_progress};
 
@@ -837,6 +837,9 @@ fn supervise(
             .as_ref()
             .map(|r| r.how.to_string())
             .unwrap_or_default(),
+        timing: (snap.control.clock != ClockKind::Sim)
+            .then(|| LoopTiming::from_control_summary(&control_summary))
+            .flatten(),
         wall_seconds: (started.elapsed().as_secs_f64() * 10.0).round() / 10.0,
     };
     if let Ok(ckpt) = advice_policy::checkpoint::Checkpoint::open(&out.join("learn.safetensors"))

@@ -62,9 +62,47 @@ pub struct Summary {
     /// evaluated policy.
     #[serde(default = "one")]
     pub actors: u32,
+    /// The first control loop's timing and, over FCI, the robot's command success rate, for a
+    /// run on the wall clock or the robot's (absent on the simulated clock, where the loop does
+    /// not wait for time; a resumed run's covers its last part only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<LoopTiming>,
     /// Wall time of the whole run, s (the only field that differs between identical runs;
     /// a resumed run's counts the time of its last part only).
     pub wall_seconds: f64,
+}
+
+/// A wall-clock run's loop, from the control process's summary line.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LoopTiming {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Deadlines missed.
+    pub missed_deadlines: u64,
+    /// The longest run of missed deadlines.
+    pub worst_consecutive_missed: u64,
+    /// Tick-start jitter p50, p99, p99.9 and largest (us).
+    pub jitter_us: Vec<f64>,
+    /// Commands the robot reported as arrived in time, over all sent (FCI's
+    /// `control_command_success_rate`; 1 for the simulated arm).
+    pub command_success_rate: f64,
+}
+
+impl LoopTiming {
+    /// From the control process's `summary:` JSON; None if it has no ticks.
+    pub fn from_control_summary(v: &serde_json::Value) -> Option<Self> {
+        let ticks = v["ticks"].as_u64()?;
+        Some(Self {
+            ticks,
+            missed_deadlines: v["missed_deadlines"].as_u64().unwrap_or(0),
+            worst_consecutive_missed: v["worst_consecutive_missed"].as_u64().unwrap_or(0),
+            jitter_us: v["jitter_us"]
+                .as_array()
+                .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+                .unwrap_or_default(),
+            command_success_rate: v["command_success_rate"].as_f64().unwrap_or(1.0),
+        })
+    }
 }
 
 fn one() -> u32 {
