@@ -49,6 +49,7 @@ fn a_hardware_in_the_loop_run_trains_through_fci() {
     assert_eq!(timing["ticks"], cs["ticks"], "{s}");
     assert_eq!(timing["missed_deadlines"], cs["missed_deadlines"], "{s}");
     assert_eq!(timing["jitter_us"], cs["jitter_us"], "{s}");
+    assert_eq!(timing["interval_us"], cs["interval_us"], "{s}");
     assert_eq!(
         timing["command_success_rate"], cs["command_success_rate"],
         "{s}"

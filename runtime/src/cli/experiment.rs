@@ -570,20 +570,23 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
     let mut timing = String::new();
     for m in &study.methods {
         for s in seeds {
-            let Some(t) =
-                read_summary(&out.join(&m.key).join(format!("seed{s}"))).and_then(|x| x.timing)
+            let Some(t) = read_summary(&out.join(&m.key).join(format!("seed{s}")))
+                .and_then(|x| x.timing)
             else {
                 continue;
             };
-            let j = |i: usize| t.jitter_us.get(i).copied().unwrap_or(f64::NAN);
+            let us = |v: &[f64]| {
+                v.iter()
+                    .map(|x| format!("{x:.0}"))
+                    .collect::<Vec<_>>()
+                    .join(" / ")
+            };
             timing.push_str(&format!(
-                "| {} | {s} | {} | {:.0} / {:.0} / {:.0} / {:.0} | {} ({}) | {:.4} |\n",
+                "| {} | {s} | {} | {} | {} | {} ({}) | {:.4} |\n",
                 m.label,
                 t.ticks,
-                j(0),
-                j(1),
-                j(2),
-                j(3),
+                us(&t.jitter_us),
+                us(&t.interval_us),
                 t.missed_deadlines,
                 t.worst_consecutive_missed,
                 t.command_success_rate
@@ -591,9 +594,15 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
         }
     }
     if !timing.is_empty() {
-        md.push_str(
-            "\nThe control loop over each run (its last part if resumed):\n\n             | method | seed | ticks | jitter p50 / p99 / p99.9 / max (us) | missed deadlines (longest run) | command success rate |\n             |---|---|---|---|---|---|\n",
-        );
+        md.push_str(concat!(
+            "\nThe control loop over each run (its last part if resumed). Over FCI the robot's ",
+            "state paces the loop, so the tick-start jitter is 0 by construction and the ",
+            "interval between ticks (the robot's states as the loop got them) is the figure:\n\n",
+            "| method | seed | ticks | jitter p50 / p99 / p99.9 / max (us) | ",
+            "interval p50 / p99 / max (us) | missed deadlines (longest run) | ",
+            "command success rate |\n",
+            "|---|---|---|---|---|---|---|\n",
+        ));
         md.push_str(&timing);
     }
     std::fs::write(out.join("results.md"), md)?;

@@ -81,8 +81,13 @@ pub struct LoopTiming {
     pub missed_deadlines: u64,
     /// The longest run of missed deadlines.
     pub worst_consecutive_missed: u64,
-    /// Tick-start jitter p50, p99, p99.9 and largest (us).
+    /// Tick-start jitter p50, p99, p99.9 and largest (us); 0 over FCI, where the robot's
+    /// states pace the loop.
     pub jitter_us: Vec<f64>,
+    /// Interval between tick starts p50, p99 and largest (us): over FCI, the robot's states
+    /// as the loop got them.
+    #[serde(default)]
+    pub interval_us: Vec<f64>,
     /// Commands the robot reported as arrived in time, over all sent (FCI's
     /// `control_command_success_rate`; 1 for the simulated arm).
     pub command_success_rate: f64,
@@ -92,14 +97,18 @@ impl LoopTiming {
     /// From the control process's `summary:` JSON; None if it has no ticks.
     pub fn from_control_summary(v: &serde_json::Value) -> Option<Self> {
         let ticks = v["ticks"].as_u64()?;
+        let numbers = |key: &str| {
+            v[key]
+                .as_array()
+                .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+                .unwrap_or_default()
+        };
         Some(Self {
             ticks,
             missed_deadlines: v["missed_deadlines"].as_u64().unwrap_or(0),
             worst_consecutive_missed: v["worst_consecutive_missed"].as_u64().unwrap_or(0),
-            jitter_us: v["jitter_us"]
-                .as_array()
-                .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
-                .unwrap_or_default(),
+            jitter_us: numbers("jitter_us"),
+            interval_us: numbers("interval_us"),
             command_success_rate: v["command_success_rate"].as_f64().unwrap_or(1.0),
         })
     }
