@@ -570,8 +570,8 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
     let mut timing = String::new();
     for m in &study.methods {
         for s in seeds {
-            let Some(t) = read_summary(&out.join(&m.key).join(format!("seed{s}")))
-                .and_then(|x| x.timing)
+            let Some(t) =
+                read_summary(&out.join(&m.key).join(format!("seed{s}"))).and_then(|x| x.timing)
             else {
                 continue;
             };
