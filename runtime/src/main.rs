@@ -1047,10 +1047,12 @@ fn sim_robot(cfg: &Config, seconds: f64, live: Option<String>) -> Result<()> {
         );
     })?;
     println!(
-        "sim-robot: served {} states, {} commands received, {} clients; reflexes: [{}]; settings taken: [{}]; refused: {}",
+        "sim-robot: served {} states, {} commands received, {} clients; its own stalls: {} ({} cycles skipped); reflexes: [{}]; settings taken: [{}]; refused: {}",
         summary.states,
         summary.commands,
         summary.clients,
+        summary.stalls,
+        summary.cycles_skipped,
         summary.reflexes.join(", "),
         summary.settings.join(", "),
         summary.refused.len()

@@ -120,6 +120,11 @@ pub struct ServeSummary {
     pub refused: Vec<String>,
     /// Set* commands taken (stored: [`SimRobot::settings`]), in order.
     pub settings: Vec<String>,
+    /// Times the simulator itself fell more than two cycles behind the wall clock (the host
+    /// took its CPU, or a step ran long) and skipped ahead.
+    pub stalls: u64,
+    /// Cycles skipped in those stalls (no state sent, no command expected, no physics run).
+    pub cycles_skipped: u64,
 }
 
 /// A motion in progress.
@@ -336,8 +341,16 @@ impl SimRobot {
                 std::thread::sleep(next - now);
             }
             next += period;
-            if Instant::now() > next + period * 50 {
-                next = Instant::now() + period; // a long stall: do not catch up in a burst
+            // Behind by more than two cycles, the simulator itself stalled (the host took its
+            // CPU, or a step ran long). Running the missed cycles back to back would leave the
+            // client no time to answer them: each would count as a lost command, and a stall of
+            // 20 ms would end the motion with a communication reflex that the real robot, which
+            // does not stall, would not raise. So the missed cycles are skipped and counted.
+            let now = Instant::now();
+            if now > next + period * 2 {
+                self.summary.stalls += 1;
+                self.summary.cycles_skipped += ((now - next).as_micros() / 1000) as u64;
+                next = now + period;
             }
         }
         Ok(self.summary.clone())
