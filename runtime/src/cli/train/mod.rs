@@ -137,6 +137,16 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
     if c.control.clock == ClockKind::Sim && c.control.lockstep_episodes == 0 {
         c.control.lockstep_episodes = 1;
     }
+    if c.control.clock == ClockKind::Wall {
+        // In real time no transition arrives while an evaluation runs (its episodes and the
+        // motions between them: a minute at the real-robot study's 3 x 20 s), and a learner
+        // that took that for the end of the run would stop learning at the first evaluation.
+        // Here this process stops the learner when the run ends, so its idle timeout only
+        // has to outlast the longest quiet span: an evaluation, twice, and a minute.
+        let episode = c.task.episode_steps as f64 * c.task.policy_period as f64 * c.sim.dt;
+        let evaluation = c.control.eval_episodes as f64 * episode;
+        c.learn.idle_timeout = c.learn.idle_timeout.max(2.0 * evaluation + 60.0);
+    }
     c.learn.episodes = t.episodes;
     c.learn.log_file = quoted(&out.join("learn.mcap"));
     c.learn.checkpoint = quoted(&out.join("learn.safetensors"));
@@ -872,4 +882,29 @@ fn supervise(
         eprintln!("advice train: stopped by a signal before the end");
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::snapshot;
+    use crate::cli::config::Config;
+    use std::path::Path;
+
+    #[test]
+    fn a_wall_clock_learner_waits_out_an_evaluation_and_a_lockstep_one_keeps_its_timeout() {
+        let mut config = Config::embedded("peg_insertion_real").unwrap();
+        config.train.hil = true;
+        config.control.eval_episodes = 3;
+        let c = snapshot(&config, Path::new("/tmp/run"), None, None);
+        // 3 episodes of 100 steps at 200 ms: a minute without a transition.
+        let evaluation = 3.0 * 100.0 * 200.0 * 0.001;
+        assert!(
+            c.learn.idle_timeout > evaluation,
+            "the learner would stop at the first evaluation: {} s",
+            c.learn.idle_timeout
+        );
+        let sim = Config::embedded("peg2d").unwrap();
+        let s = snapshot(&sim, Path::new("/tmp/run"), None, None);
+        assert_eq!(s.learn.idle_timeout, sim.learn.idle_timeout);
+    }
 }
