@@ -567,6 +567,12 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
         md.push_str(&format!("- {}: {}\n", r.label, per.join(", ")));
     }
     // Runs on the wall clock (HIL, a robot): the loop and the robot's link beside the result.
+    let us = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.0}"))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
     let mut timing = String::new();
     for m in &study.methods {
         for s in seeds {
@@ -574,12 +580,6 @@ pub fn write_results(study: &Study, out: &Path, seeds: &[u64]) -> Result<Vec<Met
                 read_summary(&out.join(&m.key).join(format!("seed{s}"))).and_then(|x| x.timing)
             else {
                 continue;
-            };
-            let us = |v: &[f64]| {
-                v.iter()
-                    .map(|x| format!("{x:.0}"))
-                    .collect::<Vec<_>>()
-                    .join(" / ")
             };
             timing.push_str(&format!(
                 "| {} | {s} | {} | {} | {} | {} ({}) | {:.4} |\n",

@@ -315,12 +315,7 @@ pub fn run(
     }
     let _ = learn.wait();
     let shm_after = count_dir(Path::new("/dev/shm")).0;
-    let text = std::fs::read_to_string(out.join("control.txt")).unwrap_or_default();
-    let control_summary = text
-        .lines()
-        .find_map(|l| l.strip_prefix("summary: "))
-        .and_then(|s| serde_json::from_str(s).ok())
-        .unwrap_or_default();
+    let control_summary = control_summary(&out).unwrap_or_default();
     if !status.success() {
         bail!(
             "the control process failed ({status}); see {}",
@@ -343,6 +338,14 @@ pub fn run(
     Ok((minutes_rows, verdict))
 }
 
+/// The control process's `summary:` line in `dir/control.txt`, if it printed one.
+fn control_summary(dir: &Path) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("control.txt")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("summary: "))
+        .and_then(|s| serde_json::from_str(s).ok())
+}
+
 /// Rewrites `soak.md` and `soak.json` of a finished soak in `dir` from what it left there
 /// (`config.toml`, `soak.jsonl`, `control.txt`, the log; the `/dev/shm` counts before and
 /// after from the old `soak.json`), with this build's table and verdict. Returns the table.
@@ -362,11 +365,7 @@ pub fn report(dir: &Path) -> Result<String> {
                 .with_context(|| format!("{}:{}: not a sample", samples_path.display(), i + 1))
         })
         .collect::<Result<Vec<_>>>()?;
-    let control = std::fs::read_to_string(dir.join("control.txt")).unwrap_or_default();
-    let control_summary = control
-        .lines()
-        .find_map(|l| l.strip_prefix("summary: "))
-        .and_then(|s| serde_json::from_str(s).ok())
+    let control_summary = control_summary(dir)
         .with_context(|| format!("no summary line in {}", dir.join("control.txt").display()))?;
     let rows = read_minutes(&dir.join("log"), &samples, config.log.timing_every)?;
     let mut verdict = verdict(&rows, &samples, control_summary);
