@@ -34,22 +34,34 @@ fn python() -> PathBuf {
 
 pub fn franka_sim(host: &str) -> FrankaSim {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    // Its stderr goes to a file, named with its last lines if it does not start.
+    let err_path = std::env::temp_dir().join(format!(
+        "advice-franka-sim-{}-{host}.err",
+        std::process::id()
+    ));
     let mut server = Command::new(python())
         .arg(root.join("tests/python/franka_sim_server.py"))
         .arg(root.join("urdf/robots/panda.urdf"))
         .args([host, "10"])
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(&err_path).unwrap())
         .spawn()
         .expect("start franka-sim");
     let mut line = String::new();
     BufReader::new(server.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    assert!(
-        line.contains("listening"),
-        "franka-sim did not start: {line:?}"
-    );
+    if !line.contains("listening") {
+        let _ = server.wait();
+        let err = std::fs::read_to_string(&err_path).unwrap_or_default();
+        let tail: Vec<&str> = err.lines().rev().take(12).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        panic!(
+            "franka-sim did not start: {line:?}; its stderr ends:\n{}",
+            tail.join("\n")
+        );
+    }
+    let _ = std::fs::remove_file(&err_path);
     let chain = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
     let config = FciConfig {
         address: host.to_string(),

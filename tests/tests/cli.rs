@@ -434,7 +434,14 @@ fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
 /// A short peg2d run by the expert, logged (a training episode and an evaluation).
 fn expert_log(name: &str) -> std::path::PathBuf {
     let dir = temp(name);
-    let o = advice(&[
+    let o = expert_run(&dir);
+    assert!(o.status.success(), "{}", text(&o));
+    dir
+}
+
+/// `advice control` on peg2d by the expert for two episodes and an evaluation, logged to `dir`.
+fn expert_run(dir: &std::path::Path) -> std::process::Output {
+    advice(&[
         "control",
         "--task",
         "peg2d",
@@ -450,9 +457,33 @@ fn expert_log(name: &str) -> std::path::PathBuf {
         "control.ipc=false",
         "--set",
         &format!("control.log_dir=\"{}\"", dir.display()),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    dir
+    ])
+}
+
+#[test]
+fn a_new_run_refuses_a_folder_that_holds_a_log_and_leaves_it_as_it_was() {
+    let dir = expert_log("log-twice");
+    let before: Vec<(std::path::PathBuf, Vec<u8>)> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            (p.clone(), std::fs::read(&p).unwrap())
+        })
+        .collect();
+    assert!(!before.is_empty());
+    let o = expert_run(&dir);
+    assert!(!o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains("already holds a log")
+            && t.contains("control.mcap")
+            && t.contains(&dir.display().to_string()),
+        "{t}"
+    );
+    for (path, bytes) in &before {
+        assert_eq!(&std::fs::read(path).unwrap(), bytes, "{}", path.display());
+    }
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), before.len());
 }
 
 #[test]

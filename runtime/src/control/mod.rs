@@ -46,6 +46,11 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
     // The services first: a control process whose actor id is taken stops before it touches
     // an arm or a log.
     let c = setup.control;
+    // A bad actor file is refused before anything is made (the arm, a service, a log).
+    tick::initial_policy(setup, &task)?;
+    if setup.log.enabled && setup.resume.is_none() {
+        refuse_an_earlier_log(Path::new(&c.log_dir))?;
+    }
     let link = if c.ipc {
         Some(ControlLink::create(&c.run, c.actor_id)?)
     } else {
@@ -76,6 +81,40 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
             run_with(setup, task, arm, chain, RobotClock::start(), link)
         }
     }
+}
+
+/// A new run never writes over a log already in its folder, nor leaves one there for a
+/// reader to take as part of its own (an older run's `control.3.mcap` after a new run's
+/// `control.2.mcap`).
+fn refuse_an_earlier_log(dir: &Path) -> Result<(), ControlError> {
+    // The files a control process writes there: `control.mcap`, its rotations and resumptions.
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            name.starts_with("control.") && name.ends_with(".mcap") && p.is_file()
+        })
+        .collect();
+    if files.is_empty() {
+        return Ok(());
+    }
+    // `control.mcap`, `control.1.mcap`, ..., `control.10.mcap` in that order.
+    files.sort_by_key(|p| (p.as_os_str().len(), p.clone()));
+    let names: Vec<String> = files
+        .iter()
+        .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .collect();
+    let files = match names.as_slice() {
+        [one] => one.clone(),
+        [first, .., last] => format!("{} files, {first} to {last}", names.len()),
+        [] => unreachable!("not empty"),
+    };
+    Err(ControlError::LogExists {
+        dir: dir.display().to_string(),
+        files,
+    })
 }
 
 fn run_with<D: ArmDriver + Scenario, C: Clock>(

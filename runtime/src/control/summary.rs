@@ -19,6 +19,18 @@ pub enum ControlError {
     /// The log.
     #[error(transparent)]
     Log(#[from] crate::log::LogError),
+    /// A new run's log folder already holds a log (it is neither overwritten nor mixed in).
+    #[error(
+        "control.log_dir = {dir}: it already holds a log ({files}); a new run writes to a \
+         folder of its own (set control.log_dir to another one), or goes on with that run \
+         (--resume)"
+    )]
+    LogExists {
+        /// The folder.
+        dir: String,
+        /// The log files found in it.
+        files: String,
+    },
     /// A driver error before the loop ran.
     #[error("driver")]
     Driver(#[from] advice_drivers::DriverError),

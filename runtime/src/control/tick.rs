@@ -611,7 +611,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
 
 /// The policy that acts first: `control.actor` if set (its version), else the initial policy
 /// (version 0).
-fn initial_policy(
+pub(super) fn initial_policy(
     setup: &ControlSetup<'_>,
     task: &Task,
 ) -> Result<(ActivePolicy, u64), ControlError> {

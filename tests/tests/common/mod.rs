@@ -65,9 +65,14 @@ pub fn ws_url(line: &str) -> Option<String> {
     line[at..].split_whitespace().next().map(str::to_string)
 }
 
-/// A fresh path in this test process's temporary folder.
+/// A path in this test process's temporary folder (the same one for the same name). The folder
+/// starts empty: what an earlier process of the same id left there is removed first.
 pub fn temp(name: &str) -> PathBuf {
+    static FRESH: std::sync::Once = std::sync::Once::new();
     let dir = std::env::temp_dir().join(format!("advice-e2e-{}", std::process::id()));
+    FRESH.call_once(|| {
+        let _ = std::fs::remove_dir_all(&dir);
+    });
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
 }
