@@ -33,6 +33,7 @@ use crate::ipc::{ControlLink, MAX_ACT, MAX_OBS};
 use crate::log::{LogSender, LogWriter};
 use crate::rt::{Clock, RobotClock, SimClock, WallClock, apply_realtime};
 use crate::tasks::{Scenario, Task};
+use intake::ActivePolicy;
 
 /// Runs `advice control` with `setup` until its episode or time limit, or a signal.
 pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
@@ -46,8 +47,9 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
     // The services first: a control process whose actor id is taken stops before it touches
     // an arm or a log.
     let c = setup.control;
-    // A bad actor file is refused before anything is made (the arm, a service, a log).
-    tick::initial_policy(setup, &task)?;
+    // The policy that acts first: a bad actor file is refused before anything is made (the
+    // arm, a service, a log).
+    let first = tick::initial_policy(setup, &task)?;
     if setup.log.enabled && setup.resume.is_none() {
         refuse_an_earlier_log(Path::new(&c.log_dir))?;
     }
@@ -61,8 +63,12 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
             let arm = SimArm::from_config(setup.sim.clone(), task.scene())?;
             let chain = arm.chain().clone();
             match setup.control.clock {
-                ClockKind::Wall => run_with(setup, task, arm, chain, WallClock::start(), link),
-                ClockKind::Sim => run_with(setup, task, arm, chain, SimClock::default(), link),
+                ClockKind::Wall => {
+                    run_with(setup, task, arm, chain, WallClock::start(), link, first)
+                }
+                ClockKind::Sim => {
+                    run_with(setup, task, arm, chain, SimClock::default(), link, first)
+                }
             }
         }
         DriverKind::Fci => {
@@ -78,7 +84,7 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
                 arm.version().robot()
             );
             // The robot's state stream is the clock: read() waits for it.
-            run_with(setup, task, arm, chain, RobotClock::start(), link)
+            run_with(setup, task, arm, chain, RobotClock::start(), link, first)
         }
     }
 }
@@ -124,6 +130,7 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
     chain: Chain,
     clock: C,
     link: Option<ControlLink>,
+    first: (ActivePolicy, u64),
 ) -> Result<ControlSummary, ControlError> {
     let (obs_dim, act_dim) = (task.obs_dim(), task.act_dim());
     let c = setup.control;
@@ -168,7 +175,7 @@ fn run_with<D: ArmDriver + Scenario, C: Clock>(
     } else {
         None
     };
-    let mut control = tick::Loop::new(setup, task, arm, clock, link, log.clone(), intake)?;
+    let mut control = tick::Loop::new(setup, task, arm, clock, link, log.clone(), intake, first)?;
     control.shared_time = Some(driver_time);
     let mut summary = control.run();
     stop_intake.store(true, Ordering::Relaxed);

@@ -98,7 +98,9 @@ pub struct Loop<D, C> {
 }
 
 impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
-    /// A loop over `driver` and `clock`, started (the driver's `start`), not yet run.
+    /// A loop over `driver` and `clock`, started (the driver's `start`), not yet run; `first`
+    /// is the policy that acts first and its version ([`initial_policy`]).
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn new(
         setup: &ControlSetup<'_>,
         task: Task,
@@ -107,10 +109,10 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         link: Option<ControlLink>,
         log: LogSender,
         intake: Option<(Receiver<Box<Actor>>, Sender<ActivePolicy>)>,
+        (policy, version): (ActivePolicy, u64),
     ) -> Result<Self, ControlError> {
         driver.start()?;
         let c = setup.control;
-        let (policy, version) = initial_policy(setup, &task)?;
         let (ready, dispose) = intake.map_or((None, None), |(r, d)| (Some(r), Some(d)));
         let (n, m) = (task.obs_dim(), task.act_dim());
         let robot_paced = driver.robot_paced();
