@@ -125,6 +125,12 @@ pub struct Td3Config {
     /// transitions into rows of up to this many steps ([`crate::replay::NStep`]).
     #[serde(default = "one")]
     pub n_step: usize,
+    /// Updates in which the critics learn and the actor stays as it is (its first step comes
+    /// at update `critic_warmup + policy_delay`): the critics first learn the values of the
+    /// pretrained policy, so their first action gradients are not those of a random network.
+    /// The targets keep their Polyak averaging. 0: the actor moves from the first update.
+    #[serde(default)]
+    pub critic_warmup: usize,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -150,6 +156,7 @@ impl Default for Td3Config {
             pretrain_steps: 0,
             act_with_target: false,
             n_step: 1,
+            critic_warmup: 0,
             seed: 1,
         }
     }
@@ -517,8 +524,14 @@ impl Td3 {
         }
         self.updates += 1;
 
-        // Delayed actor and targets.
-        if self.updates.is_multiple_of(c.policy_delay as u64) {
+        // Delayed actor and targets; during the critic warm-up only the targets.
+        let delayed = self.updates.is_multiple_of(c.policy_delay as u64);
+        if delayed && self.updates <= c.critic_warmup as u64 {
+            let tau = c.tau as f32;
+            for (t, s) in self.critics_target.iter_mut().zip(&self.critics) {
+                t.polyak(s, tau);
+            }
+        } else if delayed {
             let demo = demos
                 .filter(|d| c.demo_batch_size > 0 && !d.obs.is_empty())
                 .map(|d| sample_rows(&d.obs, &d.actions, n, m, c.demo_batch_size, &mut self.rng));

@@ -173,8 +173,16 @@ impl BurnTd3 {
         }
         self.updates += 1;
 
-        // Delayed actor and targets.
-        if self.updates.is_multiple_of(c.policy_delay as u64) {
+        // Delayed actor and targets; during the critic warm-up only the critics' targets.
+        let delayed = self.updates.is_multiple_of(c.policy_delay as u64);
+        if delayed && self.updates <= c.critic_warmup as u64 {
+            let tau = c.tau as f32;
+            let target = std::mem::replace(&mut self.critics_target, self.critics.clone());
+            self.critics_target = Critics {
+                q1: target.q1.polyak(&self.critics.q1, tau),
+                q2: target.q2.polyak(&self.critics.q2, tau),
+            };
+        } else if delayed {
             // A demonstration batch, if there are demonstrations.
             let demo = demos
                 .filter(|d| c.demo_batch_size > 0 && !d.obs.is_empty())

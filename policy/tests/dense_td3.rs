@@ -161,6 +161,60 @@ fn shaped_td3_with_demonstrations_matches_burn() {
         Some(&gan),
         true,
     );
+    run(
+        Td3Config {
+            pretrain_steps: 5,
+            critic_warmup: 3,
+            ..config()
+        },
+        Some(&gan),
+        true,
+    );
+}
+
+#[test]
+fn the_actor_stays_still_through_the_critic_warmup_and_the_targets_do_not() {
+    let mut rng = Rng::new(11);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let mut td3 = Td3::new(
+        Td3Config {
+            critic_warmup: 4,
+            ..config()
+        },
+        N,
+        M,
+    );
+    let actor = td3.actor.params.clone();
+    let critic_target = td3.targets()[1].params.clone();
+    let mut sampler = Rng::new(5);
+    let mut step = |td3: &mut Td3| {
+        let batch = buffer.sample(64, &mut sampler);
+        td3.update(&batch, Some(&gan), Some(&demos))
+    };
+    for update in 1..=4 {
+        let stats = step(&mut td3);
+        assert!(
+            stats.actor_loss.is_none(),
+            "update {update}: the actor moved"
+        );
+        assert_eq!(td3.actor.params, actor, "update {update}");
+    }
+    assert_ne!(
+        td3.targets()[1].params,
+        critic_target,
+        "the critics' targets did not follow the critics during the warm-up"
+    );
+    assert!(
+        step(&mut td3).actor_loss.is_none(),
+        "update 5 is not a policy step"
+    );
+    assert!(
+        step(&mut td3).actor_loss.is_some(),
+        "update 6: no actor step"
+    );
+    assert_ne!(td3.actor.params, actor, "update 6 left the actor as it was");
 }
 
 #[test]

@@ -31,6 +31,40 @@ fn optimal_pick_and_place_expert_succeeds_in_95_percent() {
 }
 
 #[test]
+fn the_experts_succeed_with_the_faster_physics_and_record_the_same_bytes_twice() {
+    for task in ["peg_insertion", "pick_and_place", "peg_insertion_real"] {
+        let mut config = advice_runtime::cli::config::load(Some(task), None, &[]).unwrap();
+        let policy_dt = config.policy_dt();
+        config.use_fast_physics();
+        assert_eq!(config.sim.dt, 0.002);
+        assert!((config.policy_dt() - policy_dt).abs() < 1e-12, "{task}");
+        config.validate().unwrap();
+        let episodes = if task == "peg_insertion_real" {
+            40
+        } else {
+            100
+        };
+        let r = demo::record(&config.demo_setup(), episodes, 11, None, |_| {}).unwrap();
+        assert!(
+            r.success_rate() >= 0.95,
+            "{task}: success rate {}",
+            r.success_rate()
+        );
+        let files = [1, 2].map(|k| {
+            let path = std::env::temp_dir().join(format!(
+                "advice-fast-demo-{}-{task}-{k}.mcap",
+                std::process::id()
+            ));
+            demo::record(&config.demo_setup(), 3, 4, Some(&path), |_| {}).unwrap();
+            let bytes = std::fs::read(&path).unwrap();
+            std::fs::remove_file(&path).unwrap();
+            bytes
+        });
+        assert!(files[0] == files[1], "{task}: same seed, different files");
+    }
+}
+
+#[test]
 fn peg2d_experts_always_succeed_and_the_suboptimal_one_takes_clearly_longer() {
     let optimal = rate(
         "peg2d",

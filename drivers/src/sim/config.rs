@@ -40,6 +40,10 @@ pub struct SimConfig {
     pub posture_gain: f64,
     /// Most force (N) one finger presses with, whatever a gripper command asks.
     pub max_finger_force: f64,
+    /// The fingers as part of the hand, fixed where they hold the peg (the peg scenes; in an
+    /// empty scene fully open): 7 joints instead of 9, a cheaper step. Refused with pick and
+    /// place, which grasps with the fingers. A gripper command then must ask for that width.
+    pub rigid_fingers: bool,
 }
 
 impl Default for SimConfig {
@@ -61,6 +65,7 @@ impl Default for SimConfig {
             ik_damping: 0.01,
             posture_gain: 1.0,
             max_finger_force: 70.0,
+            rigid_fingers: false,
         }
     }
 }

@@ -12,6 +12,7 @@
 //! the measured configuration (rapier exposes no motor impulses).
 
 mod config;
+mod fingers;
 mod scene;
 
 pub use config::SimConfig;
@@ -52,6 +53,10 @@ pub enum SimError {
     /// The requested initial pose is out of reach.
     #[error("no joint configuration reaches the TCP position {0:?}")]
     Unreachable([f64; 3]),
+    /// `sim.rigid_fingers` in a scene that needs the fingers, or a URDF whose fingers cannot
+    /// be merged into the hand.
+    #[error("sim.rigid_fingers: {0}")]
+    RigidFingers(String),
     /// A reset that moves a real arm (over FCI) failed.
     #[error("moving to the episode's start: {0}")]
     Driver(#[from] crate::DriverError),
@@ -78,7 +83,11 @@ pub struct SimArm {
     chain: Chain,
     ik: DiffIk,
     joints: [MultibodyJointHandle; DOF],
-    fingers: [MultibodyJointHandle; 2],
+    /// The finger joints; `None` with rigid fingers (`sim.rigid_fingers`).
+    fingers: Option<[MultibodyJointHandle; 2]>,
+    /// The opening of rigid fingers, and the finger links merged into the hand with their
+    /// poses in it.
+    rigid: Option<(f64, Vec<fingers::MergedLink>)>,
     /// Robot bodies moved by joint i are `bodies[i..]` (serial arm, then hand and fingers).
     bodies: Vec<RigidBodyHandle>,
     link_names: Vec<(String, RigidBodyHandle)>,
@@ -132,6 +141,24 @@ impl SimArm {
     /// in `scene`, at Franka's ready pose.
     pub fn new(model: &RobotModel, config: SimConfig, scene: Scene) -> Result<Self, SimError> {
         let chain = model.chain(PANDA_BASE, PANDA_TCP)?;
+        let rigid = if config.rigid_fingers {
+            let opening = match &scene {
+                Scene::PegInHole(s) => s.peg_side,
+                Scene::Empty => 0.08,
+                Scene::PickPlace(_) => {
+                    return Err(SimError::RigidFingers(
+                        "pick and place grasps the object with the fingers: they must be jointed"
+                            .into(),
+                    ));
+                }
+            };
+            let (robot, merged) = fingers::merge_fingers(model.urdf(), opening).map_err(|e| {
+                SimError::RigidFingers(format!("{}: {e}", model.source().display()))
+            })?;
+            Some((opening, robot, merged))
+        } else {
+            None
+        };
         let hand_to_tcp = model.chain(PANDA_HAND, PANDA_TCP)?.forward_kinematics(&[]);
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
@@ -156,8 +183,8 @@ impl SimArm {
                 .collision_groups(groups(ARM, WORLD | OBJECT)),
             ..Default::default()
         };
-        let robot = UrdfRobot::from_robot(model.urdf(), options, Path::new("."));
-        let urdf = model.urdf();
+        let urdf = rigid.as_ref().map_or(model.urdf(), |(_, robot, _)| robot);
+        let robot = UrdfRobot::from_robot(urdf, options, Path::new("."));
         let joint_names: Vec<String> = robot
             .joints
             .iter()
@@ -197,7 +224,10 @@ impl SimArm {
         for (i, j) in chain.joints.iter().enumerate() {
             joints[i] = joint(&j.name)?;
         }
-        let fingers = [joint(PANDA_FINGERS[0])?, joint(PANDA_FINGERS[1])?];
+        let fingers = match rigid {
+            Some(_) => None,
+            None => Some([joint(PANDA_FINGERS[0])?, joint(PANDA_FINGERS[1])?]),
+        };
         let hand = link(PANDA_HAND)?;
         let mut bodies = Vec::new();
         for j in chain.joints.iter() {
@@ -232,6 +262,7 @@ impl SimArm {
             chain,
             joints,
             fingers,
+            rigid: rigid.map(|(opening, _, merged)| (opening, merged)),
             bodies,
             link_names,
             hand,
@@ -282,12 +313,15 @@ impl SimArm {
             data.set_motor(JointAxis::AngX, PANDA_READY[i] as f32, 0.0, k, d);
             data.set_motor_max_force(JointAxis::AngX, effort);
         }
+        let Some(fingers) = self.fingers else {
+            return;
+        };
         let link_of = |h| self.world.multibody_joints.get(h).expect("finger").1;
-        let (left, right) = (link_of(self.fingers[0]), link_of(self.fingers[1]));
+        let (left, right) = (link_of(fingers[0]), link_of(fingers[1]));
         let (mb, _) = self
             .world
             .multibody_joints
-            .get_mut(self.fingers[0])
+            .get_mut(fingers[0])
             .expect("finger");
         mb.add_dof_coupling(MultibodyDofCoupling {
             link1: left,
@@ -303,7 +337,7 @@ impl SimArm {
     }
 
     fn set_finger_motors(&mut self, target: f64, force: f64) {
-        for h in self.fingers {
+        for h in self.fingers.into_iter().flatten() {
             let (mb, link) = self.world.multibody_joints.get_mut(h).expect("finger");
             let data = &mut mb.link_mut(link).expect("finger link").joint.data;
             data.set_motor(JointAxis::LinX, target as f32, 0.0, 1e5, 1e3);
@@ -417,7 +451,7 @@ impl SimArm {
                 q[i],
             ));
         }
-        for h in self.fingers {
+        for h in self.fingers.into_iter().flatten() {
             targets.push((
                 self.world.multibody_joints.get(h).expect("finger").1,
                 0,
@@ -531,9 +565,12 @@ impl SimArm {
 
     /// World poses of every robot link, by URDF link name.
     pub fn link_poses(&self) -> impl Iterator<Item = (&str, Isometry3<f64>)> {
+        let hand = self.hand_pose();
+        let merged = self.rigid.iter().flat_map(|(_, links)| links);
         self.link_names
             .iter()
             .map(|(n, h)| (n.as_str(), to_iso(self.world.bodies[*h].position())))
+            .chain(merged.map(move |(n, pose)| (n.as_str(), hand * pose)))
     }
 
     fn joint_coord(&self, h: MultibodyJointHandle, axis: usize) -> (f64, f64) {
@@ -699,7 +736,10 @@ impl ArmDriver for SimArm {
         let dqv = nalgebra::SVector::<f64, DOF>::from_column_slice(&dq);
         let twist = &self.jac * dqv;
         let r = pose.rotation;
-        let width = self.joint_coord(self.fingers[0], 0).0 + self.joint_coord(self.fingers[1], 0).0;
+        let width = match (self.fingers, &self.rigid) {
+            (Some([l, r]), _) => self.joint_coord(l, 0).0 + self.joint_coord(r, 0).0,
+            (None, rigid) => rigid.as_ref().map_or(0.0, |(opening, _)| *opening),
+        };
         Ok(RobotState {
             time: self.time,
             q,
@@ -737,6 +777,16 @@ impl ArmDriver for SimArm {
             return Err(DriverError::NotStarted);
         }
         command.validate()?;
+        if let Some((opening, _)) = &self.rigid
+            && (command.width - opening).abs() > 1e-9
+        {
+            return Err(DriverError::OutOfRange {
+                what: "gripper width (the fingers are rigid: sim.rigid_fingers)",
+                value: command.width,
+                min: *opening,
+                max: *opening,
+            });
+        }
         self.gripper = *command;
         Ok(())
     }

@@ -586,39 +586,57 @@ pub fn run_compare(
             }
         }
     }
-    // The simulator: the project's contact task against MuJoCo's Fetch.
-    let peg = Config::embedded("peg_insertion").expect("embedded config");
-    let sim = run(&peg, 20_000, episodes);
-    let (contact_us, _) = median_p99(&sim.contact_us);
-    let (episode_s, _) = median_p99(&sim.episode_s);
-    let simulated = peg.task.episode_steps as f64 * peg.policy_dt();
-    let ours_env = simulated / episode_s;
-    let ours_raw = peg.sim.dt / (contact_us * 1e-6);
+    // The simulator: the project's contact tasks, as configured and with the faster physics
+    // (docs/sim.md), against MuJoCo's Fetch.
     if has(FETCH.name) {
         let text = FETCH.run(python, &["2000".to_string()])?;
         if let (Some(env), Some(raw)) =
             (number_after(&text, "env:"), number_after(&text, "mj_step:"))
         {
-            rows.push([
-                "simulated s per wall s, manipulation with contact, one core".into(),
-                format!(
-                    "{ours_env:.1}x (peg_insertion, scripted expert episodes, dt {} ms)",
-                    peg.sim.dt * 1e3
-                ),
-                "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
-                format!("{env:.1}x"),
-                x(ours_env, env),
-            ]);
-            rows.push([
-                "physics alone, simulated s per wall s".into(),
-                format!(
-                    "{ours_raw:.1}x (peg pressed into the hole, dt {} ms)",
-                    peg.sim.dt * 1e3
-                ),
-                "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
-                format!("{raw:.1}x"),
-                x(ours_raw, raw),
-            ]);
+            for task in ["peg_insertion", "pick_and_place"] {
+                for fast in [false, true] {
+                    let mut config = Config::embedded(task).expect("embedded config");
+                    if fast {
+                        config.use_fast_physics();
+                    }
+                    let physics = format!(
+                        "dt {} ms{}{}",
+                        config.sim.dt * 1e3,
+                        if config.sim.solver_iterations > 1 {
+                            format!(" of {} substeps", config.sim.solver_iterations)
+                        } else {
+                            String::new()
+                        },
+                        if config.sim.rigid_fingers {
+                            ", rigid fingers"
+                        } else {
+                            ""
+                        }
+                    );
+                    let sim = run(&config, 20_000, episodes);
+                    let (episode_s, _) = median_p99(&sim.episode_s);
+                    let simulated = config.task.episode_steps as f64 * config.policy_dt();
+                    let ours_env = simulated / episode_s;
+                    rows.push([
+                        "simulated s per wall s, manipulation with contact, one core".into(),
+                        format!("{ours_env:.1}x ({task}, scripted expert episodes, {physics})"),
+                        "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
+                        format!("{env:.1}x"),
+                        x(ours_env, env),
+                    ]);
+                    if task == "peg_insertion" {
+                        let (contact_us, _) = median_p99(&sim.contact_us);
+                        let ours_raw = config.sim.dt / (contact_us * 1e-6);
+                        rows.push([
+                            "physics alone, simulated s per wall s".into(),
+                            format!("{ours_raw:.1}x (peg pressed into the hole, {physics})"),
+                            "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
+                            format!("{raw:.1}x"),
+                            x(ours_raw, raw),
+                        ]);
+                    }
+                }
+            }
         }
     }
     if has(PINOCCHIO.name) {

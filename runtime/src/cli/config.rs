@@ -689,6 +689,11 @@ impl Config {
             100_000_000,
         )?;
         range("learn.idle_timeout", self.learn.idle_timeout, 0.1, 86_400.0)?;
+        if self.sim.rigid_fingers && t.kind == TaskKind::PickAndPlace {
+            return Err(ConfigError::Invalid(
+                "`sim.rigid_fingers = true` with pick and place: the task grasps the cube with the fingers; set it false".into(),
+            ));
+        }
         if e.kind == ExpertKind::Suboptimal && t.kind != TaskKind::Peg2d {
             return Err(ConfigError::Invalid(
                 "`expert.kind = \"suboptimal\"` is defined for peg2d only".into(),
@@ -700,5 +705,18 @@ impl Config {
     /// Seconds per policy step.
     pub fn policy_dt(&self) -> f64 {
         self.task.policy_period as f64 * self.sim.dt
+    }
+
+    /// The faster physics of docs/sim.md, at the same policy rate: 2 ms steps of two 1 ms
+    /// solver substeps (the contact solver keeps its 1 ms; the arm's controller and the loop
+    /// run at 500 Hz), and on the peg tasks rigid fingers. As settings, for a 10 Hz task:
+    /// `sim.dt=0.002 sim.solver_iterations=2 task.policy_period=50 sim.rigid_fingers=true`
+    /// (`false` on pick and place).
+    pub fn use_fast_physics(&mut self) {
+        let policy_dt = self.policy_dt();
+        self.sim.dt = 0.002;
+        self.sim.solver_iterations = 2;
+        self.task.policy_period = (policy_dt / self.sim.dt).round().max(1.0) as usize;
+        self.sim.rigid_fingers = self.task.kind != TaskKind::PickAndPlace;
     }
 }
