@@ -115,6 +115,25 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         )
         .is_err()
     );
+    let msg = load(
+        Some("pick_and_place"),
+        None,
+        &sets(&["sim.rigid_fingers=true"]),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        msg.contains("sim.rigid_fingers") && msg.contains("pick and place"),
+        "{msg}"
+    );
+    assert!(
+        load(
+            Some("peg_insertion"),
+            None,
+            &sets(&["sim.rigid_fingers=true"])
+        )
+        .is_ok()
+    );
     let file = std::env::temp_dir().join(format!("advice-config-toml-{}.toml", std::process::id()));
     std::fs::write(&file, "[task\nkind = 1").unwrap();
     assert!(matches!(
