@@ -498,3 +498,28 @@ fn the_gripper_answers_a_move_it_cannot_do_with_fail() {
     assert_eq!((h.command, h.command_id), (3, 2));
     assert_eq!(u16::from_le_bytes([resp[10], resp[11]]), 1, "Fail");
 }
+
+#[test]
+fn a_robot_is_not_served_from_an_arm_that_is_not_one() {
+    for (sim, says) in [
+        (
+            SimConfig {
+                dt: 0.002,
+                ..SimConfig::default()
+            },
+            "1 kHz",
+        ),
+        (
+            SimConfig {
+                rigid_fingers: true,
+                ..SimConfig::default()
+            },
+            "sim.rigid_fingers",
+        ),
+    ] {
+        let arm = SimArm::panda(sim, Scene::Empty).unwrap();
+        let refused = SimRobot::new(arm, SimRobotConfig::default(), PANDA_URDF.to_string());
+        let message = refused.err().expect("refused").to_string();
+        assert!(message.contains(says), "{message}");
+    }
+}

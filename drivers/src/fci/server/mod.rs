@@ -103,6 +103,10 @@ pub enum ServeError {
     /// The robot description cannot be used for the model.
     #[error("sim-robot: the robot model: {0}")]
     Model(#[from] advice_urdf::UrdfError),
+    /// The simulated arm is not the robot FCI serves: another period than 1 ms, or rigid
+    /// fingers where the Franka Hand must move.
+    #[error("sim-robot: {0}")]
+    Arm(String),
 }
 
 /// What a served session came to.
@@ -230,6 +234,18 @@ impl SimRobot {
     pub fn new(mut arm: SimArm, config: SimRobotConfig, urdf: String) -> Result<Self, ServeError> {
         let version =
             Version::from_number(config.version).ok_or(ServeError::Version(config.version))?;
+        if (arm.config().dt - 0.001).abs() > 1e-12 {
+            return Err(ServeError::Arm(format!(
+                "sim.dt is {} s; a robot serves FCI's 1 kHz cycles: set sim.dt = 0.001",
+                arm.config().dt
+            )));
+        }
+        if arm.config().rigid_fingers {
+            return Err(ServeError::Arm(
+                "sim.rigid_fingers: the served robot's Franka Hand moves its fingers; set it false"
+                    .into(),
+            ));
+        }
         let dynamics = advice_urdf::RobotModel::from_str(&urdf, "<served model>")?
             .dynamics(advice_urdf::PANDA_BASE, advice_urdf::PANDA_TCP)?;
         let urdf = with_fci_limits(&urdf);
