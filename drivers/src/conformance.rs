@@ -116,21 +116,31 @@ pub fn refuses_non_finite<D: ArmDriver>(mut arm: D) {
     assert_eq!(arm.read().unwrap().q, before.q);
 }
 
-/// A Cartesian velocity command moves the end effector by velocity x time.
+/// A Cartesian velocity command moves the end effector by velocity x time. A robot-paced arm
+/// may run cycles its client did not answer in time (the robot then keeps the last command,
+/// or slows); the bound grows by the distance the command covers in those cycles, no more.
 pub fn tracks_cartesian_velocity<D: ArmDriver>(mut arm: D) {
     arm.start().unwrap();
-    let p0 = arm.read().unwrap().ee_position;
+    let first = arm.read().unwrap();
+    let (p0, t0) = (first.ee_position, first.time);
     let periods = (0.5 / arm.period()).round() as usize;
+    let speed = 0.1f64.hypot(0.05);
     run(
         &mut arm,
         ArmCommand::CartesianVelocity([0.0, 0.1, 0.05, 0.0, 0.0, 0.0]),
         periods,
     );
     run(&mut arm, ArmCommand::Hold, periods / 5);
-    let p1 = arm.read().unwrap().ee_position;
+    let last = arm.read().unwrap();
+    let cycles = ((last.time - t0) / arm.period()).round() as usize;
+    let unanswered = cycles.saturating_sub(periods + periods / 5);
+    let bound = 2e-3 + speed * unanswered as f64 * arm.period();
     let want = [p0[0], p0[1] + 0.05, p0[2] + 0.025];
-    let err = distance(p1, want);
-    assert!(err < 2e-3, "ended {err} m from where the command leads");
+    let err = distance(last.ee_position, want);
+    assert!(
+        err < bound,
+        "ended {err} m from where the command leads (bound {bound} m: {unanswered} cycles not answered in time)"
+    );
 }
 
 /// Joint velocity commands respect the velocity limits and the position limits.

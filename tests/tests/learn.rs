@@ -325,3 +325,67 @@ fn a_stream_of_another_task_is_refused_and_the_other_actor_trains_on() {
     assert_eq!(last["charts/transitions_by_actor"]["0"], 80);
     assert_eq!(last["charts/transitions_missed"], 0);
 }
+
+/// `learn.demo_replay`: the demonstrations' transitions are in the replay buffer from the
+/// start, beside every transition of the control process; without demonstrations the learner
+/// refuses the setting.
+#[test]
+fn demonstrations_replayed_join_the_buffer_beside_the_actors_transitions() {
+    let run = format!("t{}-demo-replay", std::process::id());
+    let dir = temp("demo-replay");
+    std::fs::create_dir_all(&dir).unwrap();
+    let demos = dir.join("demos.mcap");
+    let d = Command::new(binary())
+        .args(["demo", "--task", "peg2d", "--episodes", "2", "--seed", "5"])
+        .arg("--out")
+        .arg(&demos)
+        .output()
+        .unwrap();
+    assert!(d.status.success(), "{}", text(&d));
+    let refused = Command::new(binary())
+        .args([
+            "learn",
+            "--task",
+            "peg2d",
+            "--set",
+            "learn.demo_replay=true",
+        ])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(
+        text(&refused).contains("learn.demo_replay"),
+        "{}",
+        text(&refused)
+    );
+    let metrics_file = dir.join("learn.mcap");
+    let demos_set = format!("learn.demos=\"{}\"", demos.display());
+    let learner = spawn_learner(
+        &run,
+        &metrics_file,
+        4,
+        &[
+            "learn.idle_timeout=20",
+            &demos_set,
+            "learn.demo_replay=true",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let s = lockstep_control(&run, &dir, &[]);
+    assert_eq!(s["episodes"], 4);
+    let l = learner.wait_with_output().unwrap();
+    assert!(l.status.success(), "{}", text(&l));
+    let stdout = String::from_utf8_lossy(&l.stdout);
+    let loaded = stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v.get("charts/demo_transitions").is_some())
+        .unwrap_or_else(|| panic!("no demo_transitions line: {stdout}"));
+    assert_eq!(
+        loaded["charts/demo_transitions"], 80,
+        "2 episodes of 40 steps"
+    );
+    let m = metrics(&stdout);
+    assert_eq!(m[3]["charts/replay"], 160 + 80, "{}", m[3]);
+    assert_eq!(m[3]["charts/transitions_by_actor"]["0"], 160);
+}

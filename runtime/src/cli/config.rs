@@ -689,6 +689,12 @@ impl Config {
             100_000_000,
         )?;
         range("learn.idle_timeout", self.learn.idle_timeout, 0.1, 86_400.0)?;
+        if self.learn.demo_replay && !self.train.method.needs_demos() {
+            return Err(ConfigError::Invalid(format!(
+                "`learn.demo_replay = true` with train.method = \"{}\", which records no demonstrations; set it false",
+                self.train.method.name()
+            )));
+        }
         if self.sim.rigid_fingers && t.kind == TaskKind::PickAndPlace {
             return Err(ConfigError::Invalid(
                 "`sim.rigid_fingers = true` with pick and place: the task grasps the cube with the fingers; set it false".into(),

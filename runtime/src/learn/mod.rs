@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use advice_policy::Rng;
 use advice_policy::replay::{NStep, ReplayBuffer};
 use advice_policy::td3::{Td3, Td3Config, UpdateStats};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
 pub mod potential;
@@ -31,6 +31,10 @@ pub struct LearnSetup<'a> {
     /// learner keeps all its threads off it, so its update bursts never share the loop's core.
     pub loop_cpu: i32,
 }
+
+/// The actor id the demonstrations' transitions are folded under (`learn.demo_replay`): no
+/// control process has it, so their n-step rows never join a live actor's.
+const DEMO_ACTOR: u32 = u32::MAX;
 
 /// The `[learn]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -55,6 +59,12 @@ pub struct LearnConfig {
     pub potential: String,
     /// A demonstration MCAP whose states join every actor batch. Empty: none.
     pub demos: String,
+    /// Also put the demonstrations' transitions, with the task's rewards they were recorded
+    /// with, into the replay buffer (kept for the whole run; the statistics the networks see
+    /// through are not counted twice). Off-policy data, not a constraint: the critic learns
+    /// the value of the demonstrated paths, and rewarded ones, from the first update.
+    #[serde(default)]
+    pub demo_replay: bool,
     /// The learner's own MCAP log of its metrics (`/learn/metrics`). Empty: none. An existing
     /// file is kept: a restarted learner writes `<stem>.1.mcap`, `<stem>.2.mcap`, ...
     pub log_file: String,
@@ -222,6 +232,20 @@ impl Learner<'_> {
         done: bool,
     ) {
         self.td3.norm.update(obs);
+        self.fold(actor, obs, action, reward, next_obs, done);
+    }
+
+    /// A transition into `actor`'s n-step fold and so into the replay buffer, without
+    /// counting it in the observation statistics.
+    fn fold(
+        &mut self,
+        actor: u32,
+        obs: &[f64],
+        action: &[f64],
+        reward: f64,
+        next_obs: &[f64],
+        done: bool,
+    ) {
         let td3 = &self.config.td3;
         self.folds
             .entry(actor)
@@ -383,6 +407,9 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         let (obs, actions, _, _) = potential::demo_arrays(Path::new(&l.demos))?;
         Some(advice_policy::td3::Demos { obs, actions })
     };
+    if l.demo_replay && l.demos.is_empty() {
+        bail!("`learn.demo_replay = true` needs demonstrations (`learn.demos`)");
+    }
     let mut learner = Learner {
         config: l,
         td3,
@@ -393,6 +420,27 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         potential,
         demos,
     };
+    if l.demo_replay {
+        let steps = crate::tasks::demo::read(Path::new(&l.demos))?.steps;
+        let dims = (n, m);
+        if let Some(s) = steps.iter().find(|s| (s.obs.len(), s.action.len()) != dims) {
+            bail!(
+                "{}: a demonstration step is {} -> {}, the task's transitions {} -> {}",
+                l.demos,
+                s.obs.len(),
+                s.action.len(),
+                dims.0,
+                dims.1
+            );
+        }
+        for s in &steps {
+            learner.fold(DEMO_ACTOR, &s.obs, &s.action, s.reward, &s.next_obs, s.done);
+        }
+        crate::say!(
+            "{}",
+            serde_json::json!({"charts/demo_transitions": steps.len(), "charts/replay": learner.buffer.len()})
+        );
+    }
     let mut version = 0u64;
     let mut received = 0u64;
     if let Start::Restart { logs, .. } = start {
