@@ -587,55 +587,75 @@ pub fn run_compare(
         }
     }
     // The simulator: the project's contact tasks, as configured and with the faster physics
-    // (docs/sim.md), against MuJoCo's Fetch.
+    // (docs/sim.md), against MuJoCo's Fetch. This VM's speed drifts within minutes, so the
+    // sides alternate, MuJoCo then each of ours, in three rounds, and each side's median over
+    // the rounds is compared.
     if has(FETCH.name) {
-        let text = FETCH.run(python, &["2000".to_string()])?;
-        if let (Some(env), Some(raw)) =
-            (number_after(&text, "env:"), number_after(&text, "mj_step:"))
-        {
-            for task in ["peg_insertion", "pick_and_place"] {
-                for fast in [false, true] {
-                    let mut config = Config::embedded(task).expect("embedded config");
-                    if fast {
-                        config.use_fast_physics();
-                    }
-                    let physics = format!(
-                        "dt {} ms{}{}",
-                        config.sim.dt * 1e3,
-                        if config.sim.solver_iterations > 1 {
-                            format!(" of {} substeps", config.sim.solver_iterations)
-                        } else {
-                            String::new()
-                        },
-                        if config.sim.rigid_fingers {
-                            ", rigid fingers"
-                        } else {
-                            ""
-                        }
-                    );
-                    let sim = run(&config, 20_000, episodes);
-                    let (episode_s, _) = median_p99(&sim.episode_s);
-                    let simulated = config.task.episode_steps as f64 * config.policy_dt();
-                    let ours_env = simulated / episode_s;
-                    rows.push([
-                        "simulated s per wall s, manipulation with contact, one core".into(),
-                        format!("{ours_env:.1}x ({task}, scripted expert episodes, {physics})"),
-                        "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
-                        format!("{env:.1}x"),
-                        x(ours_env, env),
-                    ]);
-                    if task == "peg_insertion" {
-                        let (contact_us, _) = median_p99(&sim.contact_us);
-                        let ours_raw = config.sim.dt / (contact_us * 1e-6);
-                        rows.push([
-                            "physics alone, simulated s per wall s".into(),
-                            format!("{ours_raw:.1}x (peg pressed into the hole, {physics})"),
-                            "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
-                            format!("{raw:.1}x"),
-                            x(ours_raw, raw),
-                        ]);
-                    }
+        const ROUNDS: usize = 3;
+        let variants: Vec<(&str, bool)> = ["peg_insertion", "pick_and_place"]
+            .into_iter()
+            .flat_map(|task| [(task, false), (task, true)])
+            .collect();
+        let configs: Vec<Config> = variants
+            .iter()
+            .map(|&(task, fast)| {
+                let mut config = Config::embedded(task).expect("embedded config");
+                if fast {
+                    config.use_fast_physics();
                 }
+                config
+            })
+            .collect();
+        let (mut env, mut raw) = (Vec::new(), Vec::new());
+        let mut ours: Vec<(Vec<f64>, Vec<f64>)> = vec![Default::default(); configs.len()];
+        for _ in 0..ROUNDS {
+            let text = FETCH.run(python, &["2000".to_string()])?;
+            let (Some(e), Some(r)) = (number_after(&text, "env:"), number_after(&text, "mj_step:"))
+            else {
+                anyhow::bail!("the MuJoCo benchmark printed no `env:` and `mj_step:` rates: {text}");
+            };
+            env.push(e);
+            raw.push(r);
+            for (config, (episode, physics)) in configs.iter().zip(ours.iter_mut()) {
+                let sim = run(config, 5_000, episodes);
+                let simulated = config.task.episode_steps as f64 * config.policy_dt();
+                episode.push(simulated / median_p99(&sim.episode_s).0);
+                physics.push(config.sim.dt / (median_p99(&sim.contact_us).0 * 1e-6));
+            }
+        }
+        let (env, raw) = (median_p99(&env).0, median_p99(&raw).0);
+        for (((task, _), config), (episode, physics)) in variants.iter().zip(&configs).zip(&ours) {
+            let setting = format!(
+                "dt {} ms{}{}",
+                config.sim.dt * 1e3,
+                if config.sim.solver_iterations > 1 {
+                    format!(" of {} substeps", config.sim.solver_iterations)
+                } else {
+                    String::new()
+                },
+                if config.sim.rigid_fingers {
+                    ", rigid fingers"
+                } else {
+                    ""
+                }
+            );
+            let ours_env = median_p99(episode).0;
+            rows.push([
+                "simulated s per wall s, manipulation with contact, one core".into(),
+                format!("{ours_env:.1}x ({task}, scripted expert episodes, {setting})"),
+                "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
+                format!("{env:.1}x"),
+                x(ours_env, env),
+            ]);
+            if *task == "peg_insertion" {
+                let ours_raw = median_p99(physics).0;
+                rows.push([
+                    "physics alone, simulated s per wall s".into(),
+                    format!("{ours_raw:.1}x (peg pressed into the hole, {setting})"),
+                    "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
+                    format!("{raw:.1}x"),
+                    x(ours_raw, raw),
+                ]);
             }
         }
     }
