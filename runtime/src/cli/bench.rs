@@ -612,7 +612,9 @@ pub fn run_compare(
             let text = FETCH.run(python, &["2000".to_string()])?;
             let (Some(e), Some(r)) = (number_after(&text, "env:"), number_after(&text, "mj_step:"))
             else {
-                anyhow::bail!("the MuJoCo benchmark printed no `env:` and `mj_step:` rates: {text}");
+                anyhow::bail!(
+                    "the MuJoCo benchmark printed no `env:` and `mj_step:` rates: {text}"
+                );
             };
             env.push(e);
             raw.push(r);
