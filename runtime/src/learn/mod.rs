@@ -401,13 +401,16 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 .with_context(|| format!("loading the potential in {}", l.potential))?,
         )
     };
-    let demos = if l.demos.is_empty() {
+    let file = if l.demos.is_empty() {
         None
     } else {
-        let (obs, actions, _, _) = potential::demo_arrays(Path::new(&l.demos))?;
-        Some(advice_policy::td3::Demos { obs, actions })
+        Some(crate::tasks::demo::read(Path::new(&l.demos))?)
     };
-    if l.demo_replay && l.demos.is_empty() {
+    let demos = file.as_ref().map(|f| {
+        let (obs, actions, _, _) = potential::arrays(f);
+        advice_policy::td3::Demos { obs, actions }
+    });
+    if l.demo_replay && file.is_none() {
         bail!("`learn.demo_replay = true` needs demonstrations (`learn.demos`)");
     }
     let mut learner = Learner {
@@ -420,8 +423,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
         potential,
         demos,
     };
-    if l.demo_replay {
-        let steps = crate::tasks::demo::read(Path::new(&l.demos))?.steps;
+    if let Some(steps) = file.filter(|_| l.demo_replay).map(|f| f.steps) {
         let dims = (n, m);
         if let Some(s) = steps.iter().find(|s| (s.obs.len(), s.action.len()) != dims) {
             bail!(

@@ -46,7 +46,11 @@ pub struct PotentialSetup<'a> {
 
 /// Observations and actions of a demonstration file, row-major, with their widths.
 pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
-    let demos = demo::read(path)?;
+    Ok(arrays(&demo::read(path)?))
+}
+
+/// Observations and actions of read demonstrations, row-major, with their widths.
+pub fn arrays(demos: &demo::Demos) -> (Vec<f32>, Vec<f32>, usize, usize) {
     let (n, m) = (demos.steps[0].obs.len(), demos.steps[0].action.len());
     let obs = demos
         .steps
@@ -58,7 +62,7 @@ pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
         .iter()
         .flat_map(|s| s.action.iter().map(|&x| x as f32))
         .collect();
-    Ok((obs, actions, n, m))
+    (obs, actions, n, m)
 }
 
 /// Trains the potential of `kind` on `demos` and writes `out/potential.safetensors`,
