@@ -131,6 +131,13 @@ pub struct Td3Config {
     /// The targets keep their Polyak averaging. 0: the actor moves from the first update.
     #[serde(default)]
     pub critic_warmup: usize,
+    /// Updates, counted from the end of the critic warm-up, over which the critic's weight in
+    /// the method's actor objective `w * Q1 + Phi` rises linearly from 0 to 1: the actor first
+    /// climbs the potential on the replayed states (the policy's own) while the critics learn,
+    /// and from update `critic_warmup + critic_fade` on the objective is the method's. Only
+    /// with a potential and `objective = td3`. 0: `w = 1` from the first update.
+    #[serde(default)]
+    pub critic_fade: usize,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -157,6 +164,7 @@ impl Default for Td3Config {
             act_with_target: false,
             n_step: 1,
             critic_warmup: 0,
+            critic_fade: 0,
             seed: 1,
         }
     }
@@ -176,6 +184,16 @@ pub enum Objective {
     Bc,
     /// Minimise `-lambda * Q1(s, pi(s)) + (pi(s_d) - a_d)^2`.
     Td3Bc,
+}
+
+/// The critic's weight in the method's actor objective at update `updates` (counted from 1):
+/// 0 through the warm-up, then rising linearly to 1 over `fade` updates.
+pub fn critic_weight(updates: u64, warmup: usize, fade: usize) -> f32 {
+    if fade == 0 {
+        return 1.0;
+    }
+    let since = updates.saturating_sub(warmup as u64);
+    (since as f64 / fade as f64).min(1.0) as f32
 }
 
 /// `count` rows drawn uniformly with replacement from row-major `obs` (`obs_dim` wide) and
@@ -542,7 +560,8 @@ impl Td3 {
                 (Objective::Bc, Some(d)) => self.bc_term(d, &mut grads),
                 (Objective::Td3Bc, Some(d)) => {
                     let s = self.scratch.obs.clone();
-                    let q = self.q_term(&s, &batch.obs, b, None, c.bc_lambda as f32, &mut grads);
+                    let weight = c.bc_lambda as f32;
+                    let q = self.q_term(&s, &batch.obs, b, None, weight, 1.0, &mut grads);
                     q + self.bc_term(d, &mut grads)
                 }
                 _ => {
@@ -553,7 +572,11 @@ impl Td3 {
                     }
                     let rows = raw.len() / n;
                     let s = self.norm.normalize(&raw);
-                    self.q_term(&s, &raw, rows, potential, 1.0, &mut grads)
+                    let w = match potential {
+                        Some(_) => critic_weight(self.updates, c.critic_warmup, c.critic_fade),
+                        None => 1.0,
+                    };
+                    self.q_term(&s, &raw, rows, potential, 1.0, w, &mut grads)
                 }
             };
             if c.action_l2 > 0.0 {
@@ -579,8 +602,9 @@ impl Td3 {
         stats
     }
 
-    /// The actor objective `-weight * mean_r (Q1(s_r, pi(s_r)) + Phi(raw_r, pi(s_r)))` over
-    /// normalised states `s` (raw `raw`), `Phi` only if `potential` is given: its value, with
+    /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + Phi(raw_r, pi(s_r)))`
+    /// over normalised states `s` (raw `raw`), `w` the critic's weight `q_weight`, `Phi` only
+    /// if `potential` is given: its value, with
     /// its gradient added to `grads`. Each half of the rows runs on a thread of its own (the
     /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
     fn q_term(
@@ -590,6 +614,7 @@ impl Td3 {
         rows: usize,
         potential: Option<&dyn Potential>,
         weight: f32,
+        q_weight: f32,
         grads: &mut [f32],
     ) -> f32 {
         let (n, m) = (self.obs_dim, self.act_dim);
@@ -621,7 +646,7 @@ impl Td3 {
         let backward = |h: &mut Half, s: &[f32], r: usize, gphi: Option<&[f32]>| -> f32 {
             concat_columns(s, n, &h.pi, m, r, &mut h.x);
             let q_sum: f32 = critic.forward(&h.x, r, &mut h.critic, 1).iter().sum();
-            let coefficient = vec![-scale; r];
+            let coefficient = vec![-scale * q_weight; r];
             critic.backward(
                 &mut h.critic,
                 &coefficient,
@@ -651,7 +676,7 @@ impl Td3 {
         );
         crate::dense::add_into(grads, &h0.grads);
         crate::dense::add_into(grads, &h1.grads);
-        total += q0 + q1;
+        total += q_weight * (q0 + q1);
         -weight * total / rows as f32
     }
 

@@ -7,7 +7,7 @@ use advice_policy::dense::Dense;
 use advice_policy::gan::GanPotential;
 use advice_policy::nets::Mlp;
 use advice_policy::replay::ReplayBuffer;
-use advice_policy::td3::{Demos, Objective, Potential, Td3, Td3Config};
+use advice_policy::td3::{Demos, Objective, Potential, Td3, Td3Config, critic_weight};
 use advice_policy::td3_burn::BurnTd3;
 
 const N: usize = 6;
@@ -169,6 +169,62 @@ fn shaped_td3_with_demonstrations_matches_burn() {
         },
         Some(&gan),
         true,
+    );
+    run(
+        Td3Config {
+            critic_fade: 5,
+            ..config()
+        },
+        Some(&gan),
+        true,
+    );
+}
+
+#[test]
+fn the_critic_weight_is_zero_through_the_warmup_then_rises_to_one_over_the_fade() {
+    assert_eq!(
+        critic_weight(1, 0, 0),
+        1.0,
+        "no fade: the method's objective"
+    );
+    assert_eq!(critic_weight(4, 6, 10), 0.0, "inside the warm-up");
+    assert_eq!(critic_weight(6, 6, 10), 0.0, "at the warm-up's last update");
+    assert!((critic_weight(11, 6, 10) - 0.5).abs() < 1e-6);
+    assert_eq!(critic_weight(16, 6, 10), 1.0);
+    assert_eq!(critic_weight(1_000, 6, 10), 1.0, "it stays at 1");
+}
+
+#[test]
+fn a_faded_critic_changes_the_shaped_actor_step_and_not_the_unshaped_one() {
+    let mut rng = Rng::new(13);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let actor_after = |fade: usize, potential: Option<&GanPotential>| {
+        let mut td3 = Td3::new(
+            Td3Config {
+                critic_fade: fade,
+                ..config()
+            },
+            N,
+            M,
+        );
+        let mut sampler = Rng::new(5);
+        for _ in 0..4 {
+            let batch = buffer.sample(64, &mut sampler);
+            td3.update(&batch, potential.map(|p| p as &dyn Potential), Some(&demos));
+        }
+        td3.actor.params
+    };
+    assert_ne!(
+        actor_after(1_000, Some(&gan)),
+        actor_after(0, Some(&gan)),
+        "with a potential, a critic weighted near 0 left the actor's steps as they were"
+    );
+    assert_eq!(
+        actor_after(1_000, None),
+        actor_after(0, None),
+        "without a potential the fade changed plain TD3"
     );
 }
 
