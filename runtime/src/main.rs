@@ -60,6 +60,10 @@ enum Command {
         /// Seeds to run instead of the file's, e.g. `--seeds 1,2,3`.
         #[arg(long, value_delimiter = ',')]
         seeds: Option<Vec<u64>>,
+        /// Only these methods of the file (their keys), e.g. `--methods gan,flow`; the
+        /// results then list only them (`--report` without it lists every method's runs).
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
         /// Add the study's `quick` overrides: a tiny budget, for tests.
         #[arg(long)]
         quick: bool,
@@ -509,12 +513,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Experiment {
             file,
             seeds,
+            methods,
             quick,
             parallel,
             out,
             report,
         } => {
-            let study = experiment::Study::load(&file)?;
+            let mut study = experiment::Study::load(&file)?;
+            if let Some(keys) = methods {
+                study.keep_methods(&keys)?;
+            }
             let out = out.unwrap_or_else(|| PathBuf::from("runs/experiments").join(&study.name));
             if report {
                 let seeds = seeds.unwrap_or_else(|| study.seeds.clone());

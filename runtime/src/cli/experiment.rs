@@ -104,6 +104,21 @@ impl Study {
         }
         Ok(study)
     }
+
+    /// Keeps only the methods with these keys, in the file's order; an unknown key is an
+    /// error naming the file's keys.
+    pub fn keep_methods(&mut self, keys: &[String]) -> Result<()> {
+        let known: Vec<&str> = self.methods.iter().map(|m| m.key.as_str()).collect();
+        if let Some(unknown) = keys.iter().find(|k| !known.contains(&k.as_str())) {
+            bail!(
+                "study `{}` has no method `{unknown}` (its methods: {})",
+                self.name,
+                known.join(", ")
+            );
+        }
+        self.methods.retain(|m| keys.contains(&m.key));
+        Ok(())
+    }
 }
 
 /// One run of a study.
@@ -659,5 +674,35 @@ mod settings_tests {
         );
         let dropped = "[control]\nseed = 1\n";
         assert!(first_difference(old, dropped).unwrap().contains("learn"));
+    }
+}
+
+#[cfg(test)]
+mod method_filter_tests {
+    use super::Study;
+
+    fn study() -> Study {
+        toml::from_str(
+            "name = \"s\"\ntitle = \"s\"\ntask = \"peg2d\"\nseeds = [1]\n\
+             [[methods]]\nkey = \"gan\"\nlabel = \"GAN\"\n\
+             [[methods]]\nkey = \"flow\"\nlabel = \"flow\"\n\
+             [[methods]]\nkey = \"td3\"\nlabel = \"TD3\"\n",
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn only_the_named_methods_stay_in_the_files_order_and_an_unknown_one_is_refused() {
+        let mut s = study();
+        s.keep_methods(&["td3".into(), "gan".into()]).unwrap();
+        let keys: Vec<&str> = s.methods.iter().map(|m| m.key.as_str()).collect();
+        assert_eq!(keys, ["gan", "td3"]);
+        let mut s = study();
+        let e = s.keep_methods(&["gan".into(), "bc".into()]).unwrap_err();
+        assert!(
+            e.to_string().contains("no method `bc`") && e.to_string().contains("gan, flow, td3"),
+            "{e}"
+        );
+        assert_eq!(s.methods.len(), 3, "a refused filter changed the study");
     }
 }
