@@ -196,6 +196,18 @@ pub fn critic_weight(updates: u64, warmup: usize, fade: usize) -> f32 {
     (since as f64 / fade as f64).min(1.0) as f32
 }
 
+impl Td3Config {
+    /// The critic's weight in the method's actor objective at update `updates`: the fade's
+    /// ([`critic_weight`]) with a potential (`shaped`), else 1.
+    pub fn critic_weight(&self, updates: u64, shaped: bool) -> f32 {
+        if shaped {
+            critic_weight(updates, self.critic_warmup, self.critic_fade)
+        } else {
+            1.0
+        }
+    }
+}
+
 /// `count` rows drawn uniformly with replacement from row-major `obs` (`obs_dim` wide) and
 /// the matching `actions` (`act_dim` wide); `obs` must hold at least one row.
 pub fn sample_rows(
@@ -572,10 +584,7 @@ impl Td3 {
                     }
                     let rows = raw.len() / n;
                     let s = self.norm.normalize(&raw);
-                    let w = match potential {
-                        Some(_) => critic_weight(self.updates, c.critic_warmup, c.critic_fade),
-                        None => 1.0,
-                    };
+                    let w = c.critic_weight(self.updates, potential.is_some());
                     self.q_term(&s, &raw, rows, potential, 1.0, w, &mut grads)
                 }
             };
@@ -604,8 +613,7 @@ impl Td3 {
 
     /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + Phi(raw_r, pi(s_r)))`
     /// over normalised states `s` (raw `raw`), `w` the critic's weight `q_weight`, `Phi` only
-    /// if `potential` is given: its value, with
-    /// its gradient added to `grads`. Each half of the rows runs on a thread of its own (the
+    /// if `potential` is given: its value, with its gradient added to `grads`. Each half of the rows runs on a thread of its own (the
     /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
     fn q_term(
         &mut self,

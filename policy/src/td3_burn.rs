@@ -9,7 +9,7 @@ use burn::tensor::{Device, Tensor};
 use crate::Rng;
 use crate::nets::{Mlp, RunningNorm, tensor2, values};
 use crate::replay::Batch;
-use crate::td3::{Demos, Objective, Potential, Td3Config, UpdateStats, critic_weight, sample_rows};
+use crate::td3::{Demos, Objective, Potential, Td3Config, UpdateStats, sample_rows};
 
 /// The twin critics, one module so one optimizer steps both.
 #[derive(Module, Debug)]
@@ -228,7 +228,7 @@ impl BurnTd3 {
                     let pi = Self::pi(&self.actor, actor_obs.clone());
                     let mut objective = Self::q(&self.critics.q1, actor_obs, pi.clone());
                     if let Some(p) = potential {
-                        let w = critic_weight(self.updates, c.critic_warmup, c.critic_fade);
+                        let w = c.critic_weight(self.updates, true);
                         objective = objective.mul_scalar(w) + p.phi(actor_raw, pi);
                     }
                     objective.mean().neg()

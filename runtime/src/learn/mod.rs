@@ -582,7 +582,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 "charts/shaping_mean": last.shaping_mean,
                 "charts/updates": learner.td3.updates,
                 "charts/updates_skipped": learner.td3.skipped,
-                "charts/critic_weight": advice_policy::td3::critic_weight(learner.td3.updates, learner.td3.config.critic_warmup, learner.td3.config.critic_fade),
+                "charts/critic_weight": learner.td3.config.critic_weight(learner.td3.updates, learner.potential.is_some()),
                 "losses/discriminator": done.disc_loss,
                 "charts/gail_reward_mean": learner.gail.as_ref().map(|_| done.gail_reward.unwrap_or(0.0)),
                 "charts/updates_per_s": done.updates as f64 / secs.max(1e-9),
