@@ -349,6 +349,17 @@ impl FlowPotential {
         crate::nets::values(&lp.detach())
     }
 
+    /// `log p(normalise(s), a)` of raw observation and action rows (f32, row-major).
+    pub fn log_prob_of_rows(&self, obs: &[f32], actions: &[f32], act_dim: usize) -> Vec<f32> {
+        let normalized = self.norm.normalize(obs);
+        let z: Vec<f32> = normalized
+            .chunks(self.obs_dim)
+            .zip(actions.chunks(act_dim))
+            .flat_map(|(o, a)| o.iter().chain(a).copied())
+            .collect();
+        self.log_prob(&z)
+    }
+
     fn phi_of_log_prob(&self, lp: Tensor<2>) -> Tensor<2> {
         // Far outside the data the flow can overflow to NaN: such pairs are as unlikely as can
         // be, so they get the lowest potential.

@@ -228,6 +228,65 @@ fn flow_potential_round_trips_and_loads_by_kind() {
 }
 
 #[test]
+fn the_profile_reads_the_flow_density_that_phi_is_made_of_and_ranks_demonstrations_first() {
+    use advice_policy::flow::{FlowConfig, FlowPotential};
+    use advice_runtime::learn::potential::{LoadedPotential, Profile, Quantiles};
+    let file = temp("peg2d-profile.mcap");
+    let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
+    let config = FlowConfig {
+        hidden: 32,
+        steps: 150,
+        lr: 1e-3,
+        ..Default::default()
+    };
+    let (flow, _) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    // Phi is the bounded form of the log density the profile reports, row by row.
+    let lp = flow.log_prob_of_rows(&obs, &actions, m);
+    let phi = flow.values(&obs, &actions, m);
+    let k = flow.bounded_k;
+    for (l, p) in lp.iter().zip(&phi) {
+        let expected =
+            flow.scale * ((*l as f64).max(-k) + (-((*l as f64) + k).abs()).exp().ln_1p() + k) / k;
+        assert!(
+            (expected - *p as f64).abs() < 1e-3 * expected.abs().max(1.0),
+            "log p {l}: Phi {p}, expected {expected}"
+        );
+    }
+    let dir = temp("phi-flow-profile");
+    std::fs::create_dir_all(&dir).unwrap();
+    flow.save(&dir.join("potential.safetensors"), m).unwrap();
+    let loaded = LoadedPotential::load(&dir, n, m).unwrap();
+    let profile = Profile::measure(&loaded, &obs, &actions, n, m, 3);
+    let (demo_lp, random_lp) = (
+        profile.log_p_demos.clone().unwrap(),
+        profile.log_p_random_actions.clone().unwrap(),
+    );
+    assert_eq!(demo_lp, Quantiles::of(&lp));
+    assert!(demo_lp.p50 > random_lp.p50, "{profile:?}");
+    assert!(
+        profile.phi_demos.p50 > profile.phi_random_actions.p50,
+        "{profile:?}"
+    );
+    assert!((0.0..=1.0).contains(&profile.flat_share), "{profile:?}");
+    // The same seed draws the same random actions.
+    assert_eq!(profile, Profile::measure(&loaded, &obs, &actions, n, m, 3));
+}
+
+#[test]
+fn quantiles_skip_values_that_are_not_finite() {
+    use advice_runtime::learn::potential::Quantiles;
+    let mut v: Vec<f32> = (1..=11).map(|x| x as f32).collect();
+    v.push(f32::NAN);
+    v.push(f32::NEG_INFINITY);
+    let q = Quantiles::of(&v);
+    assert_eq!(
+        (q.p10, q.p25, q.p50, q.p75, q.p90, q.mean),
+        (2.0, 4.0, 6.0, 9.0, 10.0, 6.0)
+    );
+    assert!(Quantiles::of(&[f32::NAN]).p50.is_nan());
+}
+
+#[test]
 fn a_demonstration_with_a_nan_is_refused_naming_the_step() {
     // JSON has no NaN: a NaN observation is written as null, or as a string by other tools.
     let file = temp("nan.mcap");

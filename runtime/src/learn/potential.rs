@@ -110,10 +110,128 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
         }
         let csv = train_one(&member, kind, &obs, &actions, n, m, &out.join(&file))?;
         std::fs::write(out.join(losses), csv)?;
-        println!("wrote {}", out.join(file).display());
+        println!("wrote {}", out.join(&file).display());
     }
+    let loaded = LoadedPotential::load(out, n, m)?;
+    let profile = Profile::measure(&loaded, &obs, &actions, n, m, config.potential.gan.seed);
+    let json = serde_json::to_string(&profile)?;
+    std::fs::write(out.join("profile.json"), format!("{json}\n"))?;
+    println!("{json}");
     std::fs::write(out.join("config.toml"), &config.snapshot)?;
     Ok(())
+}
+
+/// Five quantiles (10, 25, 50, 75, 90 %) and the mean of a sample.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Quantiles {
+    /// 10th percentile.
+    pub p10: f64,
+    /// 25th percentile.
+    pub p25: f64,
+    /// Median.
+    pub p50: f64,
+    /// 75th percentile.
+    pub p75: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// Mean.
+    pub mean: f64,
+}
+
+impl Quantiles {
+    /// Of the finite values of `values` (NaN everywhere if none is finite).
+    pub fn of(values: &[f32]) -> Self {
+        let mut v: Vec<f64> = values
+            .iter()
+            .filter(|x| x.is_finite())
+            .map(|&x| x as f64)
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v[((v.len() - 1) as f64 * q).round() as usize]
+            }
+        };
+        let mean = if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        Self {
+            p10: at(0.1),
+            p25: at(0.25),
+            p50: at(0.5),
+            p75: at(0.75),
+            p90: at(0.9),
+            mean,
+        }
+    }
+}
+
+/// How a trained potential varies where the actor will ask it: on the demonstrated pairs, and
+/// on the demonstrated states with uniformly random actions (the actions an untrained or
+/// exploring policy takes there). A potential whose random-action pairs are mostly `flat`
+/// gives the actor no direction off the demonstrations: shaping is then TD3 with a
+/// pretrained start. Written to `profile.json` by `advice potential`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Profile {
+    /// `Phi` on the demonstrated pairs.
+    pub phi_demos: Quantiles,
+    /// `Phi` on the demonstrated states with uniformly random actions.
+    pub phi_random_actions: Quantiles,
+    /// `||grad_a Phi||` on the random-action pairs.
+    pub grad_random_actions: Quantiles,
+    /// Share of the random-action pairs whose action gradient is below 1% of the potential's
+    /// spread (`phi_demos.p50 - phi_random_actions.p10`) per unit of action.
+    pub flat_share: f64,
+    /// The flow's `log p` on the demonstrated pairs (flow potentials only).
+    pub log_p_demos: Option<Quantiles>,
+    /// The flow's `log p` on the random-action pairs (flow potentials only).
+    pub log_p_random_actions: Option<Quantiles>,
+}
+
+impl Profile {
+    /// Measures `potential` on the demonstrations `obs` (`n` wide) and `actions` (`m`
+    /// wide), with one uniformly random action per demonstrated state drawn from `seed`.
+    pub fn measure(
+        potential: &LoadedPotential,
+        obs: &[f32],
+        actions: &[f32],
+        n: usize,
+        m: usize,
+        seed: u64,
+    ) -> Self {
+        let mut rng = advice_policy::Rng::new(seed ^ 0x5072_6f66);
+        let random: Vec<f32> = (0..actions.len())
+            .map(|_| rng.range(-1.0, 1.0) as f32)
+            .collect();
+        let phi_demos = Quantiles::of(&potential.values(obs, actions, n, m));
+        let (phi_random, grad) = potential.phi_and_grad(obs, &random, n, m, false);
+        let norms: Vec<f32> = grad
+            .chunks(m)
+            .map(|g| g.iter().map(|x| x * x).sum::<f32>().sqrt())
+            .collect();
+        let phi_random_actions = Quantiles::of(&phi_random);
+        let spread = (phi_demos.p50 - phi_random_actions.p10).abs().max(1e-12);
+        let flat = norms
+            .iter()
+            .filter(|g| !g.is_finite() || (**g as f64) < 0.01 * spread)
+            .count();
+        let flow = match potential {
+            LoadedPotential::Flow(f) => Some(f),
+            _ => None,
+        };
+        Self {
+            phi_demos,
+            phi_random_actions,
+            grad_random_actions: Quantiles::of(&norms),
+            flat_share: flat as f64 / norms.len().max(1) as f64,
+            log_p_demos: flow.map(|f| Quantiles::of(&f.log_prob_of_rows(obs, actions, m))),
+            log_p_random_actions: flow.map(|f| Quantiles::of(&f.log_prob_of_rows(obs, &random, m))),
+        }
+    }
 }
 
 /// The weight and loss file names of member `k` of an ensemble of `members`:
