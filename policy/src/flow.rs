@@ -349,15 +349,16 @@ impl FlowPotential {
         crate::nets::values(&lp.detach())
     }
 
-    /// `log p(normalise(s), a)` of raw observation and action rows (f32, row-major).
+    /// `log p(normalise(s), a)` of raw observation and action rows (f32, row-major): the
+    /// density `Phi` is the bounded form of, by the same path.
     pub fn log_prob_of_rows(&self, obs: &[f32], actions: &[f32], act_dim: usize) -> Vec<f32> {
-        let normalized = self.norm.normalize(obs);
-        let z: Vec<f32> = normalized
-            .chunks(self.obs_dim)
-            .zip(actions.chunks(act_dim))
-            .flat_map(|(o, a)| o.iter().chain(a).copied())
-            .collect();
-        self.log_prob(&z)
+        let device = Device::flex().autodiff();
+        let rows = obs.len() / self.obs_dim;
+        let lp = self.log_prob_of(
+            tensor2(obs.to_vec(), rows, self.obs_dim, &device),
+            tensor2(actions.to_vec(), rows, act_dim, &device),
+        );
+        crate::nets::values(&lp.detach())
     }
 
     fn phi_of_log_prob(&self, lp: Tensor<2>) -> Tensor<2> {

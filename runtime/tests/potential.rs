@@ -14,7 +14,7 @@ fn temp(name: &str) -> PathBuf {
     dir.join(name)
 }
 
-fn demos(task: &str, expert: &str, file: &std::path::Path) -> (Vec<f32>, Vec<f32>, usize, usize) {
+fn demos(task: &str, expert: &str, file: &std::path::Path) -> DemoRows {
     let sets = vec![
         format!("expert.kind=\"{expert}\""),
         "expert.noise=0.05".to_string(),
@@ -22,6 +22,24 @@ fn demos(task: &str, expert: &str, file: &std::path::Path) -> (Vec<f32>, Vec<f32
     let config: Config = advice_runtime::cli::config::load(Some(task), None, &sets).unwrap();
     advice_runtime::tasks::demo::record(&config.demo_setup(), 10, 3, Some(file), |_| {}).unwrap();
     advice_runtime::learn::potential::demo_arrays(file).unwrap()
+}
+
+/// Demonstration rows as `demos` returns them: observations, actions, and their widths.
+type DemoRows = (Vec<f32>, Vec<f32>, usize, usize);
+
+/// A small flow trained on 10 optimal peg2d demonstrations recorded to `file`: the flow, its
+/// NLL curve, and the demonstrations.
+fn small_flow(file: &str) -> (advice_policy::flow::FlowPotential, Vec<f32>, DemoRows) {
+    use advice_policy::flow::{FlowConfig, FlowPotential};
+    let (obs, actions, n, m) = demos("peg2d", "optimal", &temp(file));
+    let config = FlowConfig {
+        hidden: 32,
+        steps: 150,
+        lr: 1e-3,
+        ..Default::default()
+    };
+    let (flow, nll) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    (flow, nll, (obs, actions, n, m))
 }
 
 /// P(Phi(s, a_demo) > Phi(s, a_other)) over demonstration states, with 5 uniformly random
@@ -172,17 +190,8 @@ fn bad_demonstration_files_are_refused() {
 
 #[test]
 fn flow_potential_round_trips_and_loads_by_kind() {
-    use advice_policy::flow::{FlowConfig, FlowPotential};
     use advice_runtime::learn::potential::LoadedPotential;
-    let file = temp("peg2d-flow.mcap");
-    let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
-    let config = FlowConfig {
-        hidden: 32,
-        steps: 150,
-        lr: 1e-3,
-        ..Default::default()
-    };
-    let (flow, nll) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    let (flow, nll, (obs, actions, n, m)) = small_flow("peg2d-flow.mcap");
     assert!(
         nll.last().unwrap() < &nll[0],
         "NLL did not fall: {} -> {}",
@@ -229,17 +238,8 @@ fn flow_potential_round_trips_and_loads_by_kind() {
 
 #[test]
 fn the_profile_reads_the_flow_density_that_phi_is_made_of_and_ranks_demonstrations_first() {
-    use advice_policy::flow::{FlowConfig, FlowPotential};
     use advice_runtime::learn::potential::{LoadedPotential, Profile, Quantiles};
-    let file = temp("peg2d-profile.mcap");
-    let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
-    let config = FlowConfig {
-        hidden: 32,
-        steps: 150,
-        lr: 1e-3,
-        ..Default::default()
-    };
-    let (flow, _) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    let (flow, _, (obs, actions, n, m)) = small_flow("peg2d-profile.mcap");
     // Phi is the bounded form of the log density the profile reports, row by row.
     let lp = flow.log_prob_of_rows(&obs, &actions, m);
     let phi = flow.values(&obs, &actions, m);

@@ -113,7 +113,12 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
         println!("wrote {}", out.join(&file).display());
     }
     let loaded = LoadedPotential::load(out, n, m)?;
-    let profile = Profile::measure(&loaded, &obs, &actions, n, m, config.potential.gan.seed);
+    let seed = if kind == "gan" {
+        config.potential.gan.seed
+    } else {
+        config.potential.flow.seed
+    };
+    let profile = Profile::measure(&loaded, &obs, &actions, n, m, seed);
     let json = serde_json::to_string(&profile)?;
     std::fs::write(out.join("profile.json"), format!("{json}\n"))?;
     println!("{json}");
