@@ -138,6 +138,17 @@ pub struct Td3Config {
     /// with a potential and `objective = td3`. 0: `w = 1` from the first update.
     #[serde(default)]
     pub critic_fade: usize,
+    /// Clip every TD target to the values the task's rewards allow ([`target_bounds`] with
+    /// `reward_range`: the return's bounds `lo / (1 - gamma)`, `hi / (1 - gamma)`, less the
+    /// potential the shaped critic's value carries), as HER clips its targets on the Fetch
+    /// tasks: an overestimating target critic then cannot lift the values it backs up past
+    /// what any policy could earn.
+    #[serde(default)]
+    pub clip_targets: bool,
+    /// The bounds `[lo, hi]` of the task's per-step reward, for `clip_targets` (the sparse
+    /// tasks and the real-robot task: `[-1, 0]`).
+    #[serde(default = "sparse_rewards")]
+    pub reward_range: [f64; 2],
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -165,6 +176,8 @@ impl Default for Td3Config {
             n_step: 1,
             critic_warmup: 0,
             critic_fade: 0,
+            clip_targets: false,
+            reward_range: sparse_rewards(),
             seed: 1,
         }
     }
@@ -172,6 +185,10 @@ impl Default for Td3Config {
 
 fn one() -> usize {
     1
+}
+
+fn sparse_rewards() -> [f64; 2] {
+    [-1.0, 0.0]
 }
 
 /// The actor's objective.
@@ -206,6 +223,31 @@ impl Td3Config {
             1.0
         }
     }
+}
+
+/// The interval a TD target `y` of one row can hold when every step's reward lies in `[lo, hi]`.
+///
+/// The row's target is `y = r + (1 - cut) * (D * Phi' - Phi) + c * D * Q~'`, with `r` the
+/// row's (discounted) reward over its `k` steps, `D = gamma^k`, `c` 1 where it bootstraps and
+/// 0 at a terminal state, and `cut` 1 where the shaping is cut. The shaped critic's value is
+/// the task's less the potential of its pair (Wiewiora: `Q~(s', a') = Q(s', a') - Phi'`), so
+/// `y = R + o` with `R = r + c * D * Q'` a return of the task's rewards and the offset
+/// `o = (1 - cut) * (D * Phi' - Phi) - c * D * Phi'`. `R` lies in `[lo, hi] * S` with
+/// `S = (1 - D + c * D) / (1 - gamma)` (the discounted count of its steps), so `y` lies in
+/// `[o + lo * S, o + hi * S]`. Without a potential `Phi = Phi' = 0`.
+#[allow(clippy::too_many_arguments)]
+pub fn target_bounds(
+    [lo, hi]: [f64; 2],
+    gamma: f32,
+    discount: f32,
+    continuing: f32,
+    cut: f32,
+    phi_now: f32,
+    phi_next: f32,
+) -> (f32, f32) {
+    let steps = (1.0 - discount + continuing * discount) / (1.0 - gamma);
+    let offset = (1.0 - cut) * (discount * phi_next - phi_now) - continuing * discount * phi_next;
+    (offset + lo as f32 * steps, offset + hi as f32 * steps)
 }
 
 /// `count` rows drawn uniformly with replacement from row-major `obs` (`obs_dim` wide) and
@@ -253,6 +295,8 @@ pub struct UpdateStats {
     pub shaping_mean: f32,
     /// Mean `Phi(s, a)` on the batch.
     pub phi_mean: f32,
+    /// Share of the batch's TD targets that `clip_targets` clipped (0 without it).
+    pub clipped_share: f32,
 }
 
 /// Buffers of one update, allocated once and reused.
@@ -497,9 +541,10 @@ impl Td3 {
 
         // Shaped reward.
         let mut shaped = batch.reward.clone();
+        let (mut phi_now, mut phi_next) = (Vec::new(), Vec::new());
         if let Some(p) = potential {
-            let phi_now = p.values(&batch.obs, &batch.action, n, m);
-            let phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
+            phi_now = p.values(&batch.obs, &batch.action, n, m);
+            phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
             let (mut shaping_sum, mut phi_sum) = (0.0f32, 0.0f32);
             for r in 0..b {
                 let shaping = (phi_next[r] * discount(r) - phi_now[r]) * (1.0 - cut_shaping(r));
@@ -519,6 +564,7 @@ impl Td3 {
             || t1.forward(x_next, b, tape1, 1),
             || t2.forward(x_next, b, tape2, 1),
         );
+        let mut clipped = 0usize;
         let y: Vec<f32> = (0..b)
             .map(|r| {
                 let continuing = if c.bootstrap_on_timeout {
@@ -526,9 +572,26 @@ impl Td3 {
                 } else {
                     1.0 - batch.done[r]
                 };
-                shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * discount(r))
+                let y = shaped[r] + q1_next[r].min(q2_next[r]) * (continuing * discount(r));
+                if !c.clip_targets {
+                    return y;
+                }
+                let phi = |v: &[f32]| v.get(r).copied().unwrap_or(0.0);
+                let (low, high) = target_bounds(
+                    c.reward_range,
+                    gamma,
+                    discount(r),
+                    continuing,
+                    cut_shaping(r),
+                    phi(&phi_now),
+                    phi(&phi_next),
+                );
+                let clamped = y.clamp(low, high);
+                clipped += usize::from(clamped != y);
+                clamped
             })
             .collect();
+        stats.clipped_share = clipped as f32 / b.max(1) as f32;
 
         // Both critics at once.
         let lr = c.critic_lr as f32;

@@ -134,9 +134,11 @@ impl BurnTd3 {
         // Shaped reward.
         let mut stats = UpdateStats::default();
         let mut shaped = reward;
+        let mut phi_values = (Vec::new(), Vec::new());
         if let Some(p) = potential {
             let phi_now = p.phi(raw_obs.clone(), action.clone()).detach();
             let phi_next = p.phi(raw_next, next_action.clone()).detach();
+            phi_values = (values(&phi_now), values(&phi_next));
             let shaping = (phi_next.mul_scalar(c.gamma) - phi_now.clone()) * not_done.clone();
             stats.shaping_mean = shaping.clone().mean().into_scalar::<f32>();
             stats.phi_mean = phi_now.mean().into_scalar::<f32>();
@@ -153,7 +155,32 @@ impl BurnTd3 {
         } else {
             not_done
         };
-        let y = (shaped + q_next * continuing.mul_scalar(c.gamma)).detach();
+        let mut y = (shaped + q_next * continuing.clone().mul_scalar(c.gamma)).detach();
+        if c.clip_targets {
+            // Row by row as the hand-written learner does it (`td3::target_bounds`).
+            let (ys, cont, cut) = (values(&y), values(&continuing), values(&done));
+            let gamma = c.gamma as f32;
+            let mut clipped = 0usize;
+            let ys: Vec<f32> = (0..b)
+                .map(|r| {
+                    let phi = |v: &[f32]| v.get(r).copied().unwrap_or(0.0);
+                    let (low, high) = crate::td3::target_bounds(
+                        c.reward_range,
+                        gamma,
+                        gamma,
+                        cont[r],
+                        cut[r],
+                        phi(&phi_values.0),
+                        phi(&phi_values.1),
+                    );
+                    let v = ys[r].clamp(low, high);
+                    clipped += usize::from(v != ys[r]);
+                    v
+                })
+                .collect();
+            stats.clipped_share = clipped as f32 / b.max(1) as f32;
+            y = tensor2(ys, b, 1, &dev);
+        }
 
         // Critics.
         let q1 = Self::q(&self.critics.q1, obs.clone(), action.clone());

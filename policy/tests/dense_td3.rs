@@ -7,7 +7,9 @@ use advice_policy::dense::Dense;
 use advice_policy::gan::GanPotential;
 use advice_policy::nets::Mlp;
 use advice_policy::replay::ReplayBuffer;
-use advice_policy::td3::{Demos, Objective, Potential, Td3, Td3Config, critic_weight};
+use advice_policy::td3::{
+    Demos, Objective, Potential, Td3, Td3Config, critic_weight, target_bounds,
+};
 use advice_policy::td3_burn::BurnTd3;
 
 const N: usize = 6;
@@ -82,6 +84,7 @@ fn run(config: Td3Config, potential: Option<&dyn Potential>, with_demos: bool) {
         close(a.unwrap(), b.unwrap(), "pretrain loss");
     }
     let mut sampler = Rng::new(5);
+    let mut clipped = 0.0f32;
     for update in 0..6 {
         let batch = buffer.sample(config.batch_size, &mut sampler);
         let (a, b) = (
@@ -97,6 +100,12 @@ fn run(config: Td3Config, potential: Option<&dyn Potential>, with_demos: bool) {
             b.shaping_mean,
             &format!("{at}: shaping mean"),
         );
+        close(
+            a.clipped_share,
+            b.clipped_share,
+            &format!("{at}: share of targets clipped"),
+        );
+        clipped = clipped.max(a.clipped_share);
         assert_eq!(a.actor_loss.is_some(), b.actor_loss.is_some(), "{at}");
         if let (Some(x), Some(y)) = (a.actor_loss, b.actor_loss) {
             close(x, y, &format!("{at}: actor loss"));
@@ -120,6 +129,12 @@ fn run(config: Td3Config, potential: Option<&dyn Potential>, with_demos: bool) {
     }
     assert_eq!(fast.updates, reference.updates);
     assert_eq!(fast.skipped, reference.skipped);
+    assert_eq!(
+        clipped > 0.0,
+        config.clip_targets,
+        "targets clipped (largest share {clipped}) with clip_targets {}",
+        config.clip_targets
+    );
 }
 
 fn config() -> Td3Config {
@@ -362,5 +377,103 @@ impl Potential for ThroughBurn<'_> {
         action: burn::tensor::Tensor<2>,
     ) -> burn::tensor::Tensor<2> {
         self.0.ascent(obs, action)
+    }
+}
+
+#[test]
+fn clipped_targets_match_burn() {
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    // The buffer's rewards run from about -4 to 0: bounds of [-0.05, 0] clip from both sides.
+    let clipped = Td3Config {
+        clip_targets: true,
+        reward_range: [-0.05, 0.0],
+        ..config()
+    };
+    run(clipped.clone(), None, false);
+    run(clipped.clone(), Some(&gan), true);
+    run(
+        Td3Config {
+            bootstrap_on_timeout: false,
+            ..clipped
+        },
+        Some(&gan),
+        true,
+    );
+}
+
+/// A long trajectory's exact shaped values: `Q~_t = sum_i gamma^i r~_{t+i}` with
+/// `r~_t = r_t + gamma * Phi_{t+1} - Phi_t`, the value the critic's target estimates.
+fn shaped_values(rewards: &[f32], phi: &[f32], gamma: f32) -> Vec<f32> {
+    let mut q = vec![0.0f32; rewards.len() + 1];
+    for t in (0..rewards.len()).rev() {
+        q[t] = rewards[t] + gamma * phi[t + 1] - phi[t] + gamma * q[t + 1];
+    }
+    q
+}
+
+#[test]
+fn a_target_lies_in_its_bounds_and_meets_them_when_every_reward_is_at_one() {
+    let (gamma, steps) = (0.975f32, 3000);
+    let mut rng = Rng::new(21);
+    let phi: Vec<f32> = (0..=steps).map(|_| 4.0 * rng.normal() as f32).collect();
+    for (lo, hi) in [(-1.0f32, 0.0f32), (-1.0, -0.5), (0.5, 2.0)] {
+        let bounds = [lo as f64, hi as f64];
+        let draws: Vec<f32> = (0..steps).map(|_| rng.range(0.0, 1.0) as f32).collect();
+        for (kind, rewards) in [
+            ("random", draws.iter().map(|u| lo + (hi - lo) * u).collect()),
+            ("all lo", vec![lo; steps]),
+            ("all hi", vec![hi; steps]),
+        ] {
+            let rewards: Vec<f32> = rewards;
+            let q = shaped_values(&rewards, &phi, gamma);
+            for t in [0, 10, 500] {
+                // A one-step row, its shaping kept; one whose shaping is cut at a time limit it
+                // bootstraps through; one at a terminal state; a 3-step row.
+                let discount3 = gamma.powi(3);
+                let reward3 = rewards[t] + gamma * rewards[t + 1] + gamma * gamma * rewards[t + 2];
+                let rows = [
+                    (
+                        "one step",
+                        rewards[t] + gamma * phi[t + 1] - phi[t] + gamma * q[t + 1],
+                        gamma,
+                        1.0,
+                        0.0,
+                        phi[t + 1],
+                    ),
+                    (
+                        "cut, bootstrapped",
+                        rewards[t] + gamma * q[t + 1],
+                        gamma,
+                        1.0,
+                        1.0,
+                        phi[t + 1],
+                    ),
+                    ("terminal", rewards[t], gamma, 0.0, 1.0, phi[t + 1]),
+                    (
+                        "three steps",
+                        reward3 + discount3 * phi[t + 3] - phi[t] + discount3 * q[t + 3],
+                        discount3,
+                        1.0,
+                        0.0,
+                        phi[t + 3],
+                    ),
+                ];
+                for (row, y, discount, continuing, cut, phi_next) in rows {
+                    let (low, high) =
+                        target_bounds(bounds, gamma, discount, continuing, cut, phi[t], phi_next);
+                    let at = format!(
+                        "{row} at step {t}, rewards {kind} in [{lo}, {hi}]: y {y}, bounds [{low}, {high}]"
+                    );
+                    let tol = 1e-3 * (1.0 + y.abs());
+                    assert!(low <= high, "{at}");
+                    assert!(y >= low - tol && y <= high + tol, "{at}");
+                    match kind {
+                        "all lo" => assert!((y - low).abs() <= tol, "{at}"),
+                        "all hi" => assert!((y - high).abs() <= tol, "{at}"),
+                        _ => {}
+                    }
+                }
+            }
+        }
     }
 }

@@ -677,6 +677,22 @@ impl Config {
         range("learn.td3.noise_clip", td3.noise_clip, 0.0, 2.0)?;
         range("learn.td3.action_l2", td3.action_l2, 0.0, 100.0)?;
         range("learn.td3.n_step", td3.n_step, 1, 1000)?;
+        let [lo, hi] = td3.reward_range;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(ConfigError::Invalid(format!(
+                "learn.td3.reward_range = [{lo}, {hi}]: want finite [lo, hi] with lo <= hi"
+            )));
+        }
+        if td3.clip_targets && td3.gamma >= 1.0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.clip_targets with learn.td3.gamma = 1: the return has no bound; set gamma below 1".into(),
+            ));
+        }
+        if td3.clip_targets && g.enabled {
+            return Err(ConfigError::Invalid(
+                "learn.td3.clip_targets with GAIL (train.method = \"gail\"): its discriminator's rewards are not the task's; set clip_targets = false".into(),
+            ));
+        }
         if td3.n_step > 1 && g.enabled {
             return Err(ConfigError::Invalid(
                 "learn.td3.n_step > 1 with GAIL (train.method = \"gail\"): its discriminator rewards single steps; set n_step = 1".into(),

@@ -580,6 +580,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 "charts/q_mean": last.q_mean,
                 "charts/phi_mean": last.phi_mean,
                 "charts/shaping_mean": last.shaping_mean,
+                "charts/targets_clipped": last.clipped_share,
                 "charts/updates": learner.td3.updates,
                 "charts/updates_skipped": learner.td3.skipped,
                 "charts/critic_weight": learner.td3.config.critic_weight(learner.td3.updates, learner.potential.is_some()),
