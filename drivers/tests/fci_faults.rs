@@ -523,3 +523,48 @@ fn a_robot_is_not_served_from_an_arm_that_is_not_one() {
         assert!(message.contains(says), "{message}");
     }
 }
+
+#[test]
+fn the_start_motion_brings_a_wandered_elbow_back_to_the_start_configuration() {
+    let _serial = serial();
+    let robot = robot(10, Faults::default());
+    let mut arm = arm(&robot);
+    arm.start().unwrap();
+    let chain = RobotModel::panda().chain(PANDA_BASE, PANDA_TCP).unwrap();
+    let start = [0.42, -0.1, 0.3];
+    let home = advice_drivers::sim::ik_down(&chain, start).unwrap();
+    let apart = |q: &[f64; 7]| {
+        q.iter()
+            .zip(&home)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+    };
+    // The elbow swung round its redundant axis, as Cartesian motions let it wander: the first
+    // and third joints turned against each other.
+    let mut wandered = home;
+    wandered[0] -= 0.8;
+    wandered[2] += 0.8;
+    arm.move_joints_to(&wandered, 0.5, 30.0).unwrap();
+    let s = arm.read().unwrap();
+    let off = s.q.iter().zip(&wandered).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(off < 2e-3, "the joint motion ended {off} rad from its goal");
+    // A Cartesian motion back puts the TCP at the start and leaves the elbow where it was.
+    arm.move_tcp_to(start, 0.1, 10.0).unwrap();
+    let s = arm.read().unwrap();
+    let tcp = (0..3).map(|i| (s.ee_position[i] - start[i]).powi(2)).sum::<f64>().sqrt();
+    assert!(tcp < 1e-2, "the Cartesian motion ended {tcp} m from the start");
+    assert!(
+        apart(&s.q) > 0.3,
+        "the Cartesian motion also undid the elbow's swing: {:.3?}",
+        s.q
+    );
+    // The start motion puts both the TCP and the joints where an episode starts.
+    arm.move_to_start(start, 0.1).unwrap();
+    let s = arm.read().unwrap();
+    let tcp = (0..3).map(|i| (s.ee_position[i] - start[i]).powi(2)).sum::<f64>().sqrt();
+    assert!(tcp < 1e-2, "the start motion ended {tcp} m from the start");
+    assert!(
+        apart(&s.q) < 2e-2,
+        "the start motion left the joints at {:.3?}, not {home:.3?}",
+        s.q
+    );
+}

@@ -637,46 +637,101 @@ impl FciArm {
     }
 
     /// Moves the TCP to `target` (m) with a Cartesian velocity motion at up to `speed` m/s,
-    /// within `timeout` seconds: how a real arm gets to an episode's start.
+    /// within `timeout` seconds.
     pub fn move_tcp_to(
         &mut self,
         target: [f64; 3],
         speed: f64,
         timeout: f64,
     ) -> Result<(), DriverError> {
+        let left = self.approach(target, speed, timeout)?;
+        if left < 2e-3 {
+            return Ok(());
+        }
+        // A robot's impedance may hold it a little off the target under gravity.
+        if left < 1e-2 {
+            tracing::warn!("the TCP stopped {left:.4} m from {target:?}");
+            return Ok(());
+        }
+        Err(DriverError::Reflex(format!(
+            "the TCP did not reach {target:?} in {timeout} s ({left:.4} m left)"
+        )))
+    }
+
+    /// Drives the TCP towards `target` at up to `speed` m/s until it is there and at rest, or
+    /// `duration` s have passed; the distance left.
+    fn approach(
+        &mut self,
+        target: [f64; 3],
+        speed: f64,
+        duration: f64,
+    ) -> Result<f64, DriverError> {
         let start = self.state.time;
         loop {
             let s = self.read()?;
             let err: [f64; 3] = std::array::from_fn(|i| target[i] - s.ee_position[i]);
             let dist = err.iter().map(|e| e * e).sum::<f64>().sqrt();
             let speed_now = s.ee_velocity[..3].iter().map(|v| v * v).sum::<f64>().sqrt();
-            if dist < 2e-3 && speed_now < 5e-3 {
-                return Ok(());
-            }
-            if s.time - start > timeout {
-                // A robot's impedance may hold it a little off the target under gravity.
-                if dist < 1e-2 {
-                    tracing::warn!(
-                        "the TCP stopped {dist:.4} m from the episode's start {target:?}"
-                    );
-                    return Ok(());
-                }
-                return Err(DriverError::Reflex(format!(
-                    "the TCP did not reach {target:?} in {timeout} s ({dist:.4} m left)"
-                )));
+            if (dist < 2e-3 && speed_now < 5e-3) || s.time - start > duration {
+                return Ok(dist);
             }
             let gain = 4.0;
             let scale = (gain * dist).min(speed) / dist.max(1e-9);
-            let twist = [
-                err[0] * scale,
-                err[1] * scale,
-                err[2] * scale,
-                0.0,
-                0.0,
-                0.0,
-            ];
+            let twist = [err[0] * scale, err[1] * scale, err[2] * scale, 0.0, 0.0, 0.0];
             self.command(&ArmCommand::CartesianVelocity(twist))?;
         }
+    }
+
+    /// Moves the joints to `goal` (rad) with a joint velocity motion, within `timeout` s. Every
+    /// joint's velocity is `2/s * (goal - q)`, scaled together so that none exceeds `speed`
+    /// rad/s: the path is a straight line in joint space, as libfranka's example motion
+    /// generator moves to a joint configuration.
+    pub fn move_joints_to(
+        &mut self,
+        goal: &[f64; DOF],
+        speed: f64,
+        timeout: f64,
+    ) -> Result<(), DriverError> {
+        let start = self.state.time;
+        loop {
+            let s = self.read()?;
+            let err: [f64; DOF] = std::array::from_fn(|i| goal[i] - s.q[i]);
+            let worst = err.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+            let moving = s.dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if worst < 1e-3 && moving < 1e-2 {
+                return Ok(());
+            }
+            if s.time - start > timeout {
+                return Err(DriverError::Reflex(format!(
+                    "the joints did not reach {goal:.3?} in {timeout} s (largest error {worst:.4} rad)"
+                )));
+            }
+            let gain = 2.0;
+            let scale = (gain * worst).min(speed) / worst.max(1e-9);
+            let dq: [f64; DOF] = std::array::from_fn(|i| err[i] * scale);
+            self.command(&ArmCommand::JointVelocity(dq))?;
+        }
+    }
+
+    /// Moves the arm to an episode's start: the TCP at `tcp` with the hand pointing down, in the
+    /// joint configuration the simulated arm starts from ([`crate::sim::ik_down`]), whatever
+    /// posture the last episode left. Cartesian velocity motions leave the arm's redundant
+    /// joint where they found it, so episode after episode of them let the elbow wander off
+    /// towards its limits, from where a straight Cartesian return may be out of reach.
+    /// First a lift straight up to the start's height (a peg pressed into the table or the
+    /// hole's block comes off it first; a lift the posture does not allow ends after 3 s),
+    /// then a joint motion to the start configuration at up to 0.5 rad/s, then the last
+    /// millimetres in Cartesian space.
+    pub fn move_to_start(&mut self, tcp: [f64; 3], speed: f64) -> Result<(), DriverError> {
+        let goal = crate::sim::ik_down(&self.chain, tcp).ok_or_else(|| {
+            DriverError::Reflex(format!("the episode's start {tcp:?} is out of the arm's reach"))
+        })?;
+        let here = self.read()?.ee_position;
+        if here[2] < tcp[2] - 1e-2 {
+            self.approach([here[0], here[1], tcp[2]], speed, 3.0)?;
+        }
+        self.move_joints_to(&goal, 0.5, 30.0)?;
+        self.move_tcp_to(tcp, speed, 10.0)
     }
 }
 

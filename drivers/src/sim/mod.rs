@@ -494,22 +494,7 @@ impl SimArm {
     /// Joint positions that put the TCP at `position` with the hand pointing down (yaw as in
     /// the ready pose), or `Unreachable`.
     pub fn ik_down(&self, position: [f64; 3]) -> Result<[f64; DOF], SimError> {
-        let ready = self.chain.forward_kinematics(&PANDA_READY);
-        let target = Isometry3::from_parts(
-            Translation3::new(position[0], position[1], position[2]),
-            ready.rotation,
-        );
-        let ik = DiffIk {
-            damping: 0.01,
-            limit_margin: 0.05,
-            posture_gain: 1.0,
-        };
-        let q = ik
-            .solve_pose(&self.chain, &target, &PANDA_READY, 500, 1e-6)
-            .ok_or(SimError::Unreachable(position))?;
-        let mut out = [0.0; DOF];
-        out.copy_from_slice(&q);
-        Ok(out)
+        ik_down(&self.chain, position).ok_or(SimError::Unreachable(position))
     }
 
     /// The arm's kinematic chain (base to TCP).
@@ -802,4 +787,25 @@ impl ArmDriver for SimArm {
     fn velocity_limits(&self) -> [f64; DOF] {
         std::array::from_fn(|i| self.chain.joints[i].velocity)
     }
+}
+
+/// Joint positions that put `chain`'s tip (the TCP) at `position` with the hand pointing down
+/// as in the ready posture, found by the differential IK from the ready posture (which is also
+/// its null-space posture): the configuration an episode starting there starts from, on the
+/// simulated arm and on a robot. `None` if it is out of reach.
+pub fn ik_down(chain: &Chain, position: [f64; 3]) -> Option<[f64; DOF]> {
+    let ready = chain.forward_kinematics(&PANDA_READY);
+    let target = Isometry3::from_parts(
+        Translation3::new(position[0], position[1], position[2]),
+        ready.rotation,
+    );
+    let ik = DiffIk {
+        damping: 0.01,
+        limit_margin: 0.05,
+        posture_gain: 1.0,
+    };
+    let q = ik.solve_pose(chain, &target, &PANDA_READY, 500, 1e-6)?;
+    let mut out = [0.0; DOF];
+    out.copy_from_slice(&q);
+    Some(out)
 }

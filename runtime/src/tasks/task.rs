@@ -123,7 +123,8 @@ impl Scenario for SimArm {
 }
 
 /// A robot over FCI cannot be teleported: an episode starts after a motion to its start pose
-/// (at 0.1 m/s), and the gripper opens to the width asked. Nothing places objects on a real
+/// and the joint configuration the simulated arm starts from (`FciArm::move_to_start`: a lift,
+/// a joint motion, the last millimetres at 0.1 m/s), and the gripper opens to the width asked. Nothing places objects on a real
 /// table: the peg tasks (which read only the robot state) run over FCI, pick and place needs a
 /// person or a tracker.
 impl Scenario for FciArm {
@@ -136,7 +137,7 @@ impl Scenario for FciArm {
                 force: 20.0,
             },
         );
-        self.move_tcp_to(tcp, 0.1, 10.0)?;
+        self.move_to_start(tcp, 0.1)?;
         Ok(())
     }
 
