@@ -545,13 +545,22 @@ fn the_start_motion_brings_a_wandered_elbow_back_to_the_start_configuration() {
     wandered[2] += 0.8;
     arm.move_joints_to(&wandered, 0.5, 30.0).unwrap();
     let s = arm.read().unwrap();
-    let off = s.q.iter().zip(&wandered).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let off =
+        s.q.iter()
+            .zip(&wandered)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     assert!(off < 2e-3, "the joint motion ended {off} rad from its goal");
     // A Cartesian motion back puts the TCP at the start and leaves the elbow where it was.
     arm.move_tcp_to(start, 0.1, 10.0).unwrap();
     let s = arm.read().unwrap();
-    let tcp = (0..3).map(|i| (s.ee_position[i] - start[i]).powi(2)).sum::<f64>().sqrt();
-    assert!(tcp < 1e-2, "the Cartesian motion ended {tcp} m from the start");
+    let tcp = (0..3)
+        .map(|i| (s.ee_position[i] - start[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        tcp < 1e-2,
+        "the Cartesian motion ended {tcp} m from the start"
+    );
     assert!(
         apart(&s.q) > 0.3,
         "the Cartesian motion also undid the elbow's swing: {:.3?}",
@@ -560,7 +569,10 @@ fn the_start_motion_brings_a_wandered_elbow_back_to_the_start_configuration() {
     // The start motion puts both the TCP and the joints where an episode starts.
     arm.move_to_start(start, 0.1).unwrap();
     let s = arm.read().unwrap();
-    let tcp = (0..3).map(|i| (s.ee_position[i] - start[i]).powi(2)).sum::<f64>().sqrt();
+    let tcp = (0..3)
+        .map(|i| (s.ee_position[i] - start[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
     assert!(tcp < 1e-2, "the start motion ended {tcp} m from the start");
     assert!(
         apart(&s.q) < 2e-2,

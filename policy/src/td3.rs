@@ -149,6 +149,13 @@ pub struct Td3Config {
     /// tasks and the real-robot task: `[-1, 0]`).
     #[serde(default = "sparse_rewards")]
     pub reward_range: [f64; 2],
+    /// Whether the critics learn the shaped reward (Wiewiora's advice, the method). false: they
+    /// learn the task's own reward, and the potential enters only the actor's objective,
+    /// `w * Q1 + (1 - w) * Phi` over the fade (`critic_fade`), so the critics never have to
+    /// learn `-Phi` to cancel it. Both have the same optimum once `w = 1`: the task's. Only
+    /// the hand-written learner has it.
+    #[serde(default = "yes")]
+    pub shaped_critic: bool,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -178,6 +185,7 @@ impl Default for Td3Config {
             critic_fade: 0,
             clip_targets: false,
             reward_range: sparse_rewards(),
+            shaped_critic: true,
             seed: 1,
         }
     }
@@ -185,6 +193,10 @@ impl Default for Td3Config {
 
 fn one() -> usize {
     1
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn sparse_rewards() -> [f64; 2] {
@@ -542,7 +554,11 @@ impl Td3 {
         // Shaped reward.
         let mut shaped = batch.reward.clone();
         let (mut phi_now, mut phi_next) = (Vec::new(), Vec::new());
-        if let Some(p) = potential {
+        if let (Some(p), false) = (potential, c.shaped_critic) {
+            let phi = p.values(&batch.obs, &batch.action, n, m);
+            stats.phi_mean = phi.iter().sum::<f32>() / b.max(1) as f32;
+        }
+        if let (Some(p), true) = (potential, c.shaped_critic) {
             phi_now = p.values(&batch.obs, &batch.action, n, m);
             phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
             let (mut shaping_sum, mut phi_sum) = (0.0f32, 0.0f32);
@@ -636,7 +652,7 @@ impl Td3 {
                 (Objective::Td3Bc, Some(d)) => {
                     let s = self.scratch.obs.clone();
                     let weight = c.bc_lambda as f32;
-                    let q = self.q_term(&s, &batch.obs, b, None, weight, 1.0, &mut grads);
+                    let q = self.q_term(&s, &batch.obs, b, None, weight, 1.0, 1.0, &mut grads);
                     q + self.bc_term(d, &mut grads)
                 }
                 _ => {
@@ -648,7 +664,8 @@ impl Td3 {
                     let rows = raw.len() / n;
                     let s = self.norm.normalize(&raw);
                     let w = c.critic_weight(self.updates, potential.is_some());
-                    self.q_term(&s, &raw, rows, potential, 1.0, w, &mut grads)
+                    let phi_weight = if c.shaped_critic { 1.0 } else { 1.0 - w };
+                    self.q_term(&s, &raw, rows, potential, 1.0, w, phi_weight, &mut grads)
                 }
             };
             if c.action_l2 > 0.0 {
@@ -674,9 +691,10 @@ impl Td3 {
         stats
     }
 
-    /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + Phi(raw_r, pi(s_r)))`
-    /// over normalised states `s` (raw `raw`), `w` the critic's weight `q_weight`, `Phi` only
-    /// if `potential` is given: its value, with its gradient added to `grads`. Each half of the rows runs on a thread of its own (the
+    /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + v * Phi(raw_r, pi(s_r)))`
+    /// over normalised states `s` (raw `raw`), `w` the critic's weight `q_weight`, `v` the
+    /// potential's `phi_weight`, `Phi` only if `potential` is given: its value, with its
+    /// gradient added to `grads`. Each half of the rows runs on a thread of its own (the
     /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
     fn q_term(
         &mut self,
@@ -686,6 +704,7 @@ impl Td3 {
         potential: Option<&dyn Potential>,
         weight: f32,
         q_weight: f32,
+        phi_weight: f32,
         grads: &mut [f32],
     ) -> f32 {
         let (n, m) = (self.obs_dim, self.act_dim);
@@ -706,7 +725,7 @@ impl Td3 {
             let mut pi = h0.pi.clone();
             pi.extend_from_slice(&h1.pi);
             let (phi, grad) = p.phi_and_grad(raw, &pi, n, m, false);
-            total += phi.iter().sum::<f32>();
+            total += phi_weight * phi.iter().sum::<f32>();
             grad
         });
         let (g0, g1) = match &phi_grad {
@@ -730,7 +749,7 @@ impl Td3 {
                 for j in 0..m {
                     let mut d = h.input_grad[row * (n + m) + n + j];
                     if let Some(g) = gphi {
-                        d -= scale * g[row * m + j];
+                        d -= scale * phi_weight * g[row * m + j];
                     }
                     let p = h.pi[row * m + j];
                     h.dpi.push(d * (1.0 - p * p));

@@ -57,6 +57,10 @@ fn finite(mlp: &Mlp) -> bool {
 impl BurnTd3 {
     /// A fresh learner for `obs_dim` observations and `act_dim` actions.
     pub fn new(config: Td3Config, obs_dim: usize, act_dim: usize) -> Self {
+        assert!(
+            config.shaped_critic,
+            "the burn reference has the shaped critic only (learn.td3.shaped_critic = true)"
+        );
         let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);
         let sizes = |i: usize, o: usize| {

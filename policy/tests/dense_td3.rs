@@ -477,3 +477,60 @@ fn a_target_lies_in_its_bounds_and_meets_them_when_every_reward_is_at_one() {
         }
     }
 }
+
+#[test]
+fn an_unshaped_critic_learns_the_tasks_reward_and_the_advice_fades_out_of_the_actor() {
+    let mut rng = Rng::new(17);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    // The weights after `updates` updates: actor, then both critics.
+    let after =
+        |updates: usize, shaped_critic: bool, fade: usize, potential: Option<&GanPotential>| {
+            let mut td3 = Td3::new(
+                Td3Config {
+                    shaped_critic,
+                    critic_fade: fade,
+                    ..config()
+                },
+                N,
+                M,
+            );
+            let mut sampler = Rng::new(5);
+            for _ in 0..updates {
+                let batch = buffer.sample(64, &mut sampler);
+                td3.update(&batch, potential.map(|p| p as &dyn Potential), Some(&demos));
+            }
+            [
+                td3.actor.params,
+                td3.critics[0].params.clone(),
+                td3.critics[1].params.clone(),
+            ]
+        };
+    let plain = after(1, true, 1_000, None);
+    let unshaped = after(1, false, 1_000, Some(&gan));
+    let shaped = after(1, true, 1_000, Some(&gan));
+    assert_eq!(
+        unshaped[1..],
+        plain[1..],
+        "an unshaped critic's step saw the potential"
+    );
+    assert_ne!(
+        shaped[1..],
+        plain[1..],
+        "a shaped critic's step did not see the potential"
+    );
+    // While the fade runs, the advice moves the actor.
+    assert_ne!(
+        after(2, false, 1_000, Some(&gan))[0],
+        after(2, false, 1_000, None)[0],
+        "the potential left the actor's first step as it was"
+    );
+    // Once the fade is over (w = 1 from the first actor step at update 2), the run is plain
+    // TD3: the potential is out of the actor's objective and was never in the critics'.
+    assert_eq!(
+        after(6, false, 2, Some(&gan)),
+        after(6, false, 2, None),
+        "after the fade the potential still changed the update"
+    );
+}

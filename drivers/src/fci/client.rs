@@ -677,7 +677,14 @@ impl FciArm {
             }
             let gain = 4.0;
             let scale = (gain * dist).min(speed) / dist.max(1e-9);
-            let twist = [err[0] * scale, err[1] * scale, err[2] * scale, 0.0, 0.0, 0.0];
+            let twist = [
+                err[0] * scale,
+                err[1] * scale,
+                err[2] * scale,
+                0.0,
+                0.0,
+                0.0,
+            ];
             self.command(&ArmCommand::CartesianVelocity(twist))?;
         }
     }
@@ -724,7 +731,9 @@ impl FciArm {
     /// millimetres in Cartesian space.
     pub fn move_to_start(&mut self, tcp: [f64; 3], speed: f64) -> Result<(), DriverError> {
         let goal = crate::sim::ik_down(&self.chain, tcp).ok_or_else(|| {
-            DriverError::Reflex(format!("the episode's start {tcp:?} is out of the arm's reach"))
+            DriverError::Reflex(format!(
+                "the episode's start {tcp:?} is out of the arm's reach"
+            ))
         })?;
         let here = self.read()?.ee_position;
         if here[2] < tcp[2] - 1e-2 {

@@ -688,6 +688,11 @@ impl Config {
                 "learn.td3.clip_targets with learn.td3.gamma = 1: the return has no bound; set gamma below 1".into(),
             ));
         }
+        if !td3.shaped_critic && td3.critic_fade == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.shaped_critic = false with learn.td3.critic_fade = 0: the potential's weight 1 - w in the actor's objective is 0 from the first update, so it would only pretrain; set a fade".into(),
+            ));
+        }
         if td3.clip_targets && g.enabled {
             return Err(ConfigError::Invalid(
                 "learn.td3.clip_targets with GAIL (train.method = \"gail\"): its discriminator's rewards are not the task's; set clip_targets = false".into(),
