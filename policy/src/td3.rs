@@ -696,6 +696,7 @@ impl Td3 {
     /// potential's `phi_weight`, `Phi` only if `potential` is given: its value, with its
     /// gradient added to `grads`. Each half of the rows runs on a thread of its own (the
     /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
+    #[allow(clippy::too_many_arguments)]
     fn q_term(
         &mut self,
         s: &[f32],
