@@ -554,22 +554,19 @@ impl Td3 {
         // Shaped reward.
         let mut shaped = batch.reward.clone();
         let (mut phi_now, mut phi_next) = (Vec::new(), Vec::new());
-        if let (Some(p), false) = (potential, c.shaped_critic) {
-            let phi = p.values(&batch.obs, &batch.action, n, m);
-            stats.phi_mean = phi.iter().sum::<f32>() / b.max(1) as f32;
+        if let Some(p) = potential {
+            phi_now = p.values(&batch.obs, &batch.action, n, m);
+            stats.phi_mean = phi_now.iter().sum::<f32>() / b.max(1) as f32;
         }
         if let (Some(p), true) = (potential, c.shaped_critic) {
-            phi_now = p.values(&batch.obs, &batch.action, n, m);
             phi_next = p.values(&batch.next_obs, &self.scratch.next_action, n, m);
-            let (mut shaping_sum, mut phi_sum) = (0.0f32, 0.0f32);
+            let mut shaping_sum = 0.0f32;
             for r in 0..b {
                 let shaping = (phi_next[r] * discount(r) - phi_now[r]) * (1.0 - cut_shaping(r));
                 shaping_sum += shaping;
-                phi_sum += phi_now[r];
                 shaped[r] += shaping;
             }
             stats.shaping_mean = shaping_sum / b.max(1) as f32;
-            stats.phi_mean = phi_sum / b.max(1) as f32;
         }
 
         // Targets: both target critics at once.
@@ -592,7 +589,14 @@ impl Td3 {
                 if !c.clip_targets {
                     return y;
                 }
-                let phi = |v: &[f32]| v.get(r).copied().unwrap_or(0.0);
+                // The potential the critic's value carries: none for an unshaped critic.
+                let phi = |v: &[f32]| {
+                    if c.shaped_critic {
+                        v.get(r).copied().unwrap_or(0.0)
+                    } else {
+                        0.0
+                    }
+                };
                 let (low, high) = target_bounds(
                     c.reward_range,
                     gamma,
