@@ -40,6 +40,9 @@ use crate::cli::config::Config;
 use crate::control::{ClockKind, DriverKind};
 use crate::tasks::{EvalResult, RewardKind, Task};
 
+/// The learner's idle timeout at least, seconds, in a run in simulated time: an hour.
+const LOCKSTEP_IDLE_TIMEOUT: f64 = 3600.0;
+
 /// The run folder for `config` when `--out` is not given.
 pub fn default_out(config: &Config) -> PathBuf {
     let task = Task::new(config.task.clone());
@@ -137,15 +140,20 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
     if c.control.clock == ClockKind::Sim && c.control.lockstep_episodes == 0 {
         c.control.lockstep_episodes = 1;
     }
+    // No transition arrives while an evaluation runs, and a learner that took that for the
+    // end of the run would end it (the control process then waits for weights in vain). Here
+    // this process stops the learner when the run ends, so its idle timeout only has to
+    // outlast the longest quiet span.
     if c.control.clock == ClockKind::Wall {
-        // In real time no transition arrives while an evaluation runs (its episodes and the
-        // motions between them: a minute at the real-robot study's 3 x 20 s), and a learner
-        // that took that for the end of the run would stop learning at the first evaluation.
-        // Here this process stops the learner when the run ends, so its idle timeout only
-        // has to outlast the longest quiet span: an evaluation, twice, and a minute.
+        // In real time: an evaluation (its episodes and the motions between them: a minute at
+        // the real-robot study's 3 x 20 s), twice, and a minute.
         let episode = c.task.episode_steps as f64 * c.task.policy_period as f64 * c.sim.dt;
         let evaluation = c.control.eval_episodes as f64 * episode;
         c.learn.idle_timeout = c.learn.idle_timeout.max(2.0 * evaluation + 60.0);
+    } else {
+        // In simulated time an evaluation's wall time is the machine's: a 20-episode peg
+        // insertion evaluation beside eight other runs on two cores outlasted 30 s.
+        c.learn.idle_timeout = c.learn.idle_timeout.max(LOCKSTEP_IDLE_TIMEOUT);
     }
     c.learn.episodes = t.episodes;
     c.learn.log_file = quoted(&out.join("learn.mcap"));
@@ -886,12 +894,12 @@ fn supervise(
 
 #[cfg(test)]
 mod tests {
-    use super::snapshot;
+    use super::{LOCKSTEP_IDLE_TIMEOUT, snapshot};
     use crate::cli::config::Config;
     use std::path::Path;
 
     #[test]
-    fn a_wall_clock_learner_waits_out_an_evaluation_and_a_lockstep_one_keeps_its_timeout() {
+    fn a_learner_waits_out_an_evaluation_in_wall_and_in_simulated_time() {
         let mut config = Config::embedded("peg_insertion_real").unwrap();
         config.train.hil = true;
         config.control.eval_episodes = 3;
@@ -903,8 +911,10 @@ mod tests {
             "the learner would stop at the first evaluation: {} s",
             c.learn.idle_timeout
         );
+        // In simulated time the span depends on the machine's load, not on the config.
         let sim = Config::embedded("peg2d").unwrap();
         let s = snapshot(&sim, Path::new("/tmp/run"), None, None);
-        assert_eq!(s.learn.idle_timeout, sim.learn.idle_timeout);
+        assert!(sim.learn.idle_timeout < LOCKSTEP_IDLE_TIMEOUT);
+        assert_eq!(s.learn.idle_timeout, LOCKSTEP_IDLE_TIMEOUT);
     }
 }
