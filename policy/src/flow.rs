@@ -42,6 +42,10 @@ pub struct FlowConfig {
     pub bounded_k: f64,
     /// Seed.
     pub seed: u64,
+    /// Every this many steps (and at the last), the training loss on all demonstration pairs;
+    /// the flow keeps the weights where it was lowest. 0: the weights of the last step.
+    #[serde(default)]
+    pub keep_best_every: usize,
 }
 
 impl Default for FlowConfig {
@@ -56,6 +60,7 @@ impl Default for FlowConfig {
             scale: 3.0,
             bounded_k: 5.0,
             seed: 1,
+            keep_best_every: 0,
         }
     }
 }
@@ -259,9 +264,55 @@ pub fn log_prob_and_gradient(
     (lp, g)
 }
 
+/// How a flow's training went: what `FlowPotential::train` returns beside the flow.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlowFit {
+    /// The minibatch NLL of every step.
+    pub nll: Vec<f32>,
+    /// `(step, training loss on all demonstration pairs)` at each `keep_best_every` checkpoint.
+    pub checkpoints: Vec<(usize, f32)>,
+    /// The step whose weights the flow kept: the last one, or the best checkpoint's.
+    pub kept_step: usize,
+}
+
+/// Rows per forward pass when the loss is taken over all demonstration pairs.
+const FULL_DATA_CHUNK: usize = 4096;
+
+/// The training objective, `-mean log p + eta_reg * mean ||grad_z log p||^2`, over every row
+/// of `data` (flow coordinates, `d` columns), without a graph.
+fn full_data_loss(
+    maf: &Maf,
+    data: &[f32],
+    d: usize,
+    masks_data: &[Vec<f32>; 3],
+    config: &FlowConfig,
+    device: &Device,
+) -> f32 {
+    let maf = maf.clone().no_grad();
+    let rows = data.len() / d;
+    let (mut sum_lp, mut sum_g2) = (0.0f64, 0.0f64);
+    for chunk in data.chunks(FULL_DATA_CHUNK * d) {
+        let n = chunk.len() / d;
+        let z = tensor2(chunk.to_vec(), n, d, device);
+        let (lp, g) = log_prob_and_gradient(&maf, z, masks_data, config.hidden);
+        sum_lp += crate::nets::values(&lp.detach())
+            .iter()
+            .map(|&v| v as f64)
+            .sum::<f64>();
+        if config.eta_reg > 0.0 {
+            sum_g2 += crate::nets::values(&g.detach().powi_scalar(2))
+                .iter()
+                .map(|&v| v as f64)
+                .sum::<f64>();
+        }
+    }
+    (-sum_lp / rows as f64 + config.eta_reg * sum_g2 / rows as f64) as f32
+}
+
 impl FlowPotential {
     /// Trains a flow on demonstration observations and actions (row-major, raw); `progress`
-    /// gets the step and the NLL.
+    /// gets the step and the NLL. With `keep_best_every` the flow keeps the weights whose
+    /// loss on all demonstration pairs was lowest at its checkpoints.
     pub fn train(
         config: &FlowConfig,
         obs: &[f32],
@@ -269,7 +320,7 @@ impl FlowPotential {
         obs_dim: usize,
         act_dim: usize,
         mut progress: impl FnMut(usize, f32),
-    ) -> (Self, Vec<f32>) {
+    ) -> (Self, FlowFit) {
         let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);
         let rows = obs.len() / obs_dim;
@@ -297,6 +348,8 @@ impl FlowPotential {
         let mut maf = Maf::new(d, config.hidden, config.layers, &device, &mut rng);
         let mut opt: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
         let mut nll_curve = Vec::with_capacity(config.steps);
+        let mut checkpoints = Vec::new();
+        let mut best: Option<(f32, usize, Maf)> = None;
         for step in 0..config.steps {
             let mut batch = Vec::with_capacity(config.batch_size * d);
             for _ in 0..config.batch_size {
@@ -320,7 +373,21 @@ impl FlowPotential {
             maf = opt.step(config.lr, maf, grads);
             nll_curve.push(nll_value);
             progress(step, nll_value);
+            let every = config.keep_best_every;
+            if every > 0 && ((step + 1) % every == 0 || step + 1 == config.steps) {
+                let loss = full_data_loss(&maf, &data, d, &masks_data, config, &device);
+                checkpoints.push((step, loss));
+                // NaN never compares below, so a diverged checkpoint is never kept.
+                if best.as_ref().is_none_or(|(b, _, _)| loss < *b) {
+                    best = Some((loss, step, maf.clone()));
+                }
+            }
         }
+        let last = config.steps.saturating_sub(1);
+        let (kept_step, maf) = match best {
+            Some((_, step, kept)) => (step, kept),
+            None => (last, maf),
+        };
         (
             Self {
                 maf: maf.no_grad(),
@@ -332,7 +399,11 @@ impl FlowPotential {
                 bounded_k: config.bounded_k,
                 obs_dim,
             },
-            nll_curve,
+            FlowFit {
+                nll: nll_curve,
+                checkpoints,
+                kept_step,
+            },
         )
     }
 

@@ -194,7 +194,8 @@ fn log_density_of_a_gaussian_mixture_is_within_a_tenth_of_a_nat() {
         steps: 1500,
         ..Default::default()
     };
-    let (flow, curve) = FlowPotential::train(&config, &obs, &act, 1, 1, |_, _| {});
+    let (flow, fit) = FlowPotential::train(&config, &obs, &act, 1, 1, |_, _| {});
+    let curve = fit.nll;
     assert!(curve.last().unwrap() < &curve[0]);
     let held_out: Vec<[f64; 2]> = (0..2000).map(|_| sample(&mut rng)).collect();
     // The flow sees the normalised observation: undo that Jacobian to compare densities of x.
@@ -212,4 +213,66 @@ fn log_density_of_a_gaussian_mixture_is_within_a_tenth_of_a_nat() {
     let truth: f64 = held_out.iter().map(|&p| density(p).ln()).sum::<f64>() / 2000.0;
     eprintln!("held-out mean log-likelihood: flow {ours:.4}, truth {truth:.4}");
     assert!((ours - truth).abs() < 0.1, "flow {ours} vs truth {truth}");
+}
+
+/// `keep_best_every`: the checkpoints do not change the training (the same minibatch NLL at
+/// every step as without them), the flow keeps the checkpoint with the lowest loss on all
+/// pairs, and that loss is the kept flow's own mean NLL over the data, recomputed here.
+#[test]
+fn keep_best_keeps_the_checkpoint_with_the_lowest_loss_on_all_pairs() {
+    let mut rng = Rng::new(5);
+    // A thin ridge (the action a function of the state, as a noise-free expert's): the fit
+    // climbs it in bursts and falls off it now and then at this learning rate.
+    let obs: Vec<f32> = (0..600).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+    let act: Vec<f32> = obs
+        .iter()
+        .map(|&x| 0.5 * x + 0.01 * rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let plain_config = FlowConfig {
+        layers: 2,
+        hidden: 32,
+        lr: 5e-3,
+        batch_size: 64,
+        steps: 400,
+        ..Default::default()
+    };
+    let config = FlowConfig {
+        keep_best_every: 25,
+        ..plain_config.clone()
+    };
+    let (plain, plain_fit) = FlowPotential::train(&plain_config, &obs, &act, 1, 1, |_, _| {});
+    let (kept, fit) = FlowPotential::train(&config, &obs, &act, 1, 1, |_, _| {});
+    assert!(plain_fit.checkpoints.is_empty());
+    assert_eq!(plain_fit.kept_step, 399);
+    assert_eq!(plain_fit.nll, fit.nll, "checkpoints changed the training");
+    let steps: Vec<usize> = fit.checkpoints.iter().map(|c| c.0).collect();
+    assert_eq!(steps, (1..=16).map(|k| 25 * k - 1).collect::<Vec<_>>());
+    let (best_step, best_loss) = fit
+        .checkpoints
+        .iter()
+        .copied()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    assert_eq!(fit.kept_step, best_step);
+    let z: Vec<f32> = kept
+        .norm
+        .normalize(&obs)
+        .iter()
+        .zip(&act)
+        .flat_map(|(&o, &a)| [o, a])
+        .collect();
+    let mean_nll = |f: &FlowPotential| -> f32 {
+        -f.log_prob(&z).iter().map(|&l| l as f64).sum::<f64>() as f32 / 600.0
+    };
+    let ours = mean_nll(&kept);
+    assert!(
+        (ours - best_loss).abs() <= 1e-4 * (1.0 + best_loss.abs()),
+        "kept flow's NLL {ours} vs its checkpoint's {best_loss}"
+    );
+    let last_loss = fit.checkpoints.last().unwrap().1;
+    assert!(
+        (mean_nll(&plain) - last_loss).abs() <= 1e-4 * (1.0 + last_loss.abs()),
+        "the plain flow is the last checkpoint"
+    );
+    eprintln!("kept step {best_step}: {best_loss:.4}; last {last_loss:.4}");
 }

@@ -38,8 +38,8 @@ fn small_flow(file: &str) -> (advice_policy::flow::FlowPotential, Vec<f32>, Demo
         lr: 1e-3,
         ..Default::default()
     };
-    let (flow, nll) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
-    (flow, nll, (obs, actions, n, m))
+    let (flow, fit) = FlowPotential::train(&config, &obs, &actions, n, m, |_, _| {});
+    (flow, fit.nll, (obs, actions, n, m))
 }
 
 /// P(Phi(s, a_demo) > Phi(s, a_other)) over demonstration states, with 5 uniformly random

@@ -295,15 +295,36 @@ fn train_one(
             obs.len() / n,
             flow.steps
         );
-        let (potential, nll) = FlowPotential::train(flow, obs, actions, n, m, |step, loss| {
+        let (potential, fit) = FlowPotential::train(flow, obs, actions, n, m, |step, loss| {
             if step % 100 == 0 || step + 1 == flow.steps {
                 eprintln!("step {:>6}/{}  losses/nll {loss:.4}", step + 1, flow.steps);
             }
         });
+        if let Some(&(_, loss)) = fit.checkpoints.iter().find(|(s, _)| *s == fit.kept_step) {
+            println!(
+                "kept the flow of step {} of {} (loss on all {} pairs {loss:.4}; at the last step {:.4})",
+                fit.kept_step + 1,
+                flow.steps,
+                obs.len() / n,
+                fit.checkpoints.last().map_or(f32::NAN, |c| c.1)
+            );
+        }
         potential.save(file, m)?;
-        csv.push_str("step,losses/nll\n");
-        for (i, v) in nll.iter().enumerate() {
-            csv.push_str(&format!("{i},{v}\n"));
+        if fit.checkpoints.is_empty() {
+            csv.push_str("step,losses/nll\n");
+            for (i, v) in fit.nll.iter().enumerate() {
+                csv.push_str(&format!("{i},{v}\n"));
+            }
+        } else {
+            // losses/full_data: the loss on all pairs, at keep_best_every's checkpoints only.
+            csv.push_str("step,losses/nll,losses/full_data\n");
+            let mut checkpoints = fit.checkpoints.iter().peekable();
+            for (i, v) in fit.nll.iter().enumerate() {
+                match checkpoints.next_if(|(s, _)| *s == i) {
+                    Some((_, full)) => csv.push_str(&format!("{i},{v},{full}\n")),
+                    None => csv.push_str(&format!("{i},{v},\n")),
+                }
+            }
         }
     }
     Ok(csv)
