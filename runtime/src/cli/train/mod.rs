@@ -40,7 +40,8 @@ use crate::cli::config::Config;
 use crate::control::{ClockKind, DriverKind};
 use crate::tasks::{EvalResult, RewardKind, Task};
 
-/// The learner's idle timeout at least, seconds, in a run in simulated time: an hour.
+/// The learner's idle timeout and the control process's lockstep timeout at least, seconds,
+/// in a run in simulated time: an hour.
 const LOCKSTEP_IDLE_TIMEOUT: f64 = 3600.0;
 
 /// The run folder for `config` when `--out` is not given.
@@ -154,6 +155,11 @@ fn snapshot(config: &Config, out: &Path, demos: Option<&Path>, potential: Option
         // In simulated time an evaluation's wall time is the machine's: a 20-episode peg
         // insertion evaluation beside eight other runs on two cores outlasted 30 s.
         c.learn.idle_timeout = c.learn.idle_timeout.max(LOCKSTEP_IDLE_TIMEOUT);
+        // The same holds for the control process's wait for the learner's weights after each
+        // episode (an episode's updates, or a restarted learner's replay of the logs). This
+        // process watches the learner and stops the run if it fails for good, so the wait
+        // need not be the safety net.
+        c.control.lockstep_timeout = c.control.lockstep_timeout.max(LOCKSTEP_IDLE_TIMEOUT);
     }
     c.learn.episodes = t.episodes;
     c.learn.log_file = quoted(&out.join("learn.mcap"));
@@ -899,7 +905,7 @@ mod tests {
     use std::path::Path;
 
     #[test]
-    fn a_learner_waits_out_an_evaluation_in_wall_and_in_simulated_time() {
+    fn a_learner_and_a_lockstep_wait_outlast_a_loaded_machine_in_simulated_time() {
         let mut config = Config::embedded("peg_insertion_real").unwrap();
         config.train.hil = true;
         config.control.eval_episodes = 3;
@@ -916,5 +922,9 @@ mod tests {
         let s = snapshot(&sim, Path::new("/tmp/run"), None, None);
         assert!(sim.learn.idle_timeout < LOCKSTEP_IDLE_TIMEOUT);
         assert_eq!(s.learn.idle_timeout, LOCKSTEP_IDLE_TIMEOUT);
+        assert!(sim.control.lockstep_timeout < LOCKSTEP_IDLE_TIMEOUT);
+        assert_eq!(s.control.lockstep_timeout, LOCKSTEP_IDLE_TIMEOUT);
+        // In wall time the control process keeps its own bound.
+        assert_eq!(c.control.lockstep_timeout, config.control.lockstep_timeout);
     }
 }
