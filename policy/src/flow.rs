@@ -46,6 +46,20 @@ pub struct FlowConfig {
     /// the flow keeps the weights where it was lowest. 0: the weights of the last step.
     #[serde(default)]
     pub keep_best_every: usize,
+    /// Standardise `log p` on the demonstrations, as the GAN's critic is:
+    /// `Phi = scale * (logaddexp(z, -floor) + floor)` with `z = (log p - mean) / std` over all
+    /// demonstration pairs, so the potential's spread on the demonstrations is `scale` whatever
+    /// the density's units (`bounded_k` is then unused). false: the bounded form.
+    #[serde(default)]
+    pub standardize: bool,
+    /// Soft floor of the standardised potential, in standard deviations of `log p` below its
+    /// mean on the demonstrations (0: none).
+    #[serde(default = "default_floor")]
+    pub floor: f64,
+}
+
+fn default_floor() -> f64 {
+    3.0
 }
 
 impl Default for FlowConfig {
@@ -61,6 +75,8 @@ impl Default for FlowConfig {
             bounded_k: 5.0,
             seed: 1,
             keep_best_every: 0,
+            standardize: false,
+            floor: default_floor(),
         }
     }
 }
@@ -141,6 +157,9 @@ pub struct FlowPotential {
     pub scale: f64,
     /// Bounded form's `k` (0: unbounded).
     pub bounded_k: f64,
+    /// `(mean, std, floor)` of `log p` on the demonstrations for the standardised form; None:
+    /// the bounded form.
+    pub standardized: Option<(f64, f64, f64)>,
     obs_dim: usize,
 }
 
@@ -388,17 +407,32 @@ impl FlowPotential {
             Some((_, step, kept)) => (step, kept),
             None => (last, maf),
         };
+        let mut potential = Self {
+            maf: maf.no_grad(),
+            masks_data,
+            dim: d,
+            hidden: config.hidden,
+            norm,
+            scale: config.scale,
+            bounded_k: config.bounded_k,
+            standardized: None,
+            obs_dim,
+        };
+        if config.standardize {
+            // Over every pair; a pair whose density is not finite is left out of the moments.
+            let lp: Vec<f64> = data
+                .chunks(4096 * d)
+                .flat_map(|chunk| potential.log_prob(chunk))
+                .map(|v| v as f64)
+                .filter(|v| v.is_finite())
+                .collect();
+            let n = lp.len().max(1) as f64;
+            let mean = lp.iter().sum::<f64>() / n;
+            let var = lp.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+            potential.standardized = Some((mean, var.sqrt().max(1e-6), config.floor));
+        }
         (
-            Self {
-                maf: maf.no_grad(),
-                masks_data,
-                dim: d,
-                hidden: config.hidden,
-                norm,
-                scale: config.scale,
-                bounded_k: config.bounded_k,
-                obs_dim,
-            },
+            potential,
             FlowFit {
                 nll: nll_curve,
                 checkpoints,
@@ -437,7 +471,14 @@ impl FlowPotential {
         // be, so they get the lowest potential.
         let nan = lp.clone().is_nan();
         let lp = lp.mask_fill(nan, -1e30);
-        if self.bounded_k > 0.0 {
+        if let Some((mean, std, floor)) = self.standardized {
+            let z = lp.sub_scalar(mean).div_scalar(std);
+            if floor > 0.0 {
+                soft_floor(z, floor).mul_scalar(self.scale)
+            } else {
+                z.mul_scalar(self.scale)
+            }
+        } else if self.bounded_k > 0.0 {
             // log(p + e^-k) + k = logaddexp(log p, -k) + k.
             soft_floor(lp, self.bounded_k).mul_scalar(self.scale / self.bounded_k)
         } else {
@@ -464,13 +505,16 @@ impl Potential for FlowPotential {
         self.phi_of_log_prob(self.log_prob_of(obs, action))
     }
 
-    /// `scale * log p / k`: the bounded potential's maximisers, with the unbounded log
-    /// density's gradient far from the data.
+    /// `scale * log p / k` (standardised: `scale * z`): the bounded potential's maximisers,
+    /// with the unbounded log density's gradient far from the data.
     fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         let lp = self.log_prob_of(obs, action);
         let nan = lp.clone().is_nan();
-        lp.mask_fill(nan, -1e6)
-            .mul_scalar(self.scale / self.bounded_k.max(1.0))
+        let lp = lp.mask_fill(nan, -1e6);
+        match self.standardized {
+            Some((mean, std, _)) => lp.sub_scalar(mean).mul_scalar(self.scale / std),
+            None => lp.mul_scalar(self.scale / self.bounded_k.max(1.0)),
+        }
     }
 }
 
@@ -510,6 +554,12 @@ impl FlowPotential {
             ("scale".to_string(), self.scale.to_string()),
             ("bounded_k".to_string(), self.bounded_k.to_string()),
         ]);
+        let mut meta = meta;
+        if let Some((mean, std, floor)) = self.standardized {
+            meta.insert("log_p_mean".to_string(), mean.to_string());
+            meta.insert("log_p_std".to_string(), std.to_string());
+            meta.insert("floor".to_string(), floor.to_string());
+        }
         let (mean, std) = (self.norm.mean(), self.norm.std());
         crate::checkpoint::save_layers(
             path,
@@ -551,6 +601,21 @@ impl FlowPotential {
             norm: ck.obs_norm(obs_dim)?,
             scale: ck.meta_number("scale")?,
             bounded_k: ck.meta_number("bounded_k")?,
+            // Files of the bounded form (and those written before the standardised one
+            // existed) carry no moments.
+            standardized: match ck.meta("log_p_mean") {
+                Err(crate::checkpoint::CheckpointError::Missing { .. }) => None,
+                _ => {
+                    let std = ck.meta_number("log_p_std")?;
+                    if !(std.is_finite() && std > 0.0) {
+                        return Err(crate::checkpoint::CheckpointError::Missing {
+                            path: path.to_path_buf(),
+                            name: format!("a positive finite log_p_std (it is {std})"),
+                        });
+                    }
+                    Some((ck.meta_number("log_p_mean")?, std, ck.meta_number("floor")?))
+                }
+            },
             obs_dim,
         })
     }

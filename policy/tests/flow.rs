@@ -276,3 +276,93 @@ fn keep_best_keeps_the_checkpoint_with_the_lowest_loss_on_all_pairs() {
     );
     eprintln!("kept step {best_step}: {best_loss:.4}; last {last_loss:.4}");
 }
+
+#[test]
+fn a_standardised_flow_has_the_spread_of_its_scale_on_the_demonstrations_and_survives_a_reload() {
+    let mut rng = Rng::new(9);
+    // Most pairs at one point (an expert at rest after the task), the rest spread: the density
+    // of the bounded form is then far larger at the rest than anywhere on the way.
+    let (mut obs, mut act) = (Vec::new(), Vec::new());
+    for i in 0..600 {
+        if i % 3 == 0 {
+            let x = rng.range(-1.0, 1.0) as f32;
+            obs.push(x);
+            act.push(-0.5 * x + 0.05 * rng.range(-1.0, 1.0) as f32);
+        } else {
+            obs.push(0.0 + 0.001 * rng.range(-1.0, 1.0) as f32);
+            act.push(0.001 * rng.range(-1.0, 1.0) as f32);
+        }
+    }
+    let base = FlowConfig {
+        layers: 2,
+        hidden: 32,
+        lr: 2e-3,
+        batch_size: 64,
+        steps: 300,
+        scale: 3.0,
+        ..Default::default()
+    };
+    let raw = FlowConfig {
+        standardize: true,
+        floor: 0.0,
+        ..base.clone()
+    };
+    let floored = FlowConfig {
+        standardize: true,
+        floor: 3.0,
+        ..base.clone()
+    };
+    let (bounded, _) = FlowPotential::train(&base, &obs, &act, 1, 1, |_, _| {});
+    let (plain, _) = FlowPotential::train(&raw, &obs, &act, 1, 1, |_, _| {});
+    let (soft, _) = FlowPotential::train(&floored, &obs, &act, 1, 1, |_, _| {});
+    assert!(bounded.standardized.is_none());
+    // The same training: only the form of Phi differs.
+    assert_eq!(
+        plain.log_prob_of_rows(&obs, &act, 1),
+        bounded.log_prob_of_rows(&obs, &act, 1)
+    );
+    let moments = |v: &[f32]| {
+        let n = v.len() as f64;
+        let m = v.iter().map(|&x| x as f64).sum::<f64>() / n;
+        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / n).sqrt();
+        (m, s)
+    };
+    let (m, s) = moments(&plain.values(&obs, &act, 1));
+    assert!(
+        m.abs() < 1e-3 && (s - 3.0).abs() < 1e-3,
+        "mean {m}, std {s}"
+    );
+    let (_, bounded_spread) = moments(&bounded.values(&obs, &act, 1));
+    // The bounded form's spread is in the density's units instead.
+    assert!(
+        (bounded_spread - 3.0).abs() > 0.1,
+        "the bounded form's spread {bounded_spread}"
+    );
+    // With the floor: never below 0, and within the floor's softness of 3 * (z + 3) above it.
+    let lp = plain.log_prob_of_rows(&obs, &act, 1);
+    let (mean, std, floor) = soft.standardized.unwrap();
+    assert_eq!(floor, 3.0);
+    for (phi, l) in soft.values(&obs, &act, 1).iter().zip(&lp) {
+        let z = (*l as f64 - mean) / std;
+        assert!(*phi >= 0.0);
+        assert!(*phi as f64 >= 3.0 * (z + 3.0) - 1e-3);
+        assert!(*phi as f64 <= 3.0 * ((z + 3.0).max(0.0) + 2f64.ln()) + 1e-3);
+    }
+    // Saved and loaded, the same values; a file whose spread is not positive is refused.
+    let dir = std::env::temp_dir().join(format!("advice-flow-std-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("flow.safetensors");
+    soft.save(&file, 1).unwrap();
+    let back = FlowPotential::load(&file, 1, 1).unwrap();
+    assert_eq!(back.standardized, soft.standardized);
+    assert_eq!(back.values(&obs, &act, 1), soft.values(&obs, &act, 1));
+    let mut broken = soft;
+    broken.standardized = Some((mean, 0.0, floor));
+    broken.save(&file, 1).unwrap();
+    let err = FlowPotential::load(&file, 1, 1)
+        .err()
+        .expect("a zero std is refused")
+        .to_string();
+    assert!(err.contains("log_p_std"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -134,6 +134,26 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         )
         .is_ok()
     );
+    // A lockstep wait with no iceoryx2 would wait for weights no learner can send.
+    let msg = load(
+        None,
+        None,
+        &sets(&["control.ipc=false", "control.lockstep_episodes=1"]),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        msg.contains("control.lockstep_episodes") && msg.contains("control.ipc"),
+        "{msg}"
+    );
+    assert!(
+        load(
+            None,
+            None,
+            &sets(&["control.ipc=false", "control.lockstep_episodes=0"])
+        )
+        .is_ok()
+    );
     let file = std::env::temp_dir().join(format!("advice-config-toml-{}.toml", std::process::id()));
     std::fs::write(&file, "[task\nkind = 1").unwrap();
     assert!(matches!(

@@ -600,6 +600,9 @@ impl Config {
         if c.lockstep_episodes > 0 && c.clock == ClockKind::Wall {
             return Err(ConfigError::Invalid("`control.lockstep_episodes` needs `control.clock = \"sim\"`: in wall time the loop never waits".into()));
         }
+        if c.lockstep_episodes > 0 && !c.ipc {
+            return Err(ConfigError::Invalid("`control.lockstep_episodes` needs `control.ipc = true`: without iceoryx2 no learner can send the weights the loop would wait for (set `control.lockstep_episodes = 0` to run an actor on its own)".into()));
+        }
         self.safety.validate().map_err(ConfigError::Invalid)?;
         let f = &self.driver.fci;
         range("driver.fci.lost_after", f.lost_after, 0.002, 10.0)?;
