@@ -835,7 +835,8 @@ fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_fi
     gaps.sort_unstable();
     assert_eq!(gaps[gaps.len() / 2], 20, "median tick gap: {gaps:?}");
     // A frame message with every state: the same stamps on both channels, but for the one
-    // message the viewer's own deadline may cut between the two of a tick.
+    // message the viewer's subscription or its own deadline may cut between the two of a
+    // tick (at the start or at the end).
     let stamps = |topic: &str| -> Vec<u64> {
         got["stamps"][topic]
             .as_array()
@@ -844,7 +845,14 @@ fn the_live_view_streams_at_its_rate_and_a_stalled_or_killed_viewer_costs_the_fi
             .map(|t| t.as_u64().unwrap())
             .collect()
     };
-    let (state, tf) = (stamps("/robot/state"), stamps("/tf"));
+    let (mut state, mut tf) = (stamps("/robot/state"), stamps("/tf"));
+    if let (Some(&s), Some(&t)) = (state.first(), tf.first()) {
+        if s < t {
+            state.remove(0);
+        } else if t < s {
+            tf.remove(0);
+        }
+    }
     let both = state.len().min(tf.len());
     assert!(both >= 50, "{got}");
     assert!(
