@@ -421,15 +421,13 @@ impl FlowPotential {
         if config.standardize {
             // Over every pair; a pair whose density is not finite is left out of the moments.
             let lp: Vec<f64> = data
-                .chunks(4096 * d)
+                .chunks(FULL_DATA_CHUNK * d)
                 .flat_map(|chunk| potential.log_prob(chunk))
                 .map(|v| v as f64)
                 .filter(|v| v.is_finite())
                 .collect();
-            let n = lp.len().max(1) as f64;
-            let mean = lp.iter().sum::<f64>() / n;
-            let var = lp.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-            potential.standardized = Some((mean, var.sqrt().max(1e-6), config.floor));
+            let (mean, std) = crate::nets::standardizing_moments(&lp);
+            potential.standardized = Some((mean, std, config.floor));
         }
         (
             potential,
@@ -545,7 +543,7 @@ impl FlowPotential {
                     .map(move |(l, layer)| (format!("maf.blocks.{b}.layers.{l}"), layer))
             })
             .collect();
-        let meta = std::collections::HashMap::from([
+        let mut meta = std::collections::HashMap::from([
             ("kind".to_string(), "flow".to_string()),
             ("obs_dim".to_string(), self.obs_dim.to_string()),
             ("act_dim".to_string(), act_dim.to_string()),
@@ -554,7 +552,6 @@ impl FlowPotential {
             ("scale".to_string(), self.scale.to_string()),
             ("bounded_k".to_string(), self.bounded_k.to_string()),
         ]);
-        let mut meta = meta;
         if let Some((mean, std, floor)) = self.standardized {
             meta.insert("log_p_mean".to_string(), mean.to_string());
             meta.insert("log_p_std".to_string(), std.to_string());

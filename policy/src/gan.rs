@@ -270,9 +270,8 @@ impl GanPotential {
                     .forward(tensor2(data.clone(), rows, dim, &device))
                     .detach(),
             );
-            let mean = d.iter().map(|&x| x as f64).sum::<f64>() / rows as f64;
-            let var = d.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / rows as f64;
-            (potential.d_mean, potential.d_std) = (mean, var.sqrt().max(1e-6));
+            let d: Vec<f64> = d.iter().map(|&x| x as f64).collect();
+            (potential.d_mean, potential.d_std) = crate::nets::standardizing_moments(&d);
         }
         (potential, history)
     }

@@ -25,6 +25,16 @@ pub fn values<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
     t.to_data().as_slice::<f32>().expect("f32 tensor").to_vec()
 }
 
+/// Mean and standard deviation (over the values, not a sample) of `values`, the deviation at
+/// least 1e-6: the moments both potentials standardise by on their demonstrations (the GAN's
+/// critic, the flow's `log p`). No values: 0 and 1e-6.
+pub fn standardizing_moments(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt().max(1e-6))
+}
+
 /// `logaddexp(x, -k) + k`, elementwise and differentiable: about `x + k` well above `-k`,
 /// about 0 well below it, never below 0. Computed as `max(x, -k) + log(1 + e^-|x + k|)`, which
 /// does not overflow. The bounded form of both potentials (the flow's `log p`, the GAN's

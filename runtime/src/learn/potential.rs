@@ -310,21 +310,24 @@ fn train_one(
             );
         }
         potential.save(file, m)?;
-        if fit.checkpoints.is_empty() {
-            csv.push_str("step,losses/nll\n");
-            for (i, v) in fit.nll.iter().enumerate() {
-                csv.push_str(&format!("{i},{v}\n"));
-            }
+        // losses/full_data: the loss on all pairs, at keep_best_every's checkpoints only (the
+        // column only when there are checkpoints).
+        let full_data = !fit.checkpoints.is_empty();
+        csv.push_str(if full_data {
+            "step,losses/nll,losses/full_data\n"
         } else {
-            // losses/full_data: the loss on all pairs, at keep_best_every's checkpoints only.
-            csv.push_str("step,losses/nll,losses/full_data\n");
-            let mut checkpoints = fit.checkpoints.iter().peekable();
-            for (i, v) in fit.nll.iter().enumerate() {
-                match checkpoints.next_if(|(s, _)| *s == i) {
-                    Some((_, full)) => csv.push_str(&format!("{i},{v},{full}\n")),
-                    None => csv.push_str(&format!("{i},{v},\n")),
+            "step,losses/nll\n"
+        });
+        let mut checkpoints = fit.checkpoints.iter().peekable();
+        for (i, v) in fit.nll.iter().enumerate() {
+            csv.push_str(&format!("{i},{v}"));
+            if full_data {
+                csv.push(',');
+                if let Some((_, full)) = checkpoints.next_if(|(s, _)| *s == i) {
+                    csv.push_str(&full.to_string());
                 }
             }
+            csv.push('\n');
         }
     }
     Ok(csv)
