@@ -768,3 +768,74 @@ fn the_object_to_pick_is_drawn_where_it_is_at_every_policy_step() {
     assert!(moved > 0.05, "the expert carried it {moved} m");
     assert!(info.episodes[0].1, "the expert placed it");
 }
+
+#[test]
+fn a_quiet_training_episode_acts_as_an_evaluation_and_its_transitions_are_logged() {
+    // Every other training episode is quiet: with no evaluation noise its actions are the
+    // actor's own; the others here are all random actions.
+    let weights = advice_policy::ActorWeights::random(&[4, 16, 2], 1, 5);
+    let blob = temp("quiet-actor.advw");
+    std::fs::write(&blob, weights.to_blob()).unwrap();
+    let dir = temp("quiet-log");
+    let o = advice(&[
+        "control",
+        "--task",
+        "peg2d",
+        "--set",
+        &format!("control.actor=\"{}\"", blob.display()),
+        "--set",
+        "control.ipc=false",
+        "--set",
+        "control.episodes=4",
+        "--set",
+        "control.eval_every=0",
+        "--set",
+        "control.quiet_every=2",
+        "--set",
+        "control.eval_noise=0",
+        "--set",
+        "control.random_action_probability=1",
+        "--set",
+        &format!("control.log_dir=\"{}\"", dir.display()),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+    let mut actor = advice_policy::Actor::from_blob(&weights.to_blob()).unwrap();
+    let mut seen = [0usize; 4];
+    for (_, _, t) in info
+        .messages
+        .iter()
+        .filter(|(t, _, _)| t == "/control/transition")
+    {
+        let episode = t["episode"].as_u64().unwrap() as usize;
+        let numbers = |key: &str| -> Vec<f64> {
+            t[key]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        };
+        let (obs, logged) = (numbers("obs"), numbers("action"));
+        let mut own = [0.0; 2];
+        actor.forward(&obs[..4], &mut own);
+        let gap = own
+            .iter()
+            .zip(&logged)
+            .map(|(a, b)| (a.clamp(-1.0, 1.0) - b).abs())
+            .fold(0.0, f64::max);
+        if episode % 2 == 1 {
+            assert!(
+                gap < 1e-9,
+                "quiet episode {episode}: {logged:?} against the actor's {own:?}"
+            );
+        } else {
+            assert!(gap > 1e-3, "episode {episode} explored nothing: {logged:?}");
+        }
+        seen[episode] += 1;
+    }
+    assert_eq!(
+        seen, [40; 4],
+        "every step of every training episode is logged"
+    );
+}

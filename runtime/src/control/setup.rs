@@ -66,6 +66,11 @@ pub struct ControlConfig {
     pub eval_episodes: u64,
     /// Std of the Gaussian noise on the actor's actions during evaluation (no random actions).
     pub eval_noise: f64,
+    /// Every this many training episodes, one runs as an evaluation acts (`eval_noise`, no
+    /// random actions) and trains as any other: its transitions go to the learner, so the
+    /// replay buffer holds the states the evaluated policy itself reaches (0: never).
+    #[serde(default)]
+    pub quiet_every: u64,
     /// Evaluation results, one JSON line per evaluation, appended. Empty: stdout only.
     pub eval_file: String,
     /// The actor of the best evaluation so far (highest success rate, then highest return)

@@ -363,6 +363,13 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         }
     }
 
+    /// Whether the training episode running is a quiet one (`control.quiet_every`): the
+    /// actor acts as in an evaluation, and its transitions train.
+    fn quiet_episode(&self) -> bool {
+        let every = self.config.quiet_every;
+        every > 0 && (self.schedule.trained() + 1) % every == 0
+    }
+
     /// The policy's action on the current observation, with exploration (training) or
     /// evaluation noise, mapped to the arm's twist and the gripper.
     fn choose_action(&mut self, state: &RobotState) {
@@ -374,6 +381,11 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             self.action
                 .iter_mut()
                 .for_each(|a| *a = (*a + noise * self.eval_explore.normal()).clamp(-1.0, 1.0));
+        } else if matches!(self.policy, ActivePolicy::Actor(_)) && self.quiet_episode() {
+            let noise = c.eval_noise;
+            self.action
+                .iter_mut()
+                .for_each(|a| *a = (*a + noise * self.explore.normal()).clamp(-1.0, 1.0));
         } else if matches!(self.policy, ActivePolicy::Actor(_)) {
             if self.explore.uniform() < c.random_action_probability {
                 self.action
