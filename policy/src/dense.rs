@@ -16,8 +16,9 @@ use gemm::Parallelism;
 use crate::Rng;
 use crate::actor::{Activation, ActorWeights};
 
-/// A function compiled twice: for any x86-64 and for AVX2 with FMA, picked at run time. The
-/// body is plain Rust (no fused multiply-adds are introduced, so both give the same bits).
+/// A function compiled three times: for any x86-64, for AVX2 with FMA and for AVX-512, picked
+/// at run time. The body is plain Rust (no fused multiply-adds are introduced, so all give the
+/// same bits).
 macro_rules! wide {
     ($(#[$m:meta])* pub fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
         $(#[$m])*
@@ -26,9 +27,17 @@ macro_rules! wide {
             fn plain($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    plain($($arg),*)
+                }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn avx2($($arg: $ty),*) {
                     plain($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: this CPU has the features `avx512` is compiled for.
+                    return unsafe { avx512($($arg),*) };
                 }
                 if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                     // SAFETY: this CPU has the features `avx2` is compiled for.

@@ -273,6 +273,7 @@ pub fn run_learn(
         "TD3 update, hidden {hidden:?}, batch {batch}, obs {obs_dim}, act {act_dim}, policy delay 2, {} thread(s) available",
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
+    product_rates(hidden.iter().copied().max().unwrap_or(256), batch);
     let mut rates = LearnRates {
         advice: [0.0; 2],
         burn: [0.0; 2],
@@ -339,6 +340,31 @@ pub fn run_learn(
         }
     }
     rates
+}
+
+/// What the learner's products reach on their own: a `[batch, width] x [width, width]` product
+/// (a hidden layer's forward) on one thread and on two, the ceiling the update's matrix work
+/// is measured against.
+fn product_rates(width: usize, batch: usize) {
+    let a = vec![0.5f32; batch * width];
+    let b = vec![0.25f32; width * width];
+    let mut c = vec![0.0f32; batch * width];
+    let mut line = format!("  one [{batch} x {width}] x [{width} x {width}] product:");
+    for threads in [1, 2] {
+        let run = |c: &mut [f32], n: usize| {
+            for _ in 0..n {
+                advice_policy::dense::matmul((batch, width, width), c, false, &a, false, &b, false, threads);
+            }
+        };
+        run(&mut c, 20);
+        let n = 400;
+        let start = Instant::now();
+        run(&mut c, n);
+        let secs = start.elapsed().as_secs_f64();
+        let flops = 2.0 * (batch * width * width) as f64 * n as f64;
+        line += &format!(" {:.1} GFLOP/s on {threads} thread(s);", flops / secs / 1e9);
+    }
+    println!("{}", line.trim_end_matches(';'));
 }
 
 /// A reference implementation run by a Python: its script (carried in the binary, fed to

@@ -737,15 +737,15 @@ impl Config {
         self.task.policy_period as f64 * self.sim.dt
     }
 
-    /// The faster physics of docs/sim.md, at the same policy rate: 2 ms steps of two 1 ms
+    /// The faster physics of docs/sim.md, at the same policy rate: 4 ms steps of four 1 ms
     /// solver substeps (the contact solver keeps its 1 ms; the arm's controller and the loop
-    /// run at 500 Hz), and on the peg tasks rigid fingers. As settings, for a 10 Hz task:
-    /// `sim.dt=0.002 sim.solver_iterations=2 task.policy_period=50 sim.rigid_fingers=true`
+    /// run at 250 Hz), and on the peg tasks rigid fingers. As settings, for a 10 Hz task:
+    /// `sim.dt=0.004 sim.solver_iterations=4 task.policy_period=25 sim.rigid_fingers=true`
     /// (`false` on pick and place).
     pub fn use_fast_physics(&mut self) {
         let policy_dt = self.policy_dt();
-        self.sim.dt = 0.002;
-        self.sim.solver_iterations = 2;
+        self.sim.dt = 0.004;
+        self.sim.solver_iterations = 4;
         self.task.policy_period = (policy_dt / self.sim.dt).round().max(1.0) as usize;
         self.sim.rigid_fingers = self.task.kind != TaskKind::PickAndPlace;
     }
