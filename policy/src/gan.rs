@@ -126,6 +126,9 @@ pub struct GanPotential {
     obs_dim: usize,
     /// The critic as a hand-written network, built on first use (the learner's fast path).
     dense: std::sync::OnceLock<crate::dense::Dense>,
+    /// Tapes the learner's calls reuse (one per thread in flight), so that an update
+    /// allocates no activation buffers.
+    tapes: std::sync::Mutex<Vec<crate::dense::Tape>>,
 }
 
 /// Loss curves of training.
@@ -262,6 +265,7 @@ impl GanPotential {
             floor: config.floor,
             obs_dim,
             dense: Default::default(),
+            tapes: Default::default(),
         };
         if config.standardize {
             let d = crate::nets::values(
@@ -363,14 +367,19 @@ impl GanPotential {
         let x = self.critic_input(obs, actions, obs_dim, act_dim);
         let rows = obs.len() / obs_dim;
         let net = self.dense();
-        let mut tape = crate::dense::Tape::default();
-        let d = net.forward(&x, rows, &mut tape, 1).to_vec();
-        let (phi, dd): (Vec<f32>, Vec<f32>) = d.iter().map(|&d| self.of_critic(d, ascent)).unzip();
+        let mut tape = self.take_tape();
+        let (phi, dd): (Vec<f32>, Vec<f32>) = net
+            .forward(&x, rows, &mut tape, 1)
+            .iter()
+            .map(|&d| self.of_critic(d, ascent))
+            .unzip();
         if !grad {
+            self.return_tape(tape);
             return (phi, Vec::new());
         }
         let mut gx = Vec::new();
         net.backward(&mut tape, &dd, None, Some(&mut gx), 1);
+        self.return_tape(tape);
         let width = obs_dim + act_dim;
         let grad = (0..rows)
             .flat_map(|r| gx[r * width + obs_dim..(r + 1) * width].iter().copied())
@@ -382,6 +391,20 @@ impl GanPotential {
 impl GanPotential {
     fn dense(&self) -> &crate::dense::Dense {
         self.dense.get_or_init(|| self.critic.to_dense())
+    }
+
+    fn take_tape(&self) -> crate::dense::Tape {
+        self.tapes
+            .lock()
+            .ok()
+            .and_then(|mut t| t.pop())
+            .unwrap_or_default()
+    }
+
+    fn return_tape(&self, tape: crate::dense::Tape) {
+        if let Ok(mut t) = self.tapes.lock() {
+            t.push(tape);
+        }
     }
 
     /// The critic's input rows `[normalise(s) | a]`.
@@ -487,6 +510,7 @@ impl GanPotential {
             floor,
             obs_dim,
             dense: Default::default(),
+            tapes: Default::default(),
         })
     }
 }
@@ -514,6 +538,7 @@ impl GanPotential {
             floor: 0.0,
             obs_dim,
             dense: Default::default(),
+            tapes: Default::default(),
         }
     }
 }

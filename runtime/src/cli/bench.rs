@@ -353,7 +353,16 @@ fn product_rates(width: usize, batch: usize) {
     for threads in [1, 2] {
         let run = |c: &mut [f32], n: usize| {
             for _ in 0..n {
-                advice_policy::dense::matmul((batch, width, width), c, false, &a, false, &b, false, threads);
+                advice_policy::dense::matmul(
+                    (batch, width, width),
+                    c,
+                    false,
+                    &a,
+                    false,
+                    &b,
+                    false,
+                    threads,
+                );
             }
         };
         run(&mut c, 20);
