@@ -1,5 +1,5 @@
 //! The driver conformance suite, run against the simulated arm in each scene, with the default
-//! physics and with the faster one of docs/sim.md (2 ms steps of two substeps; rigid fingers in
+//! physics and with the faster one of docs/sim.md (4 ms steps of four substeps; rigid fingers in
 //! the peg scene).
 
 use advice_drivers::{PegInHole, PickPlace, Scene, SimArm, SimConfig};
@@ -23,11 +23,11 @@ mod pick_scene {
     );
 }
 
-/// The faster physics: 2 ms steps of two 1 ms substeps.
+/// The faster physics: 4 ms steps of four 1 ms substeps.
 fn fast(rigid_fingers: bool) -> SimConfig {
     SimConfig {
-        dt: 0.002,
-        solver_iterations: 2,
+        dt: 0.004,
+        solver_iterations: 4,
         rigid_fingers,
         ..SimConfig::default()
     }
