@@ -463,18 +463,32 @@ impl Adam {
 
     /// One step of `params` along `grads` at learning rate `lr`.
     pub fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32) {
+        let k = self.advance(lr);
+        adam_slice(params, grads, &mut self.m, &mut self.v, k);
+    }
+
+    /// The same step with each half of the parameters on a thread of its own where two are
+    /// free (every parameter is stepped on its own, so the bits are the same).
+    pub fn step_halves(&mut self, params: &mut [f32], grads: &[f32], lr: f32) {
+        let k = self.advance(lr);
+        let mid = params.len() / 2;
+        let (p0, p1) = params.split_at_mut(mid);
+        let (g0, g1) = grads.split_at(mid);
+        let (m0, m1) = self.m.split_at_mut(mid);
+        let (v0, v1) = self.v.split_at_mut(mid);
+        rayon::join(
+            || adam_slice(p0, g0, m0, v0, k),
+            || adam_slice(p1, g1, m1, v1, k),
+        );
+    }
+
+    /// Counts the step; its constants `(lr, beta1, beta2, bias factor, epsilon)`.
+    fn advance(&mut self, lr: f32) -> (f32, f32, f32, f32, f32) {
         self.t += 1;
         let (b1, b2) = (self.beta1, self.beta2);
         let correction2 = (1.0 - b2.powi(self.t)).sqrt();
         let factor = correction2 / (1.0 - b1.powi(self.t));
-        let eps = self.eps * correction2;
-        adam_slice(
-            params,
-            grads,
-            &mut self.m,
-            &mut self.v,
-            (lr, b1, b2, factor, eps),
-        );
+        (lr, b1, b2, factor, self.eps * correction2)
     }
 }
 

@@ -387,7 +387,7 @@ fn critic_step(
     x: &[f32],
     y: &[f32],
     lr: f32,
-) -> (f32, f32) {
+) -> (f32, f32, bool) {
     let rows = y.len();
     let q = net.forward(x, rows, tape, 1);
     dq.clear();
@@ -404,7 +404,7 @@ fn critic_step(
     backup.clear();
     backup.extend_from_slice(&net.params);
     opt.step(&mut net.params, grads, lr);
-    (loss / rows as f32, q_sum / rows as f32)
+    (loss / rows as f32, q_sum / rows as f32, net.finite())
 }
 
 impl Td3 {
@@ -635,13 +635,13 @@ impl Td3 {
         let [g1, g2] = &mut sc.grads;
         let [b1, b2] = &mut sc.backup;
         let x = &sc.x;
-        let ((loss1, q_mean), (loss2, _)) = rayon::join(
+        let ((loss1, q_mean, finite1), (loss2, _, finite2)) = rayon::join(
             || critic_step(c1, o1, tape1, dq1, g1, b1, x, &y, lr),
             || critic_step(c2, o2, tape2, dq2, g2, b2, x, &y, lr),
         );
         stats.critic_loss = loss1 + loss2;
         stats.q_mean = q_mean;
-        if !(stats.critic_loss.is_finite() && c1.finite() && c2.finite()) {
+        if !(stats.critic_loss.is_finite() && finite1 && finite2) {
             // A non-finite step (a potential overflowing far from its data, say) is undone.
             c1.params.copy_from_slice(b1);
             c2.params.copy_from_slice(b2);
@@ -652,10 +652,7 @@ impl Td3 {
         // Delayed actor and targets; during the critic warm-up only the targets.
         let delayed = self.updates.is_multiple_of(c.policy_delay as u64);
         if delayed && self.updates <= c.critic_warmup as u64 {
-            let tau = c.tau as f32;
-            for (t, s) in self.critics_target.iter_mut().zip(&self.critics) {
-                t.polyak(s, tau);
-            }
+            self.polyak_targets(c.tau as f32, false);
         } else if delayed {
             let demo = demos
                 .filter(|d| c.demo_batch_size > 0 && !d.obs.is_empty())
@@ -692,19 +689,33 @@ impl Td3 {
             sc.actor_backup.clear();
             sc.actor_backup.extend_from_slice(&self.actor.params);
             self.actor_opt
-                .step(&mut self.actor.params, &grads, c.actor_lr as f32);
+                .step_halves(&mut self.actor.params, &grads, c.actor_lr as f32);
             if !(loss.is_finite() && self.actor.finite()) {
                 self.actor.params.copy_from_slice(&sc.actor_backup);
                 self.skipped += 1;
             }
             sc.actor_grads = grads;
-            let tau = c.tau as f32;
-            self.actor_target.polyak(&self.actor, tau);
-            for (t, s) in self.critics_target.iter_mut().zip(&self.critics) {
-                t.polyak(s, tau);
-            }
+            self.polyak_targets(c.tau as f32, true);
         }
         stats
+    }
+
+    /// Polyak averaging of the target critics (and of the target actor, if `actor`), each
+    /// network on a thread of its own where two are free (every parameter on its own, so the
+    /// bits do not depend on the threads).
+    fn polyak_targets(&mut self, tau: f32, actor: bool) {
+        let [t1, t2] = &mut self.critics_target;
+        let [c1, c2] = &self.critics;
+        let (target, source) = (&mut self.actor_target, &self.actor);
+        rayon::join(
+            || {
+                t1.polyak(c1, tau);
+                if actor {
+                    target.polyak(source, tau);
+                }
+            },
+            || t2.polyak(c2, tau),
+        );
     }
 
     /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + v * Phi(raw_r, pi(s_r)))`

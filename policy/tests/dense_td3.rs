@@ -534,3 +534,48 @@ fn an_unshaped_critic_learns_the_tasks_reward_and_the_advice_fades_out_of_the_ac
         "after the fade the potential still changed the update"
     );
 }
+
+#[test]
+fn shaped_updates_give_the_same_bits_on_one_thread_and_on_two() {
+    // Odd row counts, so that the halves differ in size.
+    let config = Td3Config {
+        batch_size: 63,
+        demo_batch_size: 17,
+        ..config()
+    };
+    let mut gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    gan.floor = 1.5;
+    let on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut rng = Rng::new(11);
+            let buffer = buffer(&mut rng);
+            let demos = demos(&mut rng);
+            let mut td3 = Td3::new(config.clone(), N, M);
+            let mut losses = Vec::new();
+            for _ in 0..8 {
+                let s = td3.update(
+                    &buffer.sample(config.batch_size, &mut rng),
+                    Some(&gan),
+                    Some(&demos),
+                );
+                losses.push((s.critic_loss.to_bits(), s.actor_loss.map(f32::to_bits)));
+            }
+            let mut params = td3.actor.params.clone();
+            for net in td3.critics.iter().chain(td3.targets()) {
+                params.extend_from_slice(&net.params);
+            }
+            (
+                losses,
+                params.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            )
+        })
+    };
+    let (one, two) = (on(1), on(2));
+    assert!(one.0.iter().any(|(_, a)| a.is_some()), "no actor step ran");
+    assert_eq!(one.0, two.0, "losses differ between one thread and two");
+    assert!(one.1 == two.1, "weights differ between one thread and two");
+}
