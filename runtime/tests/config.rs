@@ -63,6 +63,7 @@ fn out_of_range_values_name_the_field_and_the_range() {
         ("sim.dt=1.0", "sim.dt"),
         ("task.max_speed=5", "task.max_speed"),
         ("expert.noise=-1", "expert.noise"),
+        ("realtime.spin_us=1000", "realtime.spin_us"),
     ] {
         let msg = load(None, None, &sets(&[set])).unwrap_err().to_string();
         assert!(

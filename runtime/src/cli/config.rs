@@ -646,6 +646,7 @@ impl Config {
         )?;
         range("realtime.fifo_priority", self.realtime.fifo_priority, 0, 99)?;
         range("realtime.cpu", self.realtime.cpu, -1, 1023)?;
+        range("realtime.spin_us", self.realtime.spin_us, 0, 900)?;
         let l = &self.log;
         range("log.channel_capacity", l.channel_capacity, 16, 10_000_000)?;
         range("log.flush_seconds", l.flush_seconds, 0.01, 3600.0)?;

@@ -64,7 +64,8 @@ pub fn run(setup: &ControlSetup<'_>) -> Result<ControlSummary, ControlError> {
             let chain = arm.chain().clone();
             match setup.control.clock {
                 ClockKind::Wall => {
-                    run_with(setup, task, arm, chain, WallClock::start(), link, first)
+                    let clock = WallClock::with_spin(setup.realtime.spin_us as f64 * 1e-6);
+                    run_with(setup, task, arm, chain, clock, link, first)
                 }
                 ClockKind::Sim => {
                     run_with(setup, task, arm, chain, SimClock::default(), link, first)

@@ -14,6 +14,9 @@ pub trait Clock {
 /// the ones after it.
 pub struct WallClock {
     start: libc::timespec,
+    /// Seconds before each deadline at which the sleep ends and the clock is polled instead
+    /// (0: sleep the whole way).
+    spin: f64,
 }
 
 fn monotonic() -> libc::timespec {
@@ -30,9 +33,37 @@ impl WallClock {
     /// A clock whose zero is now. Sets the calling thread's timer slack to 1 ns (Linux's
     /// default of 50 us would add that much to every wake-up).
     pub fn start() -> Self {
+        Self::with_spin(0.0)
+    }
+
+    /// The same clock, which sleeps until `spin` seconds before each deadline and then polls
+    /// the clock (vDSO, no syscall) until the deadline: the wake-up's latency is then spent
+    /// before the deadline, at the price of `spin` seconds of CPU per tick.
+    pub fn with_spin(spin: f64) -> Self {
         // SAFETY: PR_SET_TIMERSLACK takes a plain integer.
         unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
-        Self { start: monotonic() }
+        Self {
+            start: monotonic(),
+            spin: spin.max(0.0),
+        }
+    }
+
+    fn sleep_until_abs(&self, deadline: f64) {
+        let ns = (deadline * 1e9) as i64 + self.start.tv_nsec;
+        let t = libc::timespec {
+            tv_sec: self.start.tv_sec + ns.div_euclid(1_000_000_000),
+            tv_nsec: ns.rem_euclid(1_000_000_000),
+        };
+        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        while unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &t,
+                std::ptr::null_mut(),
+            )
+        } == libc::EINTR
+        {}
     }
 }
 
@@ -49,21 +80,15 @@ impl Clock for WallClock {
     }
 
     fn sleep_until(&mut self, deadline: f64) {
-        let ns = (deadline * 1e9) as i64 + self.start.tv_nsec;
-        let t = libc::timespec {
-            tv_sec: self.start.tv_sec + ns.div_euclid(1_000_000_000),
-            tv_nsec: ns.rem_euclid(1_000_000_000),
-        };
-        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-        while unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &t,
-                std::ptr::null_mut(),
-            )
-        } == libc::EINTR
-        {}
+        if self.spin <= 0.0 {
+            return self.sleep_until_abs(deadline);
+        }
+        if self.now() < deadline - self.spin {
+            self.sleep_until_abs(deadline - self.spin);
+        }
+        while self.now() < deadline {
+            std::hint::spin_loop();
+        }
     }
 
     fn is_wall(&self) -> bool {
@@ -102,6 +127,10 @@ pub struct RealtimeConfig {
     pub lock_memory: bool,
     /// Pin the control thread to this CPU; -1 leaves it free.
     pub cpu: i32,
+    /// Wall clock: microseconds before each tick's deadline at which the loop stops sleeping
+    /// and polls the clock (0: sleeps until the deadline). Costs that much CPU per tick.
+    #[serde(default)]
+    pub spin_us: u32,
 }
 
 /// The CPU the control loop is pinned to (-1: none), for the helper threads to keep off.
@@ -219,5 +248,27 @@ impl Clock for RobotClock {
 
     fn is_wall(&self) -> bool {
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spinning_wall_clock_never_wakes_before_its_deadline() {
+        for spin in [0.0, 200e-6, 0.01] {
+            let mut clock = WallClock::with_spin(spin);
+            let mut deadline = clock.now();
+            for _ in 0..50 {
+                deadline += 1e-3;
+                clock.sleep_until(deadline);
+                assert!(clock.now() >= deadline, "spin {spin}: woke early");
+            }
+            // A deadline already past returns at once, without sleeping to it.
+            let before = clock.now();
+            clock.sleep_until(before - 1.0);
+            assert!(clock.now() >= before);
+        }
     }
 }
