@@ -367,7 +367,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
     /// actor acts as in an evaluation, and its transitions train.
     fn quiet_episode(&self) -> bool {
         let every = self.config.quiet_every;
-        every > 0 && (self.schedule.trained() + 1) % every == 0
+        every > 0 && (self.schedule.trained() + 1).is_multiple_of(every)
     }
 
     /// The policy's action on the current observation, with exploration (training) or
