@@ -33,7 +33,12 @@ fn python() -> PathBuf {
 }
 
 pub fn franka_sim(host: &str) -> FrankaSim {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    // Cargo sets CARGO_MANIFEST_DIR for the test process too; prefer it to the compile-time
+    // value, which is stale when a target directory is shared between two checkouts.
+    let root = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("..");
     // Its stderr goes to a file, named with its last lines if it does not start.
     let err_path = std::env::temp_dir().join(format!(
         "advice-franka-sim-{}-{host}.err",

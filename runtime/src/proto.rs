@@ -850,10 +850,15 @@ mod tests {
 
     #[test]
     fn the_committed_proto_file_is_the_schema() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/proto/advice.proto");
-        let committed = std::fs::read_to_string(path).unwrap_or_default();
+        // The checkout the test runs in (a shared target directory can hold a binary built
+        // in another).
+        let path = std::env::var_os("CARGO_MANIFEST_DIR")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())
+            .join("proto/advice.proto");
+        let committed = std::fs::read_to_string(&path).unwrap_or_default();
         if committed != proto_text() && std::env::var_os("ADVICE_WRITE_PROTO").is_some() {
-            std::fs::write(path, proto_text()).unwrap();
+            std::fs::write(&path, proto_text()).unwrap();
             return;
         }
         assert_eq!(
