@@ -554,24 +554,24 @@ impl Td3 {
         // Shaped reward.
         let mut shaped = batch.reward.clone();
         let (mut phi_now, mut phi_next) = (Vec::new(), Vec::new());
-        if let (Some(p), true) = (potential, c.shaped_critic) {
-            // Both potentials in one call: `Phi(s, a)` on the first `b` rows, `Phi(s', a')`
-            // on the rest.
-            let mut obs = Vec::with_capacity(2 * b * n);
-            obs.extend_from_slice(&batch.obs);
-            obs.extend_from_slice(&batch.next_obs);
-            let mut actions = Vec::with_capacity(2 * b * m);
-            actions.extend_from_slice(&batch.action);
-            actions.extend_from_slice(&self.scratch.next_action);
-            phi_now = p.values(&obs, &actions, n, m);
-            phi_next = phi_now.split_off(b);
-        } else if let Some(p) = potential {
-            phi_now = p.values(&batch.obs, &batch.action, n, m);
-        }
-        if potential.is_some() {
+        if let Some(p) = potential {
+            if c.shaped_critic {
+                // Both potentials in one call: `Phi(s, a)` on the first `b` rows, `Phi(s', a')`
+                // on the rest.
+                let mut obs = Vec::with_capacity(2 * b * n);
+                obs.extend_from_slice(&batch.obs);
+                obs.extend_from_slice(&batch.next_obs);
+                let mut actions = Vec::with_capacity(2 * b * m);
+                actions.extend_from_slice(&batch.action);
+                actions.extend_from_slice(&self.scratch.next_action);
+                phi_now = p.values(&obs, &actions, n, m);
+                phi_next = phi_now.split_off(b);
+            } else {
+                phi_now = p.values(&batch.obs, &batch.action, n, m);
+            }
             stats.phi_mean = phi_now.iter().sum::<f32>() / b.max(1) as f32;
         }
-        if potential.is_some() && c.shaped_critic {
+        if !phi_next.is_empty() {
             let mut shaping_sum = 0.0f32;
             for r in 0..b {
                 let shaping = (phi_next[r] * discount(r) - phi_now[r]) * (1.0 - cut_shaping(r));

@@ -322,10 +322,7 @@ fn a_standardised_flow_has_the_spread_of_its_scale_on_the_demonstrations_and_sur
         bounded.log_prob_of_rows(&obs, &act, 1)
     );
     let moments = |v: &[f32]| {
-        let n = v.len() as f64;
-        let m = v.iter().map(|&x| x as f64).sum::<f64>() / n;
-        let s = (v.iter().map(|&x| (x as f64 - m).powi(2)).sum::<f64>() / n).sqrt();
-        (m, s)
+        advice_policy::nets::standardizing_moments(&v.iter().map(|&x| x as f64).collect::<Vec<_>>())
     };
     let (m, s) = moments(&plain.values(&obs, &act, 1));
     assert!(

@@ -716,24 +716,28 @@ fn every_topic_and_field_of_the_foxglove_layout_is_in_a_log() {
     }
 }
 
+/// `advice control --task TASK` with `sets` (each `key=value`), no iceoryx2, logged to a fresh
+/// folder `temp(name)`: the log it left, every message kept.
+fn logged_control_run(name: &str, task: &str, sets: &[&str]) -> advice_runtime::log::LogInfo {
+    let dir = temp(name);
+    let log_dir = format!("control.log_dir=\"{}\"", dir.display());
+    let mut args = vec!["control", "--task", task, "--set", "control.ipc=false"];
+    args.extend(["--set", log_dir.as_str()]);
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    let o = advice(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap()
+}
+
 #[test]
 fn the_object_to_pick_is_drawn_where_it_is_at_every_policy_step() {
-    let dir = temp("pick-scene");
-    let o = advice(&[
-        "control",
-        "--task",
+    let info = logged_control_run(
+        "pick-scene",
         "pick_and_place",
-        "--set",
-        "control.initial_policy=expert",
-        "--set",
-        "control.episodes=1",
-        "--set",
-        "control.ipc=false",
-        "--set",
-        &format!("control.log_dir=\"{}\"", dir.display()),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+        &["control.initial_policy=expert", "control.episodes=1"],
+    );
     let scenes: Vec<&serde_json::Value> = info
         .messages
         .iter()
@@ -776,30 +780,18 @@ fn a_quiet_training_episode_acts_as_an_evaluation_and_its_transitions_are_logged
     let weights = advice_policy::ActorWeights::random(&[4, 16, 2], 1, 5);
     let blob = temp("quiet-actor.advw");
     std::fs::write(&blob, weights.to_blob()).unwrap();
-    let dir = temp("quiet-log");
-    let o = advice(&[
-        "control",
-        "--task",
+    let info = logged_control_run(
+        "quiet-log",
         "peg2d",
-        "--set",
-        &format!("control.actor=\"{}\"", blob.display()),
-        "--set",
-        "control.ipc=false",
-        "--set",
-        "control.episodes=4",
-        "--set",
-        "control.eval_every=0",
-        "--set",
-        "control.quiet_every=2",
-        "--set",
-        "control.eval_noise=0",
-        "--set",
-        "control.random_action_probability=1",
-        "--set",
-        &format!("control.log_dir=\"{}\"", dir.display()),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let info = advice_runtime::log::read_log(&dir.join("control.mcap"), true).unwrap();
+        &[
+            &format!("control.actor=\"{}\"", blob.display()),
+            "control.episodes=4",
+            "control.eval_every=0",
+            "control.quiet_every=2",
+            "control.eval_noise=0",
+            "control.random_action_probability=1",
+        ],
+    );
     let mut actor = advice_policy::Actor::from_blob(&weights.to_blob()).unwrap();
     let mut seen = [0usize; 4];
     for (_, _, t) in info

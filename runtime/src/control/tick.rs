@@ -376,16 +376,19 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         self.task.observe(state, &self.driver, &mut self.obs);
         self.policy.act(&self.obs, &mut self.action);
         let c = &self.config;
-        if matches!(self.policy, ActivePolicy::Actor(_)) && self.schedule.evaluating() {
+        let evaluating = self.schedule.evaluating();
+        if matches!(self.policy, ActivePolicy::Actor(_)) && (evaluating || self.quiet_episode()) {
+            // The evaluation's noise: from its own stream in an evaluation, from the training
+            // stream in a quiet training episode.
+            let rng = if evaluating {
+                &mut self.eval_explore
+            } else {
+                &mut self.explore
+            };
             let noise = c.eval_noise;
             self.action
                 .iter_mut()
-                .for_each(|a| *a = (*a + noise * self.eval_explore.normal()).clamp(-1.0, 1.0));
-        } else if matches!(self.policy, ActivePolicy::Actor(_)) && self.quiet_episode() {
-            let noise = c.eval_noise;
-            self.action
-                .iter_mut()
-                .for_each(|a| *a = (*a + noise * self.explore.normal()).clamp(-1.0, 1.0));
+                .for_each(|a| *a = (*a + noise * rng.normal()).clamp(-1.0, 1.0));
         } else if matches!(self.policy, ActivePolicy::Actor(_)) {
             if self.explore.uniform() < c.random_action_probability {
                 self.action

@@ -80,11 +80,10 @@ impl Clock for WallClock {
     }
 
     fn sleep_until(&mut self, deadline: f64) {
-        if self.spin <= 0.0 {
-            return self.sleep_until_abs(deadline);
-        }
-        if self.now() < deadline - self.spin {
-            self.sleep_until_abs(deadline - self.spin);
+        // Without a spin the sleep ends at the deadline and the poll returns at once.
+        let wake = deadline - self.spin;
+        if self.now() < wake {
+            self.sleep_until_abs(wake);
         }
         while self.now() < deadline {
             std::hint::spin_loop();
