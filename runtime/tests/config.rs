@@ -98,6 +98,13 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         load(None, None, &sets(&["task.max_speed"])),
         Err(ConfigError::BadSet(_))
     ));
+    // A demonstration trim below -1 (every step) is refused, naming the key.
+    for key in ["potential.rest_steps", "learn.demo_rest_steps"] {
+        let msg = load(None, None, &sets(&[&format!("{key}=-2")]))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains(key) && msg.contains("[-1, "), "{msg}");
+    }
     assert!(matches!(
         load(Some("peg3d"), None, &[]),
         Err(ConfigError::UnknownTask(_))

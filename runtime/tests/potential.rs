@@ -399,3 +399,65 @@ fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
     let err = format!("{:#}", LoadedPotential::load(&dir, n, m).err().unwrap());
     assert!(err.contains("without a gap"), "{err}");
 }
+
+#[test]
+fn rest_trimming_keeps_each_demonstration_up_to_its_success_and_the_failed_ones_whole() {
+    let file = temp("peg2d-rest.mcap");
+    // Noisy suboptimal demonstrations: some episodes succeed late or not at all.
+    let sets = [
+        "expert.kind=\"suboptimal\"".to_string(),
+        "expert.noise=0.2".to_string(),
+    ];
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    advice_runtime::tasks::demo::record(&config.demo_setup(), 12, 5, Some(&file), |_| {}).unwrap();
+    let all = advice_runtime::tasks::demo::read(&file).unwrap();
+    let rest = 3;
+    let trimmed = all.rest_trimmed(rest);
+    assert_eq!(trimmed.episodes, all.episodes);
+    let mut some_trimmed = false;
+    for e in &all.episodes {
+        let kept: Vec<usize> = trimmed
+            .steps
+            .iter()
+            .filter(|s| s.episode == e.episode)
+            .map(|s| s.step)
+            .collect();
+        match e.first_success {
+            // Steps 0..=first + rest, in order, or the whole episode if it is shorter.
+            Some(first) => {
+                let expect: Vec<usize> = (0..e.length.min(first + rest + 1)).collect();
+                assert_eq!(kept, expect, "episode {}", e.episode);
+                some_trimmed |= e.length > first + rest + 1;
+            }
+            None => assert_eq!(
+                kept,
+                (0..e.length).collect::<Vec<_>>(),
+                "episode {}",
+                e.episode
+            ),
+        }
+    }
+    assert!(
+        some_trimmed,
+        "no episode had steps after its success to trim"
+    );
+    // The same steps, not copies that moved: each kept step equals the file's.
+    for s in &trimmed.steps {
+        assert!(all.steps.contains(s));
+    }
+    // The potential trains on the kept pairs only and says how many.
+    let dir = temp("phi-rest");
+    let _ = std::fs::remove_dir_all(&dir);
+    let sets = [
+        "potential.rest_steps=3",
+        "potential.gan.hidden=[16, 16]",
+        "potential.gan.steps=5",
+    ]
+    .map(String::from);
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    assert_eq!(config.potential.rest_steps, 3);
+    advice_runtime::learn::potential::run(&config.potential_setup(), "gan", &file, &dir).unwrap();
+    assert!(dir.join("potential.safetensors").is_file());
+    let snapshot = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(snapshot.contains("rest_steps = 3"), "{snapshot}");
+}

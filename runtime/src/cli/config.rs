@@ -467,6 +467,18 @@ impl Config {
             t.peg.peg_length,
         )?;
         range("task.peg.clearance", t.peg.clearance, 0.0, 0.02)?;
+        range(
+            "potential.rest_steps",
+            self.potential.rest_steps,
+            -1,
+            100_000,
+        )?;
+        range(
+            "learn.demo_rest_steps",
+            self.learn.demo_rest_steps,
+            -1,
+            100_000,
+        )?;
         range("task.peg.hole_depth", t.peg.hole_depth, 0.005, 0.3)?;
         range(
             "task.peg.fixture_side",

@@ -65,6 +65,11 @@ pub struct LearnConfig {
     /// the value of the demonstrated paths, and rewarded ones, from the first update.
     #[serde(default)]
     pub demo_replay: bool,
+    /// Steps of each demonstration whose states join the actor batches (and its pretraining)
+    /// kept after the episode's first success, as `potential.rest_steps` for the potential's
+    /// pairs. The replayed transitions (`demo_replay`) are kept whole. -1: every step.
+    #[serde(default = "potential::every_step")]
+    pub demo_rest_steps: i64,
     /// The learner's own MCAP log of its metrics (`/learn/metrics`). Empty: none. An existing
     /// file is kept: a restarted learner writes `<stem>.1.mcap`, `<stem>.2.mcap`, ...
     pub log_file: String,
@@ -406,8 +411,12 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
     } else {
         Some(crate::tasks::demo::read(Path::new(&l.demos))?)
     };
+    let rest = potential::rest_count("learn.demo_rest_steps", l.demo_rest_steps)?;
     let demos = file.as_ref().map(|f| {
-        let (obs, actions, _, _) = potential::arrays(f);
+        let (obs, actions, _, _) = match rest {
+            Some(rest) => potential::arrays(&f.rest_trimmed(rest)),
+            None => potential::arrays(f),
+        };
         advice_policy::td3::Demos { obs, actions }
     });
     if l.demo_replay && file.is_none() {

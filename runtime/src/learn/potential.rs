@@ -24,10 +24,30 @@ pub struct PotentialConfig {
     pub gan: advice_policy::gan::GanConfig,
     /// Masked autoregressive flow settings.
     pub flow: advice_policy::flow::FlowConfig,
+    /// Steps of each demonstration kept after its first successful step
+    /// ([`demo::Demos::rest_trimmed`]): the expert at rest at the goal is otherwise most of the
+    /// pairs the potential is fitted to (on `peg_insertion_real` 94 of every 100). -1: every
+    /// step.
+    #[serde(default = "every_step")]
+    pub rest_steps: i64,
 }
 
 fn one() -> usize {
     1
+}
+
+/// `rest_steps` that keeps every step.
+pub fn every_step() -> i64 {
+    -1
+}
+
+/// A `rest_steps` setting as a count (`None`: every step); `key` names it in the error.
+pub fn rest_count(key: &str, rest_steps: i64) -> Result<Option<usize>> {
+    match rest_steps {
+        -1 => Ok(None),
+        r if r >= 0 => Ok(Some(r as usize)),
+        r => bail!("`{key}` = {r}: a count of steps (0 or more), or -1 for every step"),
+    }
 }
 
 /// What a potential is trained and rolled out with: the task, the simulated arm (rollouts),
@@ -72,8 +92,21 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
     if kind != "gan" && kind != "flow" {
         bail!("unknown potential kind `{kind}` (gan or flow)");
     }
-    let (obs, actions, n, m) = demo_arrays(demos)
-        .with_context(|| format!("reading demonstrations {}", demos.display()))?;
+    let read =
+        demo::read(demos).with_context(|| format!("reading demonstrations {}", demos.display()))?;
+    let (obs, actions, n, m) =
+        match rest_count("potential.rest_steps", config.potential.rest_steps)? {
+            Some(rest) => {
+                let trimmed = read.rest_trimmed(rest);
+                println!(
+                    "potential.rest_steps = {rest}: {} of {} demonstration pairs kept",
+                    trimmed.steps.len(),
+                    read.steps.len()
+                );
+                arrays(&trimmed)
+            }
+            None => arrays(&read),
+        };
     let task = crate::tasks::Task::new(config.task.clone());
     if (n, m) != (task.obs_dim(), task.act_dim()) {
         bail!(

@@ -348,6 +348,32 @@ pub struct Demos {
     pub episodes: Vec<DemoEpisode>,
 }
 
+impl Demos {
+    /// The same demonstrations with at most `rest` steps of each episode kept after its first
+    /// successful step (that step itself is kept): what an expert does once the task is done,
+    /// at rest at the goal for the rest of its episode, is one state-action pair repeated, and
+    /// where it is most of every episode it is most of what a potential learns. Episodes that
+    /// never succeed are kept whole. The episode records are unchanged.
+    pub fn rest_trimmed(&self, rest: usize) -> Demos {
+        let first: BTreeMap<u64, usize> = self
+            .episodes
+            .iter()
+            .filter_map(|e| e.first_success.map(|f| (e.episode, f)))
+            .collect();
+        let steps = self
+            .steps
+            .iter()
+            .filter(|s| first.get(&s.episode).is_none_or(|&f| s.step <= f + rest))
+            .cloned()
+            .collect();
+        Demos {
+            meta: self.meta.clone(),
+            steps,
+            episodes: self.episodes.clone(),
+        }
+    }
+}
+
 /// Reads and checks a demonstration file: it must have steps, consistent dimensions and only
 /// finite numbers.
 pub fn read(path: &Path) -> Result<Demos, DemoError> {
