@@ -24,6 +24,17 @@ fn demos(task: &str, expert: &str, file: &std::path::Path) -> DemoRows {
     advice_runtime::learn::potential::demo_arrays(file).unwrap()
 }
 
+/// Trains a peg2d GAN potential on `file` into a fresh temporary folder `dir` with `sets`: the
+/// config it was trained with, and the folder.
+fn train_gan(file: &std::path::Path, dir: &str, sets: &[&str]) -> (Config, PathBuf) {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    let dir = temp(dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    advice_runtime::learn::potential::run(&config.potential_setup(), "gan", file, &dir).unwrap();
+    (config, dir)
+}
+
 /// Demonstration rows as `demos` returns them: observations, actions, and their widths.
 type DemoRows = (Vec<f32>, Vec<f32>, usize, usize);
 
@@ -343,16 +354,15 @@ fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
     use advice_runtime::learn::potential::LoadedPotential;
     let file = temp("peg2d-ensemble.mcap");
     let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
-    let sets = [
-        "potential.ensemble=3",
-        "potential.gan.hidden=[32, 32]",
-        "potential.gan.steps=30",
-    ]
-    .map(String::from);
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
-    let dir = temp("phi-ensemble");
-    let _ = std::fs::remove_dir_all(&dir);
-    advice_runtime::learn::potential::run(&config.potential_setup(), "gan", &file, &dir).unwrap();
+    let (config, dir) = train_gan(
+        &file,
+        "phi-ensemble",
+        &[
+            "potential.ensemble=3",
+            "potential.gan.hidden=[32, 32]",
+            "potential.gan.steps=30",
+        ],
+    );
     for k in 0..3 {
         assert!(dir.join(format!("potential-{k}.safetensors")).is_file());
         assert!(dir.join(format!("losses-{k}.csv")).is_file());
@@ -445,18 +455,17 @@ fn rest_trimming_keeps_each_demonstration_up_to_its_success_and_the_failed_ones_
     for s in &trimmed.steps {
         assert!(all.steps.contains(s));
     }
-    // The potential trains on the kept pairs only and says how many.
-    let dir = temp("phi-rest");
-    let _ = std::fs::remove_dir_all(&dir);
-    let sets = [
-        "potential.rest_steps=3",
-        "potential.gan.hidden=[16, 16]",
-        "potential.gan.steps=5",
-    ]
-    .map(String::from);
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    // A potential trains with the setting, and its config snapshot records it.
+    let (config, dir) = train_gan(
+        &file,
+        "phi-rest",
+        &[
+            "potential.rest_steps=3",
+            "potential.gan.hidden=[16, 16]",
+            "potential.gan.steps=5",
+        ],
+    );
     assert_eq!(config.potential.rest_steps, 3);
-    advice_runtime::learn::potential::run(&config.potential_setup(), "gan", &file, &dir).unwrap();
     assert!(dir.join("potential.safetensors").is_file());
     let snapshot = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(snapshot.contains("rest_steps = 3"), "{snapshot}");

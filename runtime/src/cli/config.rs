@@ -467,18 +467,6 @@ impl Config {
             t.peg.peg_length,
         )?;
         range("task.peg.clearance", t.peg.clearance, 0.0, 0.02)?;
-        range(
-            "potential.rest_steps",
-            self.potential.rest_steps,
-            -1,
-            100_000,
-        )?;
-        range(
-            "learn.demo_rest_steps",
-            self.learn.demo_rest_steps,
-            -1,
-            100_000,
-        )?;
         range("task.peg.hole_depth", t.peg.hole_depth, 0.005, 0.3)?;
         range(
             "task.peg.fixture_side",
@@ -552,6 +540,12 @@ impl Config {
         range("sim.posture_gain", s.posture_gain, 0.0, 100.0)?;
         range("sim.max_finger_force", s.max_finger_force, 0.0, 140.0)?;
         range("potential.ensemble", self.potential.ensemble, 1, 32)?;
+        range(
+            "potential.rest_steps",
+            self.potential.rest_steps,
+            -1,
+            100_000,
+        )?;
         let e = &self.expert;
         range("expert.noise", e.noise, 0.0, 2.0)?;
         range("expert.gain", e.gain, 0.1, 100.0)?;
@@ -676,6 +670,12 @@ impl Config {
             )));
         }
         self.bridge.validate().map_err(ConfigError::Invalid)?;
+        range(
+            "learn.demo_rest_steps",
+            self.learn.demo_rest_steps,
+            -1,
+            100_000,
+        )?;
         let g = &self.learn.gail;
         widths("learn.gail.hidden", &g.hidden)?;
         range("learn.gail.lr", g.lr, 1e-7, 1.0)?;

@@ -411,12 +411,8 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
     } else {
         Some(crate::tasks::demo::read(Path::new(&l.demos))?)
     };
-    let rest = potential::rest_count("learn.demo_rest_steps", l.demo_rest_steps)?;
     let demos = file.as_ref().map(|f| {
-        let (obs, actions, _, _) = match rest {
-            Some(rest) => potential::arrays(&f.rest_trimmed(rest)),
-            None => potential::arrays(f),
-        };
+        let (obs, actions, _, _) = potential::kept_arrays(f, l.demo_rest_steps);
         advice_policy::td3::Demos { obs, actions }
     });
     if l.demo_replay && file.is_none() {

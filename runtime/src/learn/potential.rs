@@ -41,13 +41,10 @@ pub fn every_step() -> i64 {
     -1
 }
 
-/// A `rest_steps` setting as a count (`None`: every step); `key` names it in the error.
-pub fn rest_count(key: &str, rest_steps: i64) -> Result<Option<usize>> {
-    match rest_steps {
-        -1 => Ok(None),
-        r if r >= 0 => Ok(Some(r as usize)),
-        r => bail!("`{key}` = {r}: a count of steps (0 or more), or -1 for every step"),
-    }
+/// A `rest_steps` setting as a count; `None` for -1, every step (the config's validation
+/// refuses anything below -1).
+fn rest_count(rest_steps: i64) -> Option<usize> {
+    usize::try_from(rest_steps).ok()
 }
 
 /// What a potential is trained and rolled out with: the task, the simulated arm (rollouts),
@@ -67,6 +64,14 @@ pub struct PotentialSetup<'a> {
 /// Observations and actions of a demonstration file, row-major, with their widths.
 pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
     Ok(arrays(&demo::read(path)?))
+}
+
+/// [`arrays`] of the steps a `rest_steps` setting keeps ([`demo::Demos::rest_trimmed`]).
+pub fn kept_arrays(demos: &demo::Demos, rest_steps: i64) -> (Vec<f32>, Vec<f32>, usize, usize) {
+    match rest_count(rest_steps) {
+        Some(rest) => arrays(&demos.rest_trimmed(rest)),
+        None => arrays(demos),
+    }
 }
 
 /// Observations and actions of read demonstrations, row-major, with their widths.
@@ -94,19 +99,15 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
     }
     let read =
         demo::read(demos).with_context(|| format!("reading demonstrations {}", demos.display()))?;
-    let (obs, actions, n, m) =
-        match rest_count("potential.rest_steps", config.potential.rest_steps)? {
-            Some(rest) => {
-                let trimmed = read.rest_trimmed(rest);
-                println!(
-                    "potential.rest_steps = {rest}: {} of {} demonstration pairs kept",
-                    trimmed.steps.len(),
-                    read.steps.len()
-                );
-                arrays(&trimmed)
-            }
-            None => arrays(&read),
-        };
+    let rest_steps = config.potential.rest_steps;
+    let (obs, actions, n, m) = kept_arrays(&read, rest_steps);
+    if rest_count(rest_steps).is_some() {
+        println!(
+            "potential.rest_steps = {rest_steps}: {} of {} demonstration pairs kept",
+            obs.len() / n,
+            read.steps.len()
+        );
+    }
     let task = crate::tasks::Task::new(config.task.clone());
     if (n, m) != (task.obs_dim(), task.act_dim()) {
         bail!(
