@@ -903,6 +903,24 @@ impl Td3 {
         last
     }
 
+    /// `Q1(s, a)` of raw observation rows `obs` (`[rows, obs_dim]`) and action rows `actions`
+    /// (`[rows, act_dim]`), and its gradient with respect to the actions (`[rows, act_dim]`):
+    /// what the critic tells the actor at those pairs.
+    pub fn q1_and_grad(&self, obs: &[f64], actions: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let (n, m) = (self.obs_dim, self.act_dim);
+        let rows = actions.len() / m;
+        assert_eq!(obs.len(), rows * n, "observation rows");
+        let x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let mut input = Vec::new();
+        concat_columns(&self.norm.normalize(&x), n, actions, m, rows, &mut input);
+        let mut tape = Tape::default();
+        let q = self.critics[0].forward(&input, rows, &mut tape, 1).to_vec();
+        let mut dx = Vec::new();
+        self.critics[0].backward(&mut tape, &vec![1.0; rows], None, Some(&mut dx), 1);
+        let grad = dx.chunks(n + m).flat_map(|r| r[n..].to_vec()).collect();
+        (q, grad)
+    }
+
     /// The deterministic policy's action for one raw observation.
     pub fn act(&self, obs: &[f64]) -> Vec<f32> {
         let x: Vec<f32> = obs.iter().map(|&v| v as f32).collect();

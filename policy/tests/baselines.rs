@@ -288,3 +288,64 @@ fn updates_at_the_papers_sizes_repeat_bit_for_bit_with_threaded_matmuls() {
         assert_eq!(run(), first);
     }
 }
+
+#[test]
+fn the_critics_value_and_action_gradient_agree_with_finite_differences_and_its_checkpoint() {
+    let (mut td3, buffer, demos, mut rng) = setup(Objective::Td3, false);
+    for _ in 0..30 {
+        let batch = buffer.sample(64, &mut rng);
+        td3.update(&batch, None, Some(&demos));
+    }
+    let obs = [0.4, -0.2, -0.7, 0.5, 0.1, 0.9];
+    let actions = [0.3f32, -0.6, -0.1, 0.2, 0.8, 0.05];
+    let (q, grad) = td3.q1_and_grad(&obs, &actions);
+    assert_eq!((q.len(), grad.len()), (3, 6));
+    // Row by row as all at once (to the rounding of another summation order).
+    let near = |a: f32, b: f32| (a - b).abs() <= 1e-5 * a.abs().max(1.0);
+    for r in 0..3 {
+        let (qr, gr) = td3.q1_and_grad(&obs[2 * r..2 * r + 2], &actions[2 * r..2 * r + 2]);
+        assert!(near(qr[0], q[r]), "row {r}: {} against {}", qr[0], q[r]);
+        for k in 0..2 {
+            assert!(
+                near(gr[k], grad[2 * r + k]),
+                "row {r}: {gr:?} against {grad:?}"
+            );
+        }
+    }
+    // The gradient is the slope of the value in each action component (a step small enough
+    // to stay on one side of the ReLUs' kinks, large enough for f32's rounding).
+    let eps = 1e-4f32;
+    for k in 0..6 {
+        let (mut up, mut down) = (actions, actions);
+        up[k] += eps;
+        down[k] -= eps;
+        let r = k / 2;
+        let slope =
+            (td3.q1_and_grad(&obs, &up).0[r] - td3.q1_and_grad(&obs, &down).0[r]) / (2.0 * eps);
+        assert!(
+            (slope - grad[k]).abs() <= 0.01 * grad[k].abs().max(0.1),
+            "component {k}: finite difference {slope}, gradient {}",
+            grad[k]
+        );
+    }
+    assert!(
+        grad.iter().any(|g| g.abs() > 1e-4),
+        "a flat critic: {grad:?}"
+    );
+    // A restored checkpoint values the pairs the same.
+    let path =
+        std::env::temp_dir().join(format!("advice-td3-q1-{}.safetensors", std::process::id()));
+    td3.save(&path, &[]).unwrap();
+    let mut restored = Td3::new(
+        Td3Config {
+            seed: 5,
+            ..td3.config.clone()
+        },
+        2,
+        2,
+    );
+    assert_ne!(restored.q1_and_grad(&obs, &actions).0, q);
+    restored.restore(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(restored.q1_and_grad(&obs, &actions), (q, grad));
+}

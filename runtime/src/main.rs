@@ -8,7 +8,7 @@ use clap::{Args, Parser, Subcommand};
 
 use advice_runtime::bridge;
 use advice_runtime::cli::config::{self, Config};
-use advice_runtime::cli::{bench, experiment, probe, train};
+use advice_runtime::cli::{bench, experiment, probe, train, values};
 use advice_runtime::control::{self, ControlSummary};
 use advice_runtime::learn::{self, potential};
 use advice_runtime::tasks::{ExpertKind, Task, demo};
@@ -199,6 +199,30 @@ enum Command {
         /// Seed of the initial states.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+    },
+    /// What a finished run's critic and potential tell its actor: the actor's own episodes on
+    /// the simulated task, with `Q1`, `Phi`, the actor's objective and their action gradients
+    /// at every step (`--out` CSV), and at each episode's last step the best action per
+    /// component for the objective, `Q1` and `Phi` alone (one JSON line per episode).
+    Values {
+        /// A run folder of `advice train` (its `config.toml`, `learn.safetensors`, `potential/`).
+        #[arg(long, value_name = "DIR")]
+        run: PathBuf,
+        /// Number of episodes.
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+        /// Seed of the initial states and the noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Gaussian action noise std on the actor's actions (0: the deterministic actor).
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Write every step's row here (CSV).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// Override one field of the run's config, e.g. `--set sim.dt=0.002`; repeatable.
+        #[arg(long = "set", value_name = "KEY.PATH=VALUE")]
+        sets: Vec<String>,
     },
     /// Attach to a running control process as a learner would: count transitions and gaps, and
     /// optionally publish random actor weights (a diagnostics tool, and the tests' consumer).
@@ -737,6 +761,26 @@ fn run(cli: Cli) -> Result<()> {
                 .unwrap_or_default();
             let cfg = config.load(&extra)?;
             potential::run(&cfg.potential_setup(), &kind, &demos, &out)
+        }
+        Command::Values {
+            run,
+            episodes,
+            seed,
+            noise,
+            out,
+            sets,
+        } => {
+            let file = run.join("config.toml");
+            let cfg = config::load(None, Some(&file), &sets)
+                .with_context(|| format!("the run's config: {}", file.display()))?;
+            let lines = values::run(&cfg, &run, episodes, seed, noise, out.as_deref())?;
+            for l in &lines {
+                println!("{}", serde_json::to_string(l)?);
+            }
+            if let Some(out) = out {
+                eprintln!("wrote {}", out.display());
+            }
+            Ok(())
         }
         Command::Rollout {
             config,

@@ -145,3 +145,36 @@ fn a_harder_push_away_makes_the_suboptimal_demonstrator_longer() {
         gentle.mean_return()
     );
 }
+
+#[test]
+fn a_wider_align_tolerance_hovers_less_above_the_hole_and_still_succeeds() {
+    // The peg insertion study's 5 mm clearance; the default expert waits 12 mm above the
+    // mouth until it is within 1 mm of the axis, one with 2.5 mm descends sooner.
+    let sets = |tol: &str| {
+        vec![
+            "task.peg.clearance=0.005".to_string(),
+            "expert.noise=0.0".to_string(),
+            format!("expert.align_tolerance={tol}"),
+        ]
+    };
+    let record = |tol: &str| {
+        let config =
+            advice_runtime::cli::config::load(Some("peg_insertion"), None, &sets(tol)).unwrap();
+        demo::record(&config.demo_setup(), 20, 11, None, |_| {}).unwrap()
+    };
+    let (strict, wide) = (record("0.001"), record("0.0025"));
+    assert_eq!(strict.success_rate(), 1.0);
+    assert_eq!(wide.success_rate(), 1.0);
+    let (s, w) = (
+        strict.mean_steps_to_success().unwrap(),
+        wide.mean_steps_to_success().unwrap(),
+    );
+    assert!(w < s, "steps to success: tolerance 2.5 mm {w}, 1 mm {s}");
+    // The default is the 1 mm of every recorded demonstration before the setting existed.
+    let default = rate(
+        "peg_insertion",
+        &["task.peg.clearance=0.005", "expert.noise=0.0"],
+        20,
+    );
+    assert_eq!(default.mean_return(), strict.mean_return());
+}

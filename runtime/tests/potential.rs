@@ -470,3 +470,86 @@ fn rest_trimming_keeps_each_demonstration_up_to_its_success_and_the_failed_ones_
     let snapshot = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(snapshot.contains("rest_steps = 3"), "{snapshot}");
 }
+
+#[test]
+fn a_potential_on_some_observation_components_ignores_the_others_and_bad_lists_are_refused() {
+    use advice_policy::td3::Potential;
+    use advice_runtime::learn::potential::{LoadedPotential, OBSERVATION_FILE, select_columns};
+    let file = temp("columns-demos.mcap");
+    let (obs, actions, n, m) = demos("peg2d", "optimal", &file);
+    assert_eq!(n, 4, "peg2d: the tip's x and z, then their velocities");
+    let (_, dir) = train_gan(
+        &file,
+        "columns-gan",
+        &[
+            "potential.gan.steps=40",
+            "potential.gan.hidden=[16, 16]",
+            "potential.observation=[0, 1]",
+        ],
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join(OBSERVATION_FILE))
+            .unwrap()
+            .trim(),
+        "[0,1]"
+    );
+    let phi = LoadedPotential::load(&dir, n, m).unwrap();
+    assert!(matches!(&phi, LoadedPotential::Columns { columns, .. } if columns == &[0, 1]));
+    // The same network on the two components alone, loaded without the list, gives the same
+    // values on the selected columns.
+    let inner_dir = temp("columns-inner");
+    let _ = std::fs::remove_dir_all(&inner_dir);
+    std::fs::create_dir_all(&inner_dir).unwrap();
+    std::fs::copy(
+        dir.join("potential.safetensors"),
+        inner_dir.join("potential.safetensors"),
+    )
+    .unwrap();
+    let inner = LoadedPotential::load(&inner_dir, 2, m).unwrap();
+    assert!(
+        LoadedPotential::load(&inner_dir, n, m).is_err(),
+        "a two-wide potential on four"
+    );
+    let values = phi.values(&obs, &actions, n, m);
+    assert_eq!(
+        values,
+        inner.values(&select_columns(&obs, n, &[0, 1]), &actions, 2, m)
+    );
+    // Velocities changed: the same values and gradients; a position changed: other values.
+    let mut moved = obs.clone();
+    for row in moved.chunks_mut(n) {
+        row[2] += 0.5;
+        row[3] -= 0.5;
+    }
+    assert_eq!(
+        phi.phi_and_grad(&moved, &actions, n, m, false),
+        phi.phi_and_grad(&obs, &actions, n, m, false)
+    );
+    let mut shifted = obs.clone();
+    for row in shifted.chunks_mut(n) {
+        row[0] += 0.05;
+    }
+    assert_ne!(phi.values(&shifted, &actions, n, m), values);
+    // The profile measures the potential on what it sees.
+    let profile: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("profile.json")).unwrap()).unwrap();
+    assert!(
+        profile["phi_demos"]["p50"].as_f64().unwrap().is_finite(),
+        "{profile}"
+    );
+    // A list the task cannot have is refused when the config loads, naming the key.
+    for bad in ["[0, 4]", "[1, 1]"] {
+        let set = format!("potential.observation={bad}");
+        let err = advice_runtime::cli::config::load(Some("peg2d"), None, &[set])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("potential.observation"), "{bad}: {err}");
+    }
+    // A damaged list in a potential's folder: refused, naming the file.
+    std::fs::write(dir.join(OBSERVATION_FILE), "[0, \"x\"]").unwrap();
+    let err = format!("{:#}", LoadedPotential::load(&dir, n, m).err().unwrap());
+    assert!(err.contains(OBSERVATION_FILE), "{err}");
+    std::fs::write(dir.join(OBSERVATION_FILE), "[0, 9]").unwrap();
+    let err = format!("{:#}", LoadedPotential::load(&dir, n, m).err().unwrap());
+    assert!(err.contains("component 9"), "{err}");
+}

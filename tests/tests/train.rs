@@ -126,6 +126,80 @@ fn train_leaves_a_complete_run_folder_and_the_same_seed_gives_the_same_summary()
     ]);
     assert!(!o.status.success(), "a peg2d potential on peg_insertion");
     assert!(text(&o).contains("potential.safetensors"), "{}", text(&o));
+    // `advice values`: the run's critic and potential along its actor's own episodes.
+    let csv = a.join("values.csv");
+    let o = common::advice(&[
+        "values",
+        "--run",
+        a.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    let table = std::fs::read_to_string(&csv).unwrap();
+    let mut rows = table.lines();
+    let head: Vec<&str> = rows.next().unwrap().split(',').collect();
+    let rows: Vec<Vec<f64>> = rows
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 2 * 40, "two peg2d episodes of 40 steps");
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (obs, act) = (col("obs.0"), col("action.0"));
+    let (n, m) = (act - obs, 2);
+    // The actions are those of the run's published actor (the real-time network, not the
+    // learner's), and Phi is the potential's own value at the pair.
+    let mut actor =
+        advice_policy::actor::Actor::from_blob(&std::fs::read(a.join("actor.advw")).unwrap())
+            .unwrap();
+    let phi_net = advice_runtime::learn::potential::LoadedPotential::load(&phi, n, m).unwrap();
+    for r in &rows {
+        let mut expect = [0.0; 2];
+        actor.forward(&r[obs..obs + n], &mut expect);
+        for k in 0..m {
+            assert!(
+                (r[act + k] - expect[k]).abs() < 1e-4,
+                "action {k}: {} against the actor's {}",
+                r[act + k],
+                expect[k]
+            );
+        }
+        let o: Vec<f32> = r[obs..obs + n].iter().map(|&v| v as f32).collect();
+        let x: Vec<f32> = r[act..act + m].iter().map(|&v| v as f32).collect();
+        let p = advice_policy::td3::Potential::values(&phi_net, &o, &x, n, m)[0] as f64;
+        assert!(
+            (r[col("phi")] - p).abs() < 1e-3 * p.abs().max(1.0),
+            "phi {} against {p}",
+            r[col("phi")]
+        );
+        // Without a fade the critic's weight is 1: U = Q1 + Phi.
+        assert!((r[col("u")] - r[col("q1")] - r[col("phi")]).abs() < 1e-3);
+    }
+    for (e, line) in lines.iter().enumerate() {
+        let last = &rows[40 * e + 39];
+        assert_eq!(line["episode"], e as u64);
+        assert!(
+            (line["last"]["q1"].as_f64().unwrap() - last[col("q1")]).abs() < 1e-4,
+            "{line}"
+        );
+        let scan = line["scan"].as_array().unwrap();
+        assert_eq!(scan.len(), m);
+        for axis in scan {
+            // The actor's own value is one of the candidates: the best gains nothing or more.
+            assert!(axis["u_gain"].as_f64().unwrap() >= 0.0, "{axis}");
+            assert!(axis["best_u"].as_f64().unwrap().abs() <= 1.0, "{axis}");
+        }
+    }
+    // A folder that is not a run: refused, naming what is missing.
+    let o = common::advice(&["values", "--run", c.join("potential").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("learn.safetensors"), "{}", text(&o));
     // The snapshot reruns as a config: `advice config show` accepts it.
     let o = common::advice(&[
         "config",

@@ -546,6 +546,12 @@ impl Config {
             -1,
             100_000,
         )?;
+        let columns = &self.potential.observation;
+        if !columns.is_empty() {
+            let obs_dim = crate::tasks::Task::new(self.task.clone()).obs_dim();
+            crate::learn::potential::check_columns(columns, obs_dim)
+                .map_err(|e| ConfigError::Invalid(format!("potential.observation: {e:#}")))?;
+        }
         let e = &self.expert;
         range("expert.noise", e.noise, 0.0, 2.0)?;
         range("expert.gain", e.gain, 0.1, 100.0)?;
@@ -559,6 +565,7 @@ impl Config {
         )?;
         range("expert.fail_share", e.fail_share, 0.0, 1.0)?;
         range("expert.miss_offset", e.miss_offset, 0.0, 0.2)?;
+        range("expert.align_tolerance", e.align_tolerance, 0.0, 0.05)?;
         let c = &self.control;
         range(
             "control.actor_id",

@@ -2,7 +2,7 @@
 //! and hands each process the sections it needs, and the tools built on the processes: one
 //! supervised training run ([`train`]), studies over methods and seeds ([`experiment`]),
 //! benchmarks ([`bench`]), the long-run soak ([`soak`]), the learner-side probe ([`probe`]), figures ([`plot`]) and log
-//! plots ([`review`]).
+//! plots ([`review`]), and what a finished run's critic and potential tell its actor ([`values`]).
 
 pub mod bench;
 pub mod config;
@@ -12,3 +12,4 @@ pub mod probe;
 pub mod review;
 pub mod soak;
 pub mod train;
+pub mod values;

@@ -30,6 +30,12 @@ pub struct PotentialConfig {
     /// step.
     #[serde(default = "every_step")]
     pub rest_steps: i64,
+    /// The observation components (indices) the potential sees; empty: every one. A
+    /// demonstrator that acts on positions alone moves on with the velocity it has, so a
+    /// potential that also sees the velocity can learn "go on as you move" from it, and advise
+    /// a policy at rest to stay at rest (docs/learning.md).
+    #[serde(default)]
+    pub observation: Vec<usize>,
 }
 
 fn one() -> usize {
@@ -59,6 +65,17 @@ pub struct PotentialSetup<'a> {
     pub potential: &'a PotentialConfig,
     /// The resolved config as TOML.
     pub snapshot: String,
+}
+
+/// The file of a potential's folder that lists the observation components it sees (absent:
+/// every one).
+pub const OBSERVATION_FILE: &str = "observation.json";
+
+/// The `columns` of row-major rows `n` wide.
+pub fn select_columns(rows: &[f32], n: usize, columns: &[usize]) -> Vec<f32> {
+    rows.chunks(n)
+        .flat_map(|r| columns.iter().map(move |&c| r[c]))
+        .collect()
 }
 
 /// Observations and actions of a demonstration file, row-major, with their widths.
@@ -118,6 +135,17 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
             task.act_dim()
         );
     }
+    let columns = &config.potential.observation;
+    let (seen, seen_dim) = if columns.is_empty() {
+        (obs.clone(), n)
+    } else {
+        check_columns(columns, n).context("potential.observation")?;
+        println!(
+            "potential.observation = {columns:?}: the potential sees {} of the {n} observation components",
+            columns.len()
+        );
+        (select_columns(&obs, n, columns), columns.len())
+    };
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty())
         && !parent.is_dir()
     {
@@ -133,6 +161,12 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
         );
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if !columns.is_empty() {
+        std::fs::write(
+            out.join(OBSERVATION_FILE),
+            format!("{}\n", serde_json::to_string(columns)?),
+        )?;
+    }
     let members = config.potential.ensemble;
     for k in 0..members {
         let (file, losses) = member_files(members, k);
@@ -142,7 +176,15 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
         if members > 1 {
             println!("ensemble member {}/{members}", k + 1);
         }
-        let csv = train_one(&member, kind, &obs, &actions, n, m, &out.join(&file))?;
+        let csv = train_one(
+            &member,
+            kind,
+            &seen,
+            &actions,
+            seen_dim,
+            m,
+            &out.join(&file),
+        )?;
         std::fs::write(out.join(losses), csv)?;
         println!("wrote {}", out.join(&file).display());
     }
@@ -242,6 +284,10 @@ impl Profile {
         m: usize,
         seed: u64,
     ) -> Self {
+        if let LoadedPotential::Columns { columns, inner } = potential {
+            let seen = select_columns(obs, n, columns);
+            return Self::measure(inner, &seen, actions, columns.len(), m, seed);
+        }
         let mut rng = advice_policy::Rng::new(seed ^ 0x5072_6f66);
         let random: Vec<f32> = (0..actions.len())
             .map(|_| rng.range(-1.0, 1.0) as f32)
@@ -376,6 +422,13 @@ pub enum LoadedPotential {
     Flow(FlowPotential),
     /// The mean of several potentials (`potential.ensemble`).
     Ensemble(Vec<LoadedPotential>),
+    /// A potential that sees some of the observation's components (`potential.observation`).
+    Columns {
+        /// The components, in the order the potential takes them.
+        columns: Vec<usize>,
+        /// The potential on those components.
+        inner: Box<LoadedPotential>,
+    },
 }
 
 impl LoadedPotential {
@@ -383,6 +436,24 @@ impl LoadedPotential {
     /// `potential-1`, ... (all of one kind, numbered without gaps), for `obs_dim` observations
     /// and `act_dim` actions.
     pub fn load(dir: &Path, obs_dim: usize, act_dim: usize) -> Result<Self> {
+        let listed = dir.join(OBSERVATION_FILE);
+        if listed.exists() {
+            let text = std::fs::read_to_string(&listed)?;
+            let columns: Vec<usize> = serde_json::from_str(&text).with_context(|| {
+                format!("{}: not a list of observation indices", listed.display())
+            })?;
+            check_columns(&columns, obs_dim).with_context(|| format!("{}", listed.display()))?;
+            let inner = Self::load_members(dir, columns.len(), act_dim)?;
+            return Ok(Self::Columns {
+                columns,
+                inner: Box::new(inner),
+            });
+        }
+        Self::load_members(dir, obs_dim, act_dim)
+    }
+
+    /// The potential file or the ensemble's files of `dir`, for `obs_dim` observations.
+    fn load_members(dir: &Path, obs_dim: usize, act_dim: usize) -> Result<Self> {
         let single = dir.join("potential.safetensors");
         if single.exists() || !dir.join("potential-0.safetensors").exists() {
             return Self::load_file(&single, obs_dim, act_dim);
@@ -424,6 +495,7 @@ impl LoadedPotential {
     pub fn members(&self) -> usize {
         match self {
             Self::Ensemble(m) => m.len(),
+            Self::Columns { inner, .. } => inner.members(),
             _ => 1,
         }
     }
@@ -449,6 +521,7 @@ impl Potential for LoadedPotential {
             Self::Gan(p) => p.phi(obs, action),
             Self::Flow(p) => p.phi(obs, action),
             Self::Ensemble(members) => mean(members, |p| p.phi(obs.clone(), action.clone())),
+            Self::Columns { columns, inner } => inner.phi(narrow_columns(obs, columns), action),
         }
     }
 
@@ -461,6 +534,7 @@ impl Potential for LoadedPotential {
             Self::Gan(p) => p.ascent(obs, action),
             Self::Flow(p) => p.ascent(obs, action),
             Self::Ensemble(members) => mean(members, |p| p.ascent(obs.clone(), action.clone())),
+            Self::Columns { columns, inner } => inner.ascent(narrow_columns(obs, columns), action),
         }
     }
 
@@ -477,6 +551,12 @@ impl Potential for LoadedPotential {
                 }
                 sum.iter().map(|s| s / members.len() as f32).collect()
             }
+            Self::Columns { columns, inner } => inner.values(
+                &select_columns(obs, obs_dim, columns),
+                actions,
+                columns.len(),
+                act_dim,
+            ),
         }
     }
 
@@ -504,8 +584,43 @@ impl Potential for LoadedPotential {
                 }
                 (value, grad)
             }
+            Self::Columns { columns, inner } => inner.phi_and_grad(
+                &select_columns(obs, obs_dim, columns),
+                actions,
+                columns.len(),
+                act_dim,
+                ascent,
+            ),
         }
     }
+}
+
+/// Refuses an empty, repeating or out-of-range list of observation components.
+pub fn check_columns(columns: &[usize], obs_dim: usize) -> Result<()> {
+    if columns.is_empty() {
+        bail!("an empty list of observation components");
+    }
+    if let Some(&c) = columns.iter().find(|&&c| c >= obs_dim) {
+        bail!("observation component {c} of an observation of {obs_dim}");
+    }
+    let mut sorted = columns.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != columns.len() {
+        bail!("observation components listed twice: {columns:?}");
+    }
+    Ok(())
+}
+
+/// The `columns` of a `[rows, n]` tensor, in their order.
+fn narrow_columns(obs: burn::tensor::Tensor<2>, columns: &[usize]) -> burn::tensor::Tensor<2> {
+    burn::tensor::Tensor::cat(
+        columns
+            .iter()
+            .map(|&c| obs.clone().narrow(1, c, 1))
+            .collect(),
+        1,
+    )
 }
 
 /// The mean over `members` of `f`, a `[batch, 1]` tensor each.

@@ -41,6 +41,11 @@ pub struct ExpertConfig {
     /// How far beside the hole's axis (m) a missing demonstrator aims.
     #[serde(default = "default_miss_offset")]
     pub miss_offset: f64,
+    /// Peg tasks: the lateral error (m) below which the optimal expert stops hovering
+    /// [`HOVER`] above the mouth and descends. The smaller it is, the longer it waits there,
+    /// with its vertical action near 0, while its lateral error shrinks.
+    #[serde(default = "default_align_tolerance")]
+    pub align_tolerance: f64,
 }
 
 fn default_push_away() -> f64 {
@@ -51,10 +56,12 @@ fn default_miss_offset() -> f64 {
     0.04
 }
 
+fn default_align_tolerance() -> f64 {
+    0.001
+}
+
 /// Height (m) above the hole mouth at which the peg experts line up before descending.
 const HOVER: f64 = 0.012;
-/// Lateral error (m) below which the peg counts as lined up with the hole.
-const ALIGNED: f64 = 0.001;
 
 /// A scripted demonstrator.
 pub struct Expert {
@@ -93,7 +100,7 @@ impl Expert {
     fn peg(&self, d: [f64; 3]) -> [f64; 3] {
         let depth = self.task.config.peg.hole_depth;
         let lateral = d[0].abs().max(d[1].abs());
-        let target_z = if lateral < ALIGNED || d[2] < -0.005 {
+        let target_z = if lateral < self.config.align_tolerance || d[2] < -0.005 {
             -depth
         } else {
             HOVER
