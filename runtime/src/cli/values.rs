@@ -9,6 +9,7 @@
 use std::io::Write;
 use std::path::Path;
 
+use advice_policy::actor::Actor;
 use advice_policy::td3::{Potential, Td3};
 use advice_policy::{Policy, Rng};
 use anyhow::{Context, Result};
@@ -21,18 +22,20 @@ use crate::tasks::{EpisodeRunner, Task};
 /// Grid points per action component in the last step's scan.
 const SCAN: usize = 41;
 
-/// The run's deterministic actor, with Gaussian noise of `noise` std if positive.
-struct Acting<'a> {
-    td3: &'a Td3,
+/// The actor the run's learner published last (the real-time network the control process
+/// runs; the target actor with `act_with_target`), with Gaussian noise of `noise` std if
+/// positive.
+struct Acting {
+    actor: Actor,
     noise: f64,
     rng: Rng,
 }
 
-impl Policy for Acting<'_> {
+impl Policy for Acting {
     fn act(&mut self, obs: &[f64], action: &mut [f64]) {
-        for (a, &v) in action.iter_mut().zip(&self.td3.act(obs)) {
-            *a = v as f64;
-            if self.noise > 0.0 {
+        self.actor.forward(obs, action);
+        if self.noise > 0.0 {
+            for a in action.iter_mut() {
                 *a = (*a + self.noise * self.rng.normal()).clamp(-1.0, 1.0);
             }
         }
@@ -223,7 +226,7 @@ pub fn run(
     let arm = advice_drivers::sim::SimArm::from_config(config.sim.clone(), task.scene())?;
     let mut runner = EpisodeRunner::new(arm, task.clone())?;
     let mut actor = Acting {
-        td3: &values.td3,
+        actor: Actor::from_blob(&values.td3.actor_blob(values.td3.updates))?,
         noise,
         rng: Rng::new(seed ^ 0x5eed),
     };
