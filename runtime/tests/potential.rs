@@ -515,6 +515,19 @@ fn a_potential_on_some_observation_components_ignores_the_others_and_bad_lists_a
         values,
         inner.values(&select_columns(&obs, n, &[0, 1]), &actions, 2, m)
     );
+    // The tensor path (the burn learner's) takes the same columns.
+    let device = burn::tensor::Device::flex().autodiff();
+    let rows = obs.len() / n;
+    let tensors = phi.phi(
+        advice_policy::nets::tensor2(obs.clone(), rows, n, &device),
+        advice_policy::nets::tensor2(actions.clone(), rows, m, &device),
+    );
+    for (t, v) in advice_policy::nets::values(&tensors).iter().zip(&values) {
+        assert!(
+            (t - v).abs() <= 1e-4 * v.abs().max(1.0),
+            "tensor {t} against rows {v}"
+        );
+    }
     // Velocities changed: the same values and gradients; a position changed: other values.
     let mut moved = obs.clone();
     for row in moved.chunks_mut(n) {
