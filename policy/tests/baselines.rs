@@ -38,6 +38,16 @@ fn setup(objective: Objective, q_filter: bool) -> (Td3, ReplayBuffer, Demos, Rng
     (td3, buffer, demos, rng)
 }
 
+/// [`setup`] after `updates` updates on its buffer and demonstrations.
+fn updated(objective: Objective, updates: usize) -> (Td3, ReplayBuffer, Demos, Rng) {
+    let (mut td3, buffer, demos, mut rng) = setup(objective, false);
+    for _ in 0..updates {
+        let batch = buffer.sample(64, &mut rng);
+        td3.update(&batch, None, Some(&demos));
+    }
+    (td3, buffer, demos, rng)
+}
+
 fn imitation_error(td3: &Td3) -> f64 {
     let mut rng = Rng::new(77);
     (0..200)
@@ -152,11 +162,7 @@ fn a_non_finite_step_is_undone_and_counted() {
 
 #[test]
 fn a_td3_checkpoint_round_trips_and_another_architecture_is_refused() {
-    let (mut td3, buffer, demos, mut rng) = setup(Objective::Td3Bc, false);
-    for _ in 0..20 {
-        let batch = buffer.sample(64, &mut rng);
-        td3.update(&batch, None, Some(&demos));
-    }
+    let (mut td3, buffer, demos, mut rng) = updated(Objective::Td3Bc, 20);
     let dir = std::env::temp_dir().join(format!("advice-td3-ckpt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("learn.safetensors");
@@ -291,11 +297,7 @@ fn updates_at_the_papers_sizes_repeat_bit_for_bit_with_threaded_matmuls() {
 
 #[test]
 fn the_critics_value_and_action_gradient_agree_with_finite_differences_and_its_checkpoint() {
-    let (mut td3, buffer, demos, mut rng) = setup(Objective::Td3, false);
-    for _ in 0..30 {
-        let batch = buffer.sample(64, &mut rng);
-        td3.update(&batch, None, Some(&demos));
-    }
+    let (td3, ..) = updated(Objective::Td3, 30);
     let obs = [0.4, -0.2, -0.7, 0.5, 0.1, 0.9];
     let actions = [0.3f32, -0.6, -0.1, 0.2, 0.8, 0.05];
     let (q, grad) = td3.q1_and_grad(&obs, &actions);

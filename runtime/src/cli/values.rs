@@ -70,7 +70,7 @@ pub struct AxisScan {
     pub best_phi: f32,
     /// `U` at the best value less `U` at the actor's: how much the objective would gain (>= 0).
     pub u_gain: f32,
-    /// `U`, `Q1` and `Phi` on the grid (`-1 + 2 i / 40`, `i = 0..=40`).
+    /// `U` on the grid (`-1 + 2 i / 40`, `i = 0..=40`).
     pub grid_u: Vec<f32>,
     /// `Q1` on the grid.
     pub grid_q1: Vec<f32>,

@@ -135,16 +135,16 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
             task.act_dim()
         );
     }
+    // The config's validation has checked the columns against the task's observation.
     let columns = &config.potential.observation;
     let (seen, seen_dim) = if columns.is_empty() {
-        (obs.clone(), n)
+        (std::borrow::Cow::Borrowed(obs.as_slice()), n)
     } else {
-        check_columns(columns, n).context("potential.observation")?;
         println!(
             "potential.observation = {columns:?}: the potential sees {} of the {n} observation components",
             columns.len()
         );
-        (select_columns(&obs, n, columns), columns.len())
+        (select_columns(&obs, n, columns).into(), columns.len())
     };
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty())
         && !parent.is_dir()
