@@ -105,6 +105,18 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
             .to_string();
         assert!(msg.contains(key) && msg.contains("[-1, "), "{msg}");
     }
+    // The solver's velocity passes per substep: at least one.
+    let msg = load(None, None, &sets(&["sim.pgs_iterations=0"]))
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("sim.pgs_iterations"), "{msg}");
+    assert_eq!(
+        load(None, None, &sets(&["sim.pgs_iterations=2"]))
+            .unwrap()
+            .sim
+            .pgs_iterations,
+        2
+    );
     assert!(matches!(
         load(Some("peg3d"), None, &[]),
         Err(ConfigError::UnknownTask(_))

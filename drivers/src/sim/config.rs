@@ -25,6 +25,9 @@ pub struct SimConfig {
     pub ccd: bool,
     /// Stabilization (position-correction) iterations per solver iteration.
     pub stabilization_iterations: usize,
+    /// Velocity (PGS) iterations per solver iteration: more convergence of the contacts and
+    /// joints without another substep, so without rebuilding the arm's mass matrix.
+    pub pgs_iterations: usize,
     /// Stiffness of the joint position motors (rapier acceleration-based model).
     pub motor_stiffness: f64,
     /// Damping of the joint position motors.
@@ -58,6 +61,7 @@ impl Default for SimConfig {
             contact_recycling: false,
             ccd: false,
             stabilization_iterations: 1,
+            pgs_iterations: 1,
             motor_stiffness: 1e6,
             motor_damping: 2e3,
             max_joint_lag: 0.05,

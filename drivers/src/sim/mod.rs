@@ -171,6 +171,7 @@ impl SimArm {
         p.contact_recycling = config.contact_recycling;
         p.max_ccd_substeps = usize::from(config.ccd);
         p.num_internal_stabilization_iterations = config.stabilization_iterations;
+        p.num_internal_pgs_iterations = config.pgs_iterations;
 
         let options = UrdfLoaderOptions {
             make_roots_fixed: true,

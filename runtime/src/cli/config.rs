@@ -532,6 +532,7 @@ impl Config {
             0,
             10,
         )?;
+        range("sim.pgs_iterations", s.pgs_iterations, 1, 20)?;
         range("sim.motor_stiffness", s.motor_stiffness, 1.0, 1e10)?;
         range("sim.motor_damping", s.motor_damping, 0.0, 1e10)?;
         range("sim.max_joint_lag", s.max_joint_lag, 1e-4, 1.0)?;
