@@ -175,6 +175,8 @@ impl RunValues {
         let grid: Vec<f32> = (0..SCAN)
             .map(|i| -1.0 + 2.0 * i as f32 / (SCAN - 1) as f32)
             .collect();
+        // The state once per row: the grid's and the actor's own (the last row).
+        let obs_rows: Vec<f64> = (0..=SCAN).flat_map(|_| obs.iter().copied()).collect();
         (0..m)
             .map(|k| {
                 let mut actions = Vec::with_capacity((SCAN + 1) * m);
@@ -184,7 +186,6 @@ impl RunValues {
                     actions.extend(a);
                 }
                 actions.extend(&base);
-                let obs_rows: Vec<f64> = (0..=SCAN).flat_map(|_| obs.iter().copied()).collect();
                 let v = self.pairs(&obs_rows, &actions);
                 // The grid and the actor's own value (the last row).
                 let point = |i: usize| if i < SCAN { grid[i] } else { base[k] };
