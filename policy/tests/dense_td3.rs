@@ -579,3 +579,180 @@ fn shaped_updates_give_the_same_bits_on_one_thread_and_on_two() {
     assert_eq!(one.0, two.0, "losses differ between one thread and two");
     assert!(one.1 == two.1, "weights differ between one thread and two");
 }
+
+/// A potential whose floored `Phi` is flat everywhere (a state-action pair far from every
+/// demonstration) and whose ascent form still points at the action `target`.
+struct Plateau;
+
+const TARGET: [f32; M] = [0.6, -0.4, 0.2];
+
+impl Potential for Plateau {
+    fn phi(
+        &self,
+        _obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        action.sum_dim(1).mul_scalar(0.0)
+    }
+
+    fn ascent(
+        &self,
+        _obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        let rows = action.dims()[0];
+        let target = burn::tensor::Tensor::<1>::from_floats(TARGET, &action.device())
+            .reshape([1, M])
+            .repeat_dim(0, rows);
+        (action - target).powi_scalar(2).sum_dim(1).neg()
+    }
+}
+
+#[test]
+fn an_actor_off_a_flat_potential_climbs_its_ascent_form_only_when_asked() {
+    let mut rng = Rng::new(23);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    // The actor after `updates` updates with the advice in the actor only, and its mean
+    // distance to the target action over the buffer's first states.
+    let after = |updates: usize, actor_ascent: bool, potential: Option<&dyn Potential>| {
+        let mut td3 = Td3::new(
+            Td3Config {
+                shaped_critic: false,
+                critic_fade: 10_000,
+                actor_ascent,
+                ..config()
+            },
+            N,
+            M,
+        );
+        let mut sampler = Rng::new(9);
+        for _ in 0..updates {
+            let batch = buffer.sample(64, &mut sampler);
+            td3.update(&batch, potential, Some(&demos));
+        }
+        let states = buffer.sample(200, &mut Rng::new(4)).obs;
+        let distance: f32 = states
+            .chunks(N)
+            .map(|s| {
+                let s: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
+                let a = td3.act(&s);
+                a.iter()
+                    .zip(TARGET)
+                    .map(|(a, t)| (a - t).powi(2))
+                    .sum::<f32>()
+                    .sqrt()
+            })
+            .sum::<f32>()
+            / 200.0;
+        (td3.actor.params.clone(), distance)
+    };
+    // The floored potential is flat, so its gradient leaves the actor to the critic; its
+    // ascent form brings the actor's actions to the target.
+    let (flat, flat_distance) = after(60, false, Some(&Plateau));
+    let (climbed, climbed_distance) = after(60, true, Some(&Plateau));
+    assert!(climbed != flat, "the ascent form left the actor as it was");
+    assert!(
+        climbed_distance < 0.5 * flat_distance,
+        "the ascent form's actor is {climbed_distance} from the target, the floored one's {flat_distance}"
+    );
+    // With a shaped critic the setting is ignored: the critic's value carries `-Phi`.
+    let shaped = |actor_ascent| {
+        let mut td3 = Td3::new(
+            Td3Config {
+                actor_ascent,
+                ..config()
+            },
+            N,
+            M,
+        );
+        let mut sampler = Rng::new(9);
+        for _ in 0..6 {
+            td3.update(
+                &buffer.sample(64, &mut sampler),
+                Some(&Plateau),
+                Some(&demos),
+            );
+        }
+        td3.actor.params
+    };
+    assert_eq!(
+        shaped(true),
+        shaped(false),
+        "a shaped critic's actor climbed the ascent form"
+    );
+}
+
+/// A potential with a narrow peak at the action `TARGET` and almost no slope elsewhere: the
+/// gradient of `Phi` does not find it from most actions, a search over actions does.
+struct Needle;
+
+impl Potential for Needle {
+    fn phi(
+        &self,
+        _obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        let rows = action.dims()[0];
+        let target = burn::tensor::Tensor::<1>::from_floats(TARGET, &action.device())
+            .reshape([1, M])
+            .repeat_dim(0, rows);
+        (action - target)
+            .powi_scalar(2)
+            .sum_dim(1)
+            .mul_scalar(-1.0 / 0.02)
+            .exp()
+    }
+}
+
+#[test]
+fn the_greedy_pull_brings_the_actor_to_a_peak_its_gradient_misses_and_ends_with_the_fade() {
+    let mut rng = Rng::new(29);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let run = |updates: usize, greedy_candidates: usize, fade: usize| {
+        let mut td3 = Td3::new(
+            Td3Config {
+                shaped_critic: false,
+                critic_fade: fade,
+                greedy_candidates,
+                ..config()
+            },
+            N,
+            M,
+        );
+        let mut sampler = Rng::new(9);
+        for _ in 0..updates {
+            let batch = buffer.sample(64, &mut sampler);
+            td3.update(&batch, Some(&Needle), Some(&demos));
+        }
+        let states = buffer.sample(200, &mut Rng::new(4)).obs;
+        let distance: f32 = states
+            .chunks(N)
+            .map(|s| {
+                let s: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
+                let a = td3.act(&s);
+                a.iter()
+                    .zip(TARGET)
+                    .map(|(a, t)| (a - t).powi(2))
+                    .sum::<f32>()
+                    .sqrt()
+            })
+            .sum::<f32>()
+            / 200.0;
+        (td3.actor.params.clone(), distance)
+    };
+    let (_, gradient_only) = run(80, 0, 10_000);
+    let (_, pulled) = run(80, 32, 10_000);
+    assert!(
+        pulled < 0.5 * gradient_only,
+        "with the pull the actor is {pulled} from the peak, with the gradient alone {gradient_only}"
+    );
+    // Once the fade is over (w = 1 from the first actor step), the pull weighs nothing and
+    // the candidates are not even drawn: the run is the one without it.
+    assert_eq!(
+        run(6, 32, 2).0,
+        run(6, 0, 2).0,
+        "the pull outlived the fade"
+    );
+}

@@ -117,6 +117,48 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
             .pgs_iterations,
         2
     );
+    // The actor's ascent form only with the advice in the actor alone.
+    let msg = load(None, None, &sets(&["learn.td3.actor_ascent=true"]))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("learn.td3.actor_ascent") && msg.contains("shaped_critic"),
+        "{msg}"
+    );
+    assert!(
+        load(
+            None,
+            None,
+            &sets(&[
+                "learn.td3.actor_ascent=true",
+                "learn.td3.shaped_critic=false",
+                "learn.td3.critic_fade=100",
+            ])
+        )
+        .unwrap()
+        .learn
+        .td3
+        .actor_ascent
+    );
+    // The pull towards the greedy action needs a fade to weigh it.
+    let msg = load(None, None, &sets(&["learn.td3.greedy_candidates=16"]))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("learn.td3.greedy_candidates") && msg.contains("critic_fade"),
+        "{msg}"
+    );
+    let msg = load(
+        None,
+        None,
+        &sets(&[
+            "learn.td3.greedy_candidates=5000",
+            "learn.td3.critic_fade=100",
+        ]),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(msg.contains("learn.td3.greedy_candidates"), "{msg}");
     assert!(matches!(
         load(Some("peg3d"), None, &[]),
         Err(ConfigError::UnknownTask(_))

@@ -717,6 +717,22 @@ impl Config {
                 "learn.td3.shaped_critic = false with learn.td3.critic_fade = 0: the potential's weight 1 - w in the actor's objective is 0 from the first update, so it would only pretrain; set a fade".into(),
             ));
         }
+        range(
+            "learn.td3.greedy_candidates",
+            td3.greedy_candidates,
+            0,
+            4096,
+        )?;
+        if td3.greedy_candidates > 0 && td3.critic_fade == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.greedy_candidates > 0 with learn.td3.critic_fade = 0: the pull towards the greedy action weighs 1 - w, which is 0 from the first update; set a fade".into(),
+            ));
+        }
+        if td3.actor_ascent && td3.shaped_critic {
+            return Err(ConfigError::Invalid(
+                "learn.td3.actor_ascent with learn.td3.shaped_critic = true: the shaped critic's value carries -Phi, which only Phi itself cancels in the actor's objective; set shaped_critic = false".into(),
+            ));
+        }
         if td3.clip_targets && g.enabled {
             return Err(ConfigError::Invalid(
                 "learn.td3.clip_targets with GAIL (train.method = \"gail\"): its discriminator's rewards are not the task's; set clip_targets = false".into(),

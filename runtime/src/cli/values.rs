@@ -1,8 +1,8 @@
 //! `advice values`: what a finished run's critic and potential tell its actor, along the actor's
 //! own episodes on the simulated task. Per step the actor's action, `Q1(s, a)`, `Phi(s, a)`,
 //! the actor's objective `U = w * Q1 + Phi` (`w` the critic's weight at the checkpoint's update
-//! count; `(1 - w) * Phi` with `learn.td3.shaped_critic = false`) and the action gradients of
-//! `Q1` and `Phi`; at each episode's last step, the best action component by component on a
+//! count; `(1 - w) * Phi` with `learn.td3.shaped_critic = false`, the ascent form in place of
+//! `Phi` with `learn.td3.actor_ascent`) and the action gradients of `Q1` and `Phi`; at each episode's last step, the best action component by component on a
 //! grid (others at the actor's) for `U`, `Q1` and `Phi` alone: who holds a policy where it
 //! stops.
 
@@ -49,11 +49,12 @@ pub struct PairValues {
     pub q1: f32,
     /// `Phi(s, a)` (0 without a potential).
     pub phi: f32,
-    /// The actor's objective at the pair.
+    /// The actor's objective at the pair (with `learn.td3.actor_ascent`, the potential's term
+    /// is its ascent form).
     pub u: f32,
     /// `dQ1 / da`.
     pub dq1: Vec<f32>,
-    /// `dPhi / da`.
+    /// `dPhi / da` (with `learn.td3.actor_ascent`, of the ascent form the actor climbs).
     pub dphi: Vec<f32>,
 }
 
@@ -105,6 +106,8 @@ pub struct RunValues {
     /// The critic's weight in the actor's objective.
     pub critic_weight: f32,
     phi_weight: f32,
+    /// The actor climbs the potential's ascent form (`learn.td3.actor_ascent`).
+    ascent: bool,
     obs_dim: usize,
     act_dim: usize,
 }
@@ -129,6 +132,7 @@ impl RunValues {
             Some(LoadedPotential::load(&dir, obs_dim, act_dim)?)
         };
         let c = &td3.config;
+        let ascent = c.actor_ascent && !c.shaped_critic;
         let critic_weight = c.critic_weight(td3.updates, potential.is_some());
         let phi_weight = if c.shaped_critic {
             1.0
@@ -140,6 +144,7 @@ impl RunValues {
             potential,
             critic_weight,
             phi_weight,
+            ascent,
             obs_dim,
             act_dim,
         })
@@ -150,18 +155,24 @@ impl RunValues {
         let m = self.act_dim;
         let rows = actions.len() / m;
         let (q1, dq1) = self.td3.q1_and_grad(obs, actions);
-        let (phi, dphi) = match &self.potential {
+        let (phi, climbed, dphi) = match &self.potential {
             Some(p) => {
                 let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
-                p.phi_and_grad(&o, actions, self.obs_dim, m, false)
+                let (phi, dphi) = p.phi_and_grad(&o, actions, self.obs_dim, m, false);
+                if self.ascent {
+                    let (climbed, dclimbed) = p.phi_and_grad(&o, actions, self.obs_dim, m, true);
+                    (phi, climbed, dclimbed)
+                } else {
+                    (phi.clone(), phi, dphi)
+                }
             }
-            None => (vec![0.0; rows], vec![0.0; rows * m]),
+            None => (vec![0.0; rows], vec![0.0; rows], vec![0.0; rows * m]),
         };
         (0..rows)
             .map(|r| PairValues {
                 q1: q1[r],
                 phi: phi[r],
-                u: self.critic_weight * q1[r] + self.phi_weight * phi[r],
+                u: self.critic_weight * q1[r] + self.phi_weight * climbed[r],
                 dq1: dq1[r * m..(r + 1) * m].to_vec(),
                 dphi: dphi[r * m..(r + 1) * m].to_vec(),
             })
