@@ -10,6 +10,7 @@ pub mod flow;
 pub mod gail;
 pub mod gan;
 pub mod nets;
+pub mod noise;
 pub mod replay;
 mod rng;
 pub mod td3;

@@ -117,6 +117,11 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
             .pgs_iterations,
         2
     );
+    // Correlated exploration noise: below 1, where the process would never move.
+    let msg = load(None, None, &sets(&["control.noise_correlation=1.0"]))
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("control.noise_correlation"), "{msg}");
     // The actor's ascent form only with the advice in the actor alone.
     let msg = load(None, None, &sets(&["learn.td3.actor_ascent=true"]))
         .unwrap_err()

@@ -575,6 +575,7 @@ impl Config {
             crate::ipc::MAX_ACTORS as u32 - 1,
         )?;
         range("control.exploration_noise", c.exploration_noise, 0.0, 2.0)?;
+        range("control.noise_correlation", c.noise_correlation, 0.0, 0.999)?;
         range(
             "control.random_action_probability",
             c.random_action_probability,

@@ -47,6 +47,11 @@ pub struct ControlConfig {
     pub initial_policy: InitialPolicy,
     /// Std of Gaussian exploration noise added to the actor's actions.
     pub exploration_noise: f64,
+    /// Correlation between consecutive steps' exploration noise in an episode (0:
+    /// independent; `rho` of [`advice_policy::noise::ExplorationNoise`], the noise's std
+    /// stays `exploration_noise`).
+    #[serde(default)]
+    pub noise_correlation: f64,
     /// Probability of a uniformly random action instead of the actor's.
     pub random_action_probability: f64,
     /// Sim clock only: after every this many episodes wait for newer weights (0: never).

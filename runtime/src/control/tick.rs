@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use advice_drivers::{ArmCommand, ArmDriver, RobotState};
+use advice_policy::noise::ExplorationNoise;
 use advice_policy::{Actor, RandomPolicy, Rng};
 use crossbeam_channel::{Receiver, Sender};
 
@@ -72,6 +73,9 @@ pub struct Loop<D, C> {
     last_start: Option<f64>,
     rng: Rng,
     explore: Rng,
+    /// The training episodes' action noise (`control.exploration_noise`, correlated in time
+    /// by `control.noise_correlation`), drawn from `explore`.
+    noise: ExplorationNoise,
     obs: Vec<f64>,
     next_obs: Vec<f64>,
     action: Vec<f64>,
@@ -165,6 +169,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             last_start: None,
             rng: Rng::new(c.seed),
             explore,
+            noise: ExplorationNoise::new(m, c.exploration_noise, c.noise_correlation),
             obs: vec![0.0; n],
             next_obs: vec![0.0; n],
             action: vec![0.0; m],
@@ -328,6 +333,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         };
         if self.tick == 0 || ended.is_some() {
             self.episode_start = state.time;
+            self.noise.reset();
         }
         self.choose_action(&state);
         self.log.send(LogRecord::Command {
@@ -395,9 +401,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
                     .iter_mut()
                     .for_each(|a| *a = self.explore.range(-1.0, 1.0));
             } else {
-                self.action.iter_mut().for_each(|a| {
-                    *a = (*a + c.exploration_noise * self.explore.normal()).clamp(-1.0, 1.0)
-                });
+                self.noise.perturb(&mut self.explore, &mut self.action);
             }
         }
         let (arm, gripper) = self.task.command(&self.action, state);
