@@ -6,8 +6,8 @@ use crate::Rng;
 
 /// Gaussian action noise of standard deviation `std` whose consecutive values in an
 /// episode have correlation `rho`: `z_t = rho * z_(t-1) + sqrt(1 - rho^2) * e_t`, `e_t`
-/// standard normal, `z_0 = e_0`, so every step's `z` is standard normal and the noise is
-/// `std * z`. `rho = 0` is independent noise, drawn exactly as `std * rng.normal()` per
+/// standard normal, `z` drawn anew at the first draw after [`ExplorationNoise::reset`] (an
+/// episode's start), so every draw's `z` is standard normal and the noise is `std * z`. `rho = 0` is independent noise, drawn exactly as `std * rng.normal()` per
 /// component. The state lives in a buffer sized once, so a step allocates nothing.
 #[derive(Debug, Clone)]
 pub struct ExplorationNoise {

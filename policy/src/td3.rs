@@ -157,11 +157,11 @@ pub struct Td3Config {
     #[serde(default = "yes")]
     pub shaped_critic: bool,
     /// With `shaped_critic = false`: the actor's potential term climbs the potential's ascent
-    /// form ([`Potential::ascent`]: the flow's standardised `log p`, the GAN's standardised
-    /// critic, both without the floor) instead of the floored `Phi`. A monotone function of
-    /// `Phi`, so it has the same best actions wherever `Phi` has a slope, and a slope where the
-    /// floored `Phi` is flat (far from the demonstrations), so an actor that leaves their
-    /// support is still pointed back. The critics never see it. false: the floored `Phi`.
+    /// form ([`Potential::ascent`]: the flow's `log p` and the GAN's standardised critic, each
+    /// scaled as its `Phi`, without the floor) instead of the floored `Phi`. A monotone
+    /// function of `Phi`, so it has the same best actions wherever `Phi` has a slope, and a
+    /// slope where the floored `Phi` is flat (far from the demonstrations). The critics never
+    /// see it. false: the floored `Phi`.
     #[serde(default)]
     pub actor_ascent: bool,
     /// With a potential and a fade (`critic_fade`): random candidate actions per actor state
@@ -696,15 +696,10 @@ impl Td3 {
                     let s = self.norm.normalize(&raw);
                     let w = c.critic_weight(self.updates, potential.is_some());
                     let phi_weight = if c.shaped_critic { 1.0 } else { 1.0 - w };
-                    let greedy = if c.greedy_candidates > 0 && w < 1.0 {
-                        potential.map(|p| self.greedy_actions(p, &s, &raw, rows, 1.0 - w))
-                    } else {
-                        None
-                    };
                     let mut loss =
                         self.q_term(&s, &raw, rows, potential, 1.0, w, phi_weight, &mut grads);
-                    if let Some((pull, actions)) = greedy {
-                        loss += self.pull_term(&s, &actions, rows, pull, &mut grads);
+                    if let Some(p) = potential.filter(|_| c.greedy_candidates > 0 && w < 1.0) {
+                        loss += self.greedy_pull(p, &s, &raw, rows, 1.0 - w, &mut grads);
                     }
                     loss
                 }
@@ -728,61 +723,24 @@ impl Td3 {
         stats
     }
 
-    /// Each actor state's greedy action `a*`: of `config.greedy_candidates` uniform random
-    /// actions and the actor's own, the one of highest `Phi`; with the weight `pull` it is
-    /// returned for [`Td3::pull_term`].
-    fn greedy_actions(
+    /// `pull * mean ||pi(s) - a*||^2` over the `rows` normalised states `s` (raw `raw`), its
+    /// gradient added to `grads`: each state's greedy action `a*` is, of
+    /// `config.greedy_candidates` uniform random actions and the actor's own `pi(s)`, the one
+    /// of highest `Phi`.
+    fn greedy_pull(
         &mut self,
         potential: &dyn Potential,
         s: &[f32],
         raw: &[f32],
         rows: usize,
         pull: f32,
-    ) -> (f32, Vec<f32>) {
+        grads: &mut [f32],
+    ) -> f32 {
         let (n, m, k) = (
             self.obs_dim,
             self.act_dim,
             self.config.greedy_candidates + 1,
         );
-        let own: Vec<f32> = {
-            let tape = &mut self.scratch.halves[0].actor;
-            let out = self.actor.forward(s, rows, tape, 1);
-            out.iter().map(|v| v.tanh()).collect()
-        };
-        // Row `r`'s candidates: its own action first, then the random ones.
-        let mut obs = Vec::with_capacity(rows * k * n);
-        let mut actions = Vec::with_capacity(rows * k * m);
-        for r in 0..rows {
-            for j in 0..k {
-                obs.extend_from_slice(&raw[r * n..(r + 1) * n]);
-                if j == 0 {
-                    actions.extend_from_slice(&own[r * m..(r + 1) * m]);
-                } else {
-                    actions.extend((0..m).map(|_| self.rng.range(-1.0, 1.0) as f32));
-                }
-            }
-        }
-        let phi = potential.values(&obs, &actions, n, m);
-        let mut best = Vec::with_capacity(rows * m);
-        for r in 0..rows {
-            let scores = &phi[r * k..(r + 1) * k];
-            let j = (1..k).fold(0, |b, j| if scores[j] > scores[b] { j } else { b });
-            let at = (r * k + j) * m;
-            best.extend_from_slice(&actions[at..at + m]);
-        }
-        (pull, best)
-    }
-
-    /// `pull * mean ||pi(s) - target||^2` over the `rows` normalised states `s`, its gradient
-    /// added to `grads`.
-    fn pull_term(
-        &mut self,
-        s: &[f32],
-        target: &[f32],
-        rows: usize,
-        pull: f32,
-        grads: &mut [f32],
-    ) -> f32 {
         let tape = &mut self.scratch.halves[0].actor;
         let pi: Vec<f32> = self
             .actor
@@ -790,16 +748,32 @@ impl Td3 {
             .iter()
             .map(|v| v.tanh())
             .collect();
+        // Row `r`'s candidates: its own action first, then the random ones.
+        let mut obs = Vec::with_capacity(rows * k * n);
+        let mut actions = Vec::with_capacity(rows * k * m);
+        for r in 0..rows {
+            for j in 0..k {
+                obs.extend_from_slice(&raw[r * n..(r + 1) * n]);
+                if j == 0 {
+                    actions.extend_from_slice(&pi[r * m..(r + 1) * m]);
+                } else {
+                    actions.extend((0..m).map(|_| self.rng.range(-1.0, 1.0) as f32));
+                }
+            }
+        }
+        let phi = potential.values(&obs, &actions, n, m);
         let scale = pull / rows as f32;
         let mut loss = 0.0f32;
-        let mut dpi: Vec<f32> = pi
-            .iter()
-            .zip(target)
-            .map(|(p, t)| {
+        let mut dpi = Vec::with_capacity(rows * m);
+        for r in 0..rows {
+            let scores = &phi[r * k..(r + 1) * k];
+            let best = (1..k).fold(0, |b, j| if scores[j] > scores[b] { j } else { b });
+            let target = &actions[(r * k + best) * m..(r * k + best + 1) * m];
+            for (p, t) in pi[r * m..(r + 1) * m].iter().zip(target) {
                 loss += (p - t) * (p - t);
-                2.0 * scale * (p - t)
-            })
-            .collect();
+                dpi.push(2.0 * scale * (p - t));
+            }
+        }
         let mut g = vec![0.0; self.actor.params.len()];
         Self::actor_backward(&self.actor, tape, &pi, &mut dpi, &mut g, 1);
         crate::dense::add_into(grads, &g);
