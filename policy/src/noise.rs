@@ -4,6 +4,15 @@
 
 use crate::Rng;
 
+/// Gaussian noise of standard deviation `std` from `rng` added to each component of
+/// `action`, clamped to `[-1, 1]`: the independent noise of the control loop's training and
+/// evaluation episodes, the demonstrators and `advice values`.
+pub fn add_gaussian(rng: &mut Rng, std: f64, action: &mut [f64]) {
+    for a in action.iter_mut() {
+        *a = (*a + std * rng.normal()).clamp(-1.0, 1.0);
+    }
+}
+
 /// Gaussian action noise of standard deviation `std` whose consecutive values in an
 /// episode have correlation `rho`: `z_t = rho * z_(t-1) + sqrt(1 - rho^2) * e_t`, `e_t`
 /// standard normal, `z` drawn anew at the first draw after [`ExplorationNoise::reset`] (an

@@ -81,3 +81,14 @@ fn correlated_noise_keeps_its_std_and_has_the_asked_correlation() {
         / episodes.iter().map(|e| e[0] * e[0]).sum::<f64>();
     assert!(across.abs() < 0.05, "correlation across episodes {across}");
 }
+
+#[test]
+fn add_gaussian_is_the_clamped_per_component_draw() {
+    let (mut rng, mut reference) = (Rng::new(21), Rng::new(21));
+    let mut a = [0.99, -0.2, 0.0, -0.999];
+    advice_policy::noise::add_gaussian(&mut rng, 0.3, &mut a);
+    let want =
+        [0.99f64, -0.2, 0.0, -0.999].map(|v| (v + 0.3 * reference.normal()).clamp(-1.0, 1.0));
+    assert_eq!(a, want);
+    assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+}

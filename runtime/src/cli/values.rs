@@ -10,6 +10,7 @@ use std::io::Write;
 use std::path::Path;
 
 use advice_policy::actor::Actor;
+use advice_policy::noise::add_gaussian;
 use advice_policy::td3::{Potential, Td3};
 use advice_policy::{Policy, Rng};
 use anyhow::{Context, Result};
@@ -35,9 +36,7 @@ impl Policy for Acting {
     fn act(&mut self, obs: &[f64], action: &mut [f64]) {
         self.actor.forward(obs, action);
         if self.noise > 0.0 {
-            for a in action.iter_mut() {
-                *a = (*a + self.noise * self.rng.normal()).clamp(-1.0, 1.0);
-            }
+            add_gaussian(&mut self.rng, self.noise, action);
         }
     }
 }

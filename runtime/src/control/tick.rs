@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use advice_drivers::{ArmCommand, ArmDriver, RobotState};
-use advice_policy::noise::ExplorationNoise;
+use advice_policy::noise::{ExplorationNoise, add_gaussian};
 use advice_policy::{Actor, RandomPolicy, Rng};
 use crossbeam_channel::{Receiver, Sender};
 
@@ -391,10 +391,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             } else {
                 &mut self.explore
             };
-            let noise = c.eval_noise;
-            self.action
-                .iter_mut()
-                .for_each(|a| *a = (*a + noise * rng.normal()).clamp(-1.0, 1.0));
+            add_gaussian(rng, c.eval_noise, &mut self.action);
         } else if matches!(self.policy, ActivePolicy::Actor(_)) {
             if self.explore.uniform() < c.random_action_probability {
                 self.action

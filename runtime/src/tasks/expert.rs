@@ -2,6 +2,7 @@
 //! suboptimal one. Each is a [`Policy`] on the task's observation, so a demonstration is
 //! exactly what a learned policy would see and do.
 
+use advice_policy::noise::add_gaussian;
 use advice_policy::{Policy, Rng};
 
 use serde::{Deserialize, Serialize};
@@ -192,9 +193,7 @@ impl Policy for Expert {
             (TaskKind::PickAndPlace, _) => action.copy_from_slice(&self.pick(obs)),
         }
         if self.config.noise > 0.0 {
-            for a in action.iter_mut() {
-                *a = (*a + self.config.noise * self.rng.normal()).clamp(-1.0, 1.0);
-            }
+            add_gaussian(&mut self.rng, self.config.noise, action);
         }
     }
 
