@@ -16,8 +16,9 @@ pub fn add_gaussian(rng: &mut Rng, std: f64, action: &mut [f64]) {
 /// Gaussian action noise of standard deviation `std` whose consecutive values in an
 /// episode have correlation `rho`: `z_t = rho * z_(t-1) + sqrt(1 - rho^2) * e_t`, `e_t`
 /// standard normal, `z` drawn anew at the first draw after [`ExplorationNoise::reset`] (an
-/// episode's start), so every draw's `z` is standard normal and the noise is `std * z`. `rho = 0` is independent noise, drawn exactly as `std * rng.normal()` per
-/// component. The state lives in a buffer sized once, so a step allocates nothing.
+/// episode's start), so every draw's `z` is standard normal and the noise is `std * z`.
+/// `rho = 0` is independent noise, [`add_gaussian`] itself. The state lives in a buffer
+/// sized once, so a step allocates nothing.
 #[derive(Debug, Clone)]
 pub struct ExplorationNoise {
     std: f64,
@@ -45,15 +46,14 @@ impl ExplorationNoise {
     /// Draws this step's noise for every component from `rng` and adds it to `action`,
     /// clamped to `[-1, 1]`.
     pub fn perturb(&mut self, rng: &mut Rng, action: &mut [f64]) {
+        if self.rho == 0.0 {
+            return add_gaussian(rng, self.std, action);
+        }
         let keep = (1.0 - self.rho * self.rho).sqrt();
         let fresh = std::mem::replace(&mut self.fresh, false);
         for (a, z) in action.iter_mut().zip(self.state.iter_mut()) {
             let e = rng.normal();
-            *z = if fresh || self.rho == 0.0 {
-                e
-            } else {
-                self.rho * *z + keep * e
-            };
+            *z = if fresh { e } else { self.rho * *z + keep * e };
             *a = (*a + self.std * *z).clamp(-1.0, 1.0);
         }
     }

@@ -253,6 +253,12 @@ impl Td3Config {
             1.0
         }
     }
+
+    /// Whether the actor's potential term is the ascent form: `actor_ascent`, with the critic
+    /// unshaped (a shaped critic's value carries `-Phi`, which only `Phi` itself cancels).
+    pub fn actor_ascends(&self) -> bool {
+        self.actor_ascent && !self.shaped_critic
+    }
 }
 
 /// The interval a TD target `y` of one row can hold when every step's reward lies in `[lo, hi]`.
@@ -816,7 +822,7 @@ impl Td3 {
         grads: &mut [f32],
     ) -> f32 {
         let (n, m) = (self.obs_dim, self.act_dim);
-        let ascent = self.config.actor_ascent && !self.config.shaped_critic;
+        let ascent = self.config.actor_ascends();
         let mid = rows / 2;
         let (actor, critic) = (&self.actor, &self.critics[0]);
         let [h0, h1] = &mut self.scratch.halves;

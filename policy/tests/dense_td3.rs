@@ -580,11 +580,36 @@ fn shaped_updates_give_the_same_bits_on_one_thread_and_on_two() {
     assert!(one.1 == two.1, "weights differ between one thread and two");
 }
 
+const TARGET: [f32; M] = [0.6, -0.4, 0.2];
+
+/// `TARGET` once per row of `action`.
+fn target_rows(action: &burn::tensor::Tensor<2>) -> burn::tensor::Tensor<2> {
+    burn::tensor::Tensor::<1>::from_floats(TARGET, &action.device())
+        .reshape([1, M])
+        .repeat_dim(0, action.dims()[0])
+}
+
+/// The mean distance of the actor's actions from `TARGET` over 200 of the buffer's states.
+fn distance_to_target(td3: &Td3, buffer: &ReplayBuffer) -> f32 {
+    let states = buffer.sample(200, &mut Rng::new(4)).obs;
+    states
+        .chunks(N)
+        .map(|s| {
+            let s: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
+            let a = td3.act(&s);
+            a.iter()
+                .zip(TARGET)
+                .map(|(a, t)| (a - t).powi(2))
+                .sum::<f32>()
+                .sqrt()
+        })
+        .sum::<f32>()
+        / 200.0
+}
+
 /// A potential whose floored `Phi` is flat everywhere (a state-action pair far from every
 /// demonstration) and whose ascent form still points at the action `target`.
 struct Plateau;
-
-const TARGET: [f32; M] = [0.6, -0.4, 0.2];
 
 impl Potential for Plateau {
     fn phi(
@@ -600,10 +625,7 @@ impl Potential for Plateau {
         _obs: burn::tensor::Tensor<2>,
         action: burn::tensor::Tensor<2>,
     ) -> burn::tensor::Tensor<2> {
-        let rows = action.dims()[0];
-        let target = burn::tensor::Tensor::<1>::from_floats(TARGET, &action.device())
-            .reshape([1, M])
-            .repeat_dim(0, rows);
+        let target = target_rows(&action);
         (action - target).powi_scalar(2).sum_dim(1).neg()
     }
 }
@@ -631,20 +653,7 @@ fn an_actor_off_a_flat_potential_climbs_its_ascent_form_only_when_asked() {
             let batch = buffer.sample(64, &mut sampler);
             td3.update(&batch, potential, Some(&demos));
         }
-        let states = buffer.sample(200, &mut Rng::new(4)).obs;
-        let distance: f32 = states
-            .chunks(N)
-            .map(|s| {
-                let s: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
-                let a = td3.act(&s);
-                a.iter()
-                    .zip(TARGET)
-                    .map(|(a, t)| (a - t).powi(2))
-                    .sum::<f32>()
-                    .sqrt()
-            })
-            .sum::<f32>()
-            / 200.0;
+        let distance = distance_to_target(&td3, &buffer);
         (td3.actor.params.clone(), distance)
     };
     // The floored potential is flat, so its gradient leaves the actor to the critic; its
@@ -693,10 +702,7 @@ impl Potential for Needle {
         _obs: burn::tensor::Tensor<2>,
         action: burn::tensor::Tensor<2>,
     ) -> burn::tensor::Tensor<2> {
-        let rows = action.dims()[0];
-        let target = burn::tensor::Tensor::<1>::from_floats(TARGET, &action.device())
-            .reshape([1, M])
-            .repeat_dim(0, rows);
+        let target = target_rows(&action);
         (action - target)
             .powi_scalar(2)
             .sum_dim(1)
@@ -726,20 +732,7 @@ fn the_greedy_pull_brings_the_actor_to_a_peak_its_gradient_misses_and_ends_with_
             let batch = buffer.sample(64, &mut sampler);
             td3.update(&batch, Some(&Needle), Some(&demos));
         }
-        let states = buffer.sample(200, &mut Rng::new(4)).obs;
-        let distance: f32 = states
-            .chunks(N)
-            .map(|s| {
-                let s: Vec<f64> = s.iter().map(|&v| f64::from(v)).collect();
-                let a = td3.act(&s);
-                a.iter()
-                    .zip(TARGET)
-                    .map(|(a, t)| (a - t).powi(2))
-                    .sum::<f32>()
-                    .sqrt()
-            })
-            .sum::<f32>()
-            / 200.0;
+        let distance = distance_to_target(&td3, &buffer);
         (td3.actor.params.clone(), distance)
     };
     let (_, gradient_only) = run(80, 0, 10_000);

@@ -2,9 +2,9 @@
 //! own episodes on the simulated task. Per step the actor's action, `Q1(s, a)`, `Phi(s, a)`,
 //! the actor's objective `U = w * Q1 + Phi` (`w` the critic's weight at the checkpoint's update
 //! count; `(1 - w) * Phi` with `learn.td3.shaped_critic = false`, the ascent form in place of
-//! `Phi` with `learn.td3.actor_ascent`) and the action gradients of `Q1` and `Phi`; at each episode's last step, the best action component by component on a
-//! grid (others at the actor's) for `U`, `Q1` and `Phi` alone: who holds a policy where it
-//! stops.
+//! `Phi` with `learn.td3.actor_ascent`) and the action gradients of `Q1` and `Phi`; at each
+//! episode's last step, the best action component by component on a grid (others at the
+//! actor's) for `U`, `Q1` and `Phi` alone: who holds a policy where it stops.
 
 use std::io::Write;
 use std::path::Path;
@@ -131,7 +131,7 @@ impl RunValues {
             Some(LoadedPotential::load(&dir, obs_dim, act_dim)?)
         };
         let c = &td3.config;
-        let ascent = c.actor_ascent && !c.shaped_critic;
+        let ascent = c.actor_ascends();
         let critic_weight = c.critic_weight(td3.updates, potential.is_some());
         let phi_weight = if c.shaped_critic {
             1.0
