@@ -566,3 +566,89 @@ fn a_potential_on_some_observation_components_ignores_the_others_and_bad_lists_a
     let err = format!("{:#}", LoadedPotential::load(&dir, n, m).err().unwrap());
     assert!(err.contains("component 9"), "{err}");
 }
+
+/// Mean `Phi` of each demonstrated pair, split by whether its episode reached the goal:
+/// (successful episodes, failed ones).
+fn phi_by_outcome(dir: &std::path::Path, demos: &advice_runtime::tasks::demo::Demos) -> (f64, f64) {
+    use advice_policy::td3::Potential;
+    let (obs, actions, n, m) = advice_runtime::learn::potential::arrays(demos);
+    let phi = advice_runtime::learn::potential::LoadedPotential::load(dir, n, m)
+        .unwrap()
+        .values(&obs, &actions, n, m);
+    let good = demos.successful();
+    let (mut sums, mut counts) = ([0.0f64; 2], [0usize; 2]);
+    for (s, v) in demos.steps.iter().zip(&phi) {
+        let k = usize::from(!good.episodes.iter().any(|e| e.episode == s.episode));
+        sums[k] += f64::from(*v);
+        counts[k] += 1;
+    }
+    assert!(counts[0] > 0 && counts[1] > 0, "{counts:?}");
+    (sums[0] / counts[0] as f64, sums[1] / counts[1] as f64)
+}
+
+#[test]
+fn a_potential_fitted_to_the_successful_demonstrations_leaves_the_failed_ones_out() {
+    // Half of the demonstrators aim 40 mm beside the hole and push on the fixture.
+    let file = temp("peg2d-missing.mcap");
+    let sets = ["expert.fail_share=0.5".to_string()];
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    advice_runtime::tasks::demo::record(&config.demo_setup(), 12, 3, Some(&file), |_| {}).unwrap();
+    let all = advice_runtime::tasks::demo::read(&file).unwrap();
+    let good = all.successful();
+    let failed = all.episodes.len() - good.episodes.len();
+    assert!(failed > 0 && !good.episodes.is_empty(), "{failed} failed");
+    assert!(good.episodes.iter().all(|e| e.first_success.is_some()));
+    assert!(
+        good.steps
+            .iter()
+            .all(|s| good.episodes.iter().any(|e| e.episode == s.episode))
+    );
+    let kept_steps: usize = good.episodes.iter().map(|e| e.length).sum();
+    assert_eq!(good.steps.len(), kept_steps);
+    // The same flow fitted to every demonstration and to the successful ones: the second
+    // rates the failed demonstrators' pairs lower against the successful ones'.
+    let flow = |dir: &str, only: bool| {
+        let sets: Vec<String> = [
+            "potential.flow.hidden=32",
+            "potential.flow.steps=300",
+            "potential.flow.lr=0.001",
+            "potential.observation=[0, 1]",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("potential.successful_only={only}")])
+        .collect();
+        let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+        let dir = temp(dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        advice_runtime::learn::potential::run(&config.potential_setup(), "flow", &file, &dir)
+            .unwrap();
+        dir
+    };
+    let (every_good, every_failed) = phi_by_outcome(&flow("phi-every", false), &all);
+    let (only_good, only_failed) = phi_by_outcome(&flow("phi-successful", true), &all);
+    assert!(
+        only_good - only_failed > every_good - every_failed + 0.5,
+        "successful only: {only_good:.3} vs {only_failed:.3}; every one: {every_good:.3} vs {every_failed:.3}"
+    );
+    // Demonstrations of which none reaches the goal are refused, and no potential is written.
+    let none = temp("peg2d-all-missing.mcap");
+    let sets = ["expert.fail_share=1.0".to_string()];
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    advice_runtime::tasks::demo::record(&config.demo_setup(), 3, 3, Some(&none), |_| {}).unwrap();
+    let sets = ["potential.successful_only=true".to_string()];
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    let dir = temp("phi-none");
+    let _ = std::fs::remove_dir_all(&dir);
+    let err = format!(
+        "{:#}",
+        advice_runtime::learn::potential::run(&config.potential_setup(), "flow", &none, &dir)
+            .unwrap_err()
+    );
+    assert!(
+        err.contains("none of its 3 demonstrations reaches the goal")
+            && err.contains("peg2d-all-missing.mcap"),
+        "{err}"
+    );
+    assert!(!dir.join("potential.safetensors").exists());
+}

@@ -36,6 +36,11 @@ pub struct PotentialConfig {
     /// a policy at rest to stay at rest (docs/learning.md).
     #[serde(default)]
     pub observation: Vec<usize>,
+    /// Fit the potential to the demonstrations that reach the goal only
+    /// ([`demo::Demos::successful`]); the file must hold at least one. false: every one, as
+    /// the paper.
+    #[serde(default)]
+    pub successful_only: bool,
 }
 
 fn one() -> usize {
@@ -114,8 +119,22 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
     if kind != "gan" && kind != "flow" {
         bail!("unknown potential kind `{kind}` (gan or flow)");
     }
-    let read =
+    let mut read =
         demo::read(demos).with_context(|| format!("reading demonstrations {}", demos.display()))?;
+    if config.potential.successful_only {
+        let all = read.episodes.len();
+        read = read.successful();
+        if read.steps.is_empty() {
+            bail!(
+                "{}: potential.successful_only = true, but none of its {all} demonstrations reaches the goal",
+                demos.display()
+            );
+        }
+        println!(
+            "potential.successful_only: {} of {all} demonstrations reach the goal and are kept",
+            read.episodes.len()
+        );
+    }
     let rest_steps = config.potential.rest_steps;
     let (obs, actions, n, m) = kept_arrays(&read, rest_steps);
     if rest_count(rest_steps).is_some() {

@@ -349,6 +349,33 @@ pub struct Demos {
 }
 
 impl Demos {
+    /// The demonstrations of the episodes that reach the goal (at any step), with their
+    /// episode records; the others are left out. What a potential learns from a demonstrator
+    /// that fails most of its episodes is mostly how it fails.
+    pub fn successful(&self) -> Demos {
+        let kept: std::collections::BTreeSet<u64> = self
+            .episodes
+            .iter()
+            .filter(|e| e.success || e.first_success.is_some())
+            .map(|e| e.episode)
+            .collect();
+        Demos {
+            meta: self.meta.clone(),
+            steps: self
+                .steps
+                .iter()
+                .filter(|s| kept.contains(&s.episode))
+                .cloned()
+                .collect(),
+            episodes: self
+                .episodes
+                .iter()
+                .filter(|e| kept.contains(&e.episode))
+                .cloned()
+                .collect(),
+        }
+    }
+
     /// The same demonstrations with at most `rest` steps of each episode kept after its first
     /// successful step (that step itself is kept): what an expert does once the task is done,
     /// at rest at the goal for the rest of its episode, is one state-action pair repeated, and
