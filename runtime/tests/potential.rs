@@ -7,6 +7,7 @@ use advice_policy::Rng;
 use advice_policy::checkpoint::CheckpointError;
 use advice_policy::gan::{GanConfig, GanPotential};
 use advice_runtime::cli::config::Config;
+use advice_runtime::tasks::demo::Demos;
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("advice-potential-{}", std::process::id()));
@@ -24,15 +25,30 @@ fn demos(task: &str, expert: &str, file: &std::path::Path) -> DemoRows {
     advice_runtime::learn::potential::demo_arrays(file).unwrap()
 }
 
-/// Trains a peg2d GAN potential on `file` into a fresh temporary folder `dir` with `sets`: the
-/// config it was trained with, and the folder.
-fn train_gan(file: &std::path::Path, dir: &str, sets: &[&str]) -> (Config, PathBuf) {
+/// Records `episodes` peg2d demonstrations with `sets` and seed `seed` to `file`, and reads
+/// them back.
+fn record_peg2d(sets: &[&str], episodes: usize, seed: u64, file: &std::path::Path) -> Demos {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    advice_runtime::tasks::demo::record(&config.demo_setup(), episodes, seed, Some(file), |_| {})
+        .unwrap();
+    advice_runtime::tasks::demo::read(file).unwrap()
+}
+
+/// Trains a peg2d potential of `kind` on `file` into a fresh temporary folder `dir` with
+/// `sets`: the config it was trained with, and the folder.
+fn train(kind: &str, file: &std::path::Path, dir: &str, sets: &[&str]) -> (Config, PathBuf) {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
     let dir = temp(dir);
     let _ = std::fs::remove_dir_all(&dir);
-    advice_runtime::learn::potential::run(&config.potential_setup(), "gan", file, &dir).unwrap();
+    advice_runtime::learn::potential::run(&config.potential_setup(), kind, file, &dir).unwrap();
     (config, dir)
+}
+
+/// [`train`] of a GAN potential.
+fn train_gan(file: &std::path::Path, dir: &str, sets: &[&str]) -> (Config, PathBuf) {
+    train("gan", file, dir, sets)
 }
 
 /// Demonstration rows as `demos` returns them: observations, actions, and their widths.
@@ -414,13 +430,12 @@ fn an_ensemble_is_the_mean_of_its_members_and_a_trained_folder_is_kept() {
 fn rest_trimming_keeps_each_demonstration_up_to_its_success_and_the_failed_ones_whole() {
     let file = temp("peg2d-rest.mcap");
     // Noisy suboptimal demonstrations: some episodes succeed late or not at all.
-    let sets = [
-        "expert.kind=\"suboptimal\"".to_string(),
-        "expert.noise=0.2".to_string(),
-    ];
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
-    advice_runtime::tasks::demo::record(&config.demo_setup(), 12, 5, Some(&file), |_| {}).unwrap();
-    let all = advice_runtime::tasks::demo::read(&file).unwrap();
+    let all = record_peg2d(
+        &["expert.kind=\"suboptimal\"", "expert.noise=0.2"],
+        12,
+        5,
+        &file,
+    );
     let rest = 3;
     let trimmed = all.rest_trimmed(rest);
     assert_eq!(trimmed.episodes, all.episodes);
@@ -569,7 +584,7 @@ fn a_potential_on_some_observation_components_ignores_the_others_and_bad_lists_a
 
 /// Mean `Phi` of each demonstrated pair, split by whether its episode reached the goal:
 /// (successful episodes, failed ones).
-fn phi_by_outcome(dir: &std::path::Path, demos: &advice_runtime::tasks::demo::Demos) -> (f64, f64) {
+fn phi_by_outcome(dir: &std::path::Path, demos: &Demos) -> (f64, f64) {
     use advice_policy::td3::Potential;
     let (obs, actions, n, m) = advice_runtime::learn::potential::arrays(demos);
     let phi = advice_runtime::learn::potential::LoadedPotential::load(dir, n, m)
@@ -590,10 +605,7 @@ fn phi_by_outcome(dir: &std::path::Path, demos: &advice_runtime::tasks::demo::De
 fn a_potential_fitted_to_the_successful_demonstrations_leaves_the_failed_ones_out() {
     // Half of the demonstrators aim 40 mm beside the hole and push on the fixture.
     let file = temp("peg2d-missing.mcap");
-    let sets = ["expert.fail_share=0.5".to_string()];
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
-    advice_runtime::tasks::demo::record(&config.demo_setup(), 12, 3, Some(&file), |_| {}).unwrap();
-    let all = advice_runtime::tasks::demo::read(&file).unwrap();
+    let all = record_peg2d(&["expert.fail_share=0.5"], 12, 3, &file);
     let good = all.successful();
     let failed = all.episodes.len() - good.episodes.len();
     assert!(failed > 0 && !good.episodes.is_empty(), "{failed} failed");
@@ -607,35 +619,27 @@ fn a_potential_fitted_to_the_successful_demonstrations_leaves_the_failed_ones_ou
     assert_eq!(good.steps.len(), kept_steps);
     // The same flow fitted to every demonstration and to the successful ones: the second
     // rates the failed demonstrators' pairs lower against the successful ones'.
-    let flow = |dir: &str, only: bool| {
-        let sets: Vec<String> = [
+    let flow = |dir: &str, only: &str| {
+        let sets = [
             "potential.flow.hidden=32",
             "potential.flow.steps=300",
             "potential.flow.lr=0.001",
             "potential.observation=[0, 1]",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .chain([format!("potential.successful_only={only}")])
-        .collect();
-        let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
-        let dir = temp(dir);
-        let _ = std::fs::remove_dir_all(&dir);
-        advice_runtime::learn::potential::run(&config.potential_setup(), "flow", &file, &dir)
-            .unwrap();
-        dir
+            only,
+        ];
+        train("flow", &file, dir, &sets).1
     };
-    let (every_good, every_failed) = phi_by_outcome(&flow("phi-every", false), &all);
-    let (only_good, only_failed) = phi_by_outcome(&flow("phi-successful", true), &all);
+    let every = flow("phi-every", "potential.successful_only=false");
+    let (every_good, every_failed) = phi_by_outcome(&every, &all);
+    let only = flow("phi-successful", "potential.successful_only=true");
+    let (only_good, only_failed) = phi_by_outcome(&only, &all);
     assert!(
         only_good - only_failed > every_good - every_failed + 0.5,
         "successful only: {only_good:.3} vs {only_failed:.3}; every one: {every_good:.3} vs {every_failed:.3}"
     );
     // Demonstrations of which none reaches the goal are refused, and no potential is written.
     let none = temp("peg2d-all-missing.mcap");
-    let sets = ["expert.fail_share=1.0".to_string()];
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
-    advice_runtime::tasks::demo::record(&config.demo_setup(), 3, 3, Some(&none), |_| {}).unwrap();
+    record_peg2d(&["expert.fail_share=1.0"], 3, 3, &none);
     let sets = ["potential.successful_only=true".to_string()];
     let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
     let dir = temp("phi-none");
