@@ -259,6 +259,12 @@ impl Td3Config {
     pub fn actor_ascends(&self) -> bool {
         self.actor_ascent && !self.shaped_critic
     }
+
+    /// The potential's weight in the actor objective at the critic weight `w`: 1 with the
+    /// shaped critic (`Q~ + Phi`), `1 - w` without (`w * Q + (1 - w) * Phi`, the fade).
+    pub fn phi_weight(&self, w: f32) -> f32 {
+        if self.shaped_critic { 1.0 } else { 1.0 - w }
+    }
 }
 
 /// The interval a TD target `y` of one row can hold when every step's reward lies in `[lo, hi]`.
@@ -701,7 +707,7 @@ impl Td3 {
                     let rows = raw.len() / n;
                     let s = self.norm.normalize(&raw);
                     let w = c.critic_weight(self.updates, potential.is_some());
-                    let phi_weight = if c.shaped_critic { 1.0 } else { 1.0 - w };
+                    let phi_weight = c.phi_weight(w);
                     let mut loss =
                         self.q_term(&s, &raw, rows, potential, 1.0, w, phi_weight, &mut grads);
                     if let Some(p) = potential.filter(|_| c.greedy_candidates > 0 && w < 1.0) {

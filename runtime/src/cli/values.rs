@@ -133,11 +133,7 @@ impl RunValues {
         let c = &td3.config;
         let ascent = c.actor_ascends();
         let critic_weight = c.critic_weight(td3.updates, potential.is_some());
-        let phi_weight = if c.shaped_critic {
-            1.0
-        } else {
-            1.0 - critic_weight
-        };
+        let phi_weight = c.phi_weight(critic_weight);
         Ok(Self {
             td3,
             potential,
