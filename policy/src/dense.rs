@@ -49,22 +49,60 @@ macro_rules! wide {
     };
 }
 
-wide! {
-    /// `v = max(v, 0)`.
-    pub fn relu(v: &mut [f32]) {
-        for x in v.iter_mut() {
-            *x = if *x > 0.0 { *x } else { 0.0 };
-        }
+/// `d = d` where `x > 0`, else `+0.0`, element by element over the first `d.len()`: the one
+/// loop behind [`relu`] (`x` = `d`) and [`relu_mask`]. Written with AVX2 intrinsics where the
+/// CPU has them: from a plain `if x > 0 { d } else { 0 }` the compiler makes a masked store of
+/// the zeros (`vmaskmovps`), many times slower than a plain store on AMD's cores. The bits are
+/// those of the plain loop (`NaN` and `-0.0` in `x` give `+0.0`).
+fn keep_positive(d: &mut [f32], x: Option<&[f32]>) {
+    let n = d.len();
+    if let Some(x) = x {
+        assert!(x.len() >= n, "mask shorter than the values");
+    }
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2; the slices hold at least `n` elements (asserted above).
+        done = unsafe { keep_positive_avx2(d, x) };
+    }
+    for i in done..n {
+        let v = x.map_or(d[i], |x| x[i]);
+        d[i] = if v > 0.0 { d[i] } else { 0.0 };
     }
 }
 
-wide! {
-    /// `d = 0` where the ReLU output `x` is 0 (its gradient's mask).
-    pub fn relu_mask(d: &mut [f32], x: &[f32]) {
-        for (d, &x) in d.iter_mut().zip(x) {
-            *d = if x > 0.0 { *d } else { 0.0 };
+/// [`keep_positive`] on whole groups of 8; returns how many elements it did.
+///
+/// # Safety
+/// The CPU has AVX2, and `x`, if given, holds at least `d.len()` elements.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn keep_positive_avx2(d: &mut [f32], x: Option<&[f32]>) -> usize {
+    use std::arch::x86_64::{_CMP_GT_OQ, _mm256_and_ps, _mm256_cmp_ps, _mm256_loadu_ps};
+    use std::arch::x86_64::{_mm256_setzero_ps, _mm256_storeu_ps};
+    let n = d.len() / 8 * 8;
+    let zero = _mm256_setzero_ps();
+    let dp = d.as_mut_ptr();
+    let xp = x.map_or(dp.cast_const(), <[f32]>::as_ptr);
+    for i in (0..n).step_by(8) {
+        // SAFETY: `i + 8 <= n <= d.len() <= x.len()`, so both 8-float loads and the store are
+        // in bounds; unaligned loads and stores are allowed.
+        unsafe {
+            let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_loadu_ps(xp.add(i)), zero);
+            _mm256_storeu_ps(dp.add(i), _mm256_and_ps(_mm256_loadu_ps(dp.add(i)), keep));
         }
     }
+    n
+}
+
+/// `v = max(v, 0)` (`NaN` and `-0.0` become `+0.0`).
+pub fn relu(v: &mut [f32]) {
+    keep_positive(v, None);
+}
+
+/// `d = 0` where the ReLU output `x` is 0 (its gradient's mask).
+pub fn relu_mask(d: &mut [f32], x: &[f32]) {
+    keep_positive(d, Some(x));
 }
 
 wide! {
@@ -503,6 +541,34 @@ mod tests {
             .zip(weights)
             .map(|(&o, &w)| o as f64 * w as f64)
             .sum()
+    }
+
+    #[test]
+    fn relu_and_its_mask_give_the_bits_of_the_plain_loops() {
+        let mut rng = Rng::new(5);
+        let special = [f32::NAN, -0.0, 0.0, -1.5, 2.5, f32::INFINITY, f32::NEG_INFINITY, 1e-45];
+        for len in [0, 3, 8, 13, 64, 67] {
+            let mut x: Vec<f32> = (0..len).map(|_| rng.normal() as f32).collect();
+            let mut d: Vec<f32> = (0..len).map(|_| rng.normal() as f32).collect();
+            for (k, v) in special.iter().enumerate().take(len) {
+                x[(k * 5) % len] = *v;
+                d[(k * 3) % len] = -*v;
+            }
+            let plain = |d: &[f32], x: &[f32]| -> Vec<u32> {
+                d.iter()
+                    .zip(x)
+                    .map(|(&d, &x)| if x > 0.0 { d } else { 0.0 }.to_bits())
+                    .collect()
+            };
+            let mut masked = d.clone();
+            relu_mask(&mut masked, &x);
+            let bits: Vec<u32> = masked.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(bits, plain(&d, &x), "mask, length {len}");
+            let mut activated = x.clone();
+            relu(&mut activated);
+            let bits: Vec<u32> = activated.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(bits, plain(&x, &x), "relu, length {len}");
+        }
     }
 
     #[test]
