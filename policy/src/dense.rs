@@ -546,7 +546,16 @@ mod tests {
     #[test]
     fn relu_and_its_mask_give_the_bits_of_the_plain_loops() {
         let mut rng = Rng::new(5);
-        let special = [f32::NAN, -0.0, 0.0, -1.5, 2.5, f32::INFINITY, f32::NEG_INFINITY, 1e-45];
+        let special = [
+            f32::NAN,
+            -0.0,
+            0.0,
+            -1.5,
+            2.5,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e-45,
+        ];
         for len in [0, 3, 8, 13, 64, 67] {
             let mut x: Vec<f32> = (0..len).map(|_| rng.normal() as f32).collect();
             let mut d: Vec<f32> = (0..len).map(|_| rng.normal() as f32).collect();
