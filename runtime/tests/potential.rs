@@ -25,11 +25,16 @@ fn demos(task: &str, expert: &str, file: &std::path::Path) -> DemoRows {
     advice_runtime::learn::potential::demo_arrays(file).unwrap()
 }
 
+/// The peg2d config with `sets` applied.
+fn peg2d_config(sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap()
+}
+
 /// Records `episodes` peg2d demonstrations with `sets` and seed `seed` to `file`, and reads
 /// them back.
 fn record_peg2d(sets: &[&str], episodes: usize, seed: u64, file: &std::path::Path) -> Demos {
-    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    let config = peg2d_config(sets);
     advice_runtime::tasks::demo::record(&config.demo_setup(), episodes, seed, Some(file), |_| {})
         .unwrap();
     advice_runtime::tasks::demo::read(file).unwrap()
@@ -38,8 +43,7 @@ fn record_peg2d(sets: &[&str], episodes: usize, seed: u64, file: &std::path::Pat
 /// Trains a peg2d potential of `kind` on `file` into a fresh temporary folder `dir` with
 /// `sets`: the config it was trained with, and the folder.
 fn train(kind: &str, file: &std::path::Path, dir: &str, sets: &[&str]) -> (Config, PathBuf) {
-    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    let config = peg2d_config(sets);
     let dir = temp(dir);
     let _ = std::fs::remove_dir_all(&dir);
     advice_runtime::learn::potential::run(&config.potential_setup(), kind, file, &dir).unwrap();
@@ -206,7 +210,7 @@ fn bad_demonstration_files_are_refused() {
     assert!(err.contains("truncated.mcap"), "{err}");
     // A log without demonstration steps.
     let empty = temp("no-episodes.mcap");
-    let config = advice_runtime::cli::config::load(Some("peg2d"), None, &[]).unwrap();
+    let config = peg2d_config(&[]);
     advice_runtime::tasks::demo::record(&config.demo_setup(), 0, 1, Some(&empty), |_| {}).unwrap();
     let err = format!(
         "{:#}",
@@ -640,8 +644,7 @@ fn a_potential_fitted_to_the_successful_demonstrations_leaves_the_failed_ones_ou
     // Demonstrations of which none reaches the goal are refused, and no potential is written.
     let none = temp("peg2d-all-missing.mcap");
     record_peg2d(&["expert.fail_share=1.0"], 3, 3, &none);
-    let sets = ["potential.successful_only=true".to_string()];
-    let config: Config = advice_runtime::cli::config::load(Some("peg2d"), None, &sets).unwrap();
+    let config = peg2d_config(&["potential.successful_only=true"]);
     let dir = temp("phi-none");
     let _ = std::fs::remove_dir_all(&dir);
     let err = format!(
