@@ -561,7 +561,20 @@ pub fn run_compare(
     let (obs, act, batch) = (30, 4, 256);
     let mut rows: Vec<[String; 5]> = Vec::new();
     let mut missing: Vec<String> = Vec::new();
-    let x = |a: f64, b: f64| format!("{:.2}x", a / b);
+    // Each side's rate is the median over the rounds; the ratio is the median of the rounds'
+    // own ratios (each from one minute), with the least and the most of them.
+    let x = |ours: &[f64], theirs: &[f64]| {
+        let ratios: Vec<f64> = ours.iter().zip(theirs).map(|(a, b)| a / b).collect();
+        let (lo, hi) = ratios.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| {
+            (lo.min(r), hi.max(r))
+        });
+        let median = median_p99(&ratios).0;
+        if ratios.len() > 1 {
+            format!("{median:.2}x ({lo:.2}-{hi:.2})")
+        } else {
+            format!("{median:.2}x")
+        }
+    };
     let available: Vec<(&Reference, bool)> = [&TORCH, &JAX, &FETCH, &PINOCCHIO]
         .into_iter()
         .map(|r| (r, r.available(python)))
@@ -578,8 +591,27 @@ pub fn run_compare(
         }
     }
     let has = |name: &str| available.iter().any(|(r, ok)| r.name == name && *ok);
+    // The learner: this VM's speed drifts within minutes, so the sides alternate, ours then
+    // each reference, in three rounds.
+    const LEARN_ROUNDS: usize = 3;
+    let references: Vec<&Reference> = [&TORCH, &JAX].into_iter().filter(|r| has(r.name)).collect();
     for hidden in [vec![256, 256, 256], vec![256, 256]] {
-        let ours = run_learn(&hidden, batch, obs, act, updates);
+        let mut ours: Vec<LearnRates> = Vec::new();
+        let mut theirs: Vec<Vec<[f64; 2]>> = vec![Vec::new(); references.len()];
+        for round in 0..LEARN_ROUNDS {
+            println!("round {} of {LEARN_ROUNDS}", round + 1);
+            ours.push(run_learn(&hidden, batch, obs, act, updates));
+            for (r, rates) in references.iter().zip(theirs.iter_mut()) {
+                rates.push(run_learn_reference(
+                    r, python, &hidden, batch, obs, act, updates,
+                )?);
+            }
+        }
+        let column = |rates: &[[f64; 2]], shaped: usize| -> Vec<f64> {
+            rates.iter().map(|r| r[shaped]).collect()
+        };
+        let advice: Vec<[f64; 2]> = ours.iter().map(|r| r.advice).collect();
+        let burn: Vec<[f64; 2]> = ours.iter().map(|r| r.burn).collect();
         let label = |shaped: bool| {
             format!(
                 "TD3 update, {} x {}, batch {batch}, {}",
@@ -592,39 +624,37 @@ pub fn run_compare(
                 }
             )
         };
-        for shaped in [0, 1] {
+        let mut row = |shaped: usize, reference: String, rates: &[[f64; 2]]| {
+            let (a, b) = (column(&advice, shaped), column(rates, shaped));
             rows.push([
                 label(shaped == 1),
-                format!("{:.1} updates/s", ours.advice[shaped]),
-                "burn 0.22 autodiff (the same Rust update)".into(),
-                format!("{:.1}", ours.burn[shaped]),
-                x(ours.advice[shaped], ours.burn[shaped]),
+                format!("{:.1} updates/s", median_p99(&a).0),
+                reference,
+                format!("{:.1}", median_p99(&b).0),
+                x(&a, &b),
             ]);
+        };
+        for shaped in [0, 1] {
+            row(
+                shaped,
+                "burn 0.22 autodiff (the same Rust update)".into(),
+                &burn,
+            );
         }
-        for r in [&TORCH, &JAX] {
-            if !has(r.name) {
-                continue;
-            }
-            let theirs = run_learn_reference(r, python, &hidden, batch, obs, act, updates)?;
+        for (r, rates) in references.iter().zip(&theirs) {
             for shaped in [0, 1] {
-                rows.push([
-                    label(shaped == 1),
-                    format!("{:.1} updates/s", ours.advice[shaped]),
-                    if r.name == "JAX" {
-                        "JAX (jit, CleanRL's style)".into()
-                    } else {
-                        "PyTorch (eager)".into()
-                    },
-                    format!("{:.1}", theirs[shaped]),
-                    x(ours.advice[shaped], theirs[shaped]),
-                ]);
+                let name = if r.name == "JAX" {
+                    "JAX (jit, CleanRL's style)"
+                } else {
+                    "PyTorch (eager)"
+                };
+                row(shaped, name.into(), rates);
             }
         }
     }
     // The simulator: the project's contact tasks, as configured and with the faster physics
     // (docs/sim.md), against MuJoCo's Fetch. This VM's speed drifts within minutes, so the
-    // sides alternate, MuJoCo then each of ours, in three rounds, and each side's median over
-    // the rounds is compared.
+    // sides alternate, MuJoCo then each of ours, in three rounds.
     if has(FETCH.name) {
         const ROUNDS: usize = 3;
         let variants: Vec<(&str, bool)> = ["peg_insertion", "pick_and_place"]
@@ -660,7 +690,6 @@ pub fn run_compare(
                 physics.push(config.sim.dt / (median_p99(&sim.contact_us).0 * 1e-6));
             }
         }
-        let (env, raw) = (median_p99(&env).0, median_p99(&raw).0);
         for (((task, _), config), (episode, physics)) in variants.iter().zip(&configs).zip(&ours) {
             let setting = format!(
                 "dt {} ms{}{}",
@@ -676,22 +705,26 @@ pub fn run_compare(
                     ""
                 }
             );
-            let ours_env = median_p99(episode).0;
             rows.push([
                 "simulated s per wall s, manipulation with contact, one core".into(),
-                format!("{ours_env:.1}x ({task}, scripted expert episodes, {setting})"),
+                format!(
+                    "{:.1}x ({task}, scripted expert episodes, {setting})",
+                    median_p99(episode).0
+                ),
                 "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
-                format!("{env:.1}x"),
-                x(ours_env, env),
+                format!("{:.1}x", median_p99(&env).0),
+                x(episode, &env),
             ]);
             if *task == "peg_insertion" {
-                let ours_raw = median_p99(physics).0;
                 rows.push([
                     "physics alone, simulated s per wall s".into(),
-                    format!("{ours_raw:.1}x (peg pressed into the hole, {setting})"),
+                    format!(
+                        "{:.1}x (peg pressed into the hole, {setting})",
+                        median_p99(physics).0
+                    ),
                     "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
-                    format!("{raw:.1}x"),
-                    x(ours_raw, raw),
+                    format!("{:.1}x", median_p99(&raw).0),
+                    x(physics, &raw),
                 ]);
             }
         }
@@ -715,7 +748,7 @@ pub fn run_compare(
                 format!("{ours:.3} us"),
                 "pinocchio from Python".into(),
                 format!("{theirs:.3} us"),
-                x(theirs, ours),
+                x(&[theirs], &[ours]),
             ]);
         }
     }
