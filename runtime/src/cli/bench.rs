@@ -550,6 +550,22 @@ pub fn fk_jacobian_us(calls: usize) -> f64 {
     rounds[rounds.len() / 2]
 }
 
+/// How much faster `ours` is than `theirs`, rounds paired: the median of the rounds' own ratios
+/// (each side against the other within the same minute), with the least and the most of them
+/// when there is more than one round.
+fn paired_ratio(ours: &[f64], theirs: &[f64]) -> String {
+    let ratios: Vec<f64> = ours.iter().zip(theirs).map(|(a, b)| a / b).collect();
+    let (lo, hi) = ratios.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| {
+        (lo.min(r), hi.max(r))
+    });
+    let median = median_p99(&ratios).0;
+    if ratios.len() > 1 {
+        format!("{median:.2}x ({lo:.2}-{hi:.2})")
+    } else {
+        format!("{median:.2}x")
+    }
+}
+
 /// `advice bench compare`: every side-by-side pair whose reference `python` can run, in this
 /// one invocation, as a markdown table of ratios; the references it cannot run, with how to
 /// install them.
@@ -561,20 +577,6 @@ pub fn run_compare(
     let (obs, act, batch) = (30, 4, 256);
     let mut rows: Vec<[String; 5]> = Vec::new();
     let mut missing: Vec<String> = Vec::new();
-    // Each side's rate is the median over the rounds; the ratio is the median of the rounds'
-    // own ratios (each from one minute), with the least and the most of them.
-    let x = |ours: &[f64], theirs: &[f64]| {
-        let ratios: Vec<f64> = ours.iter().zip(theirs).map(|(a, b)| a / b).collect();
-        let (lo, hi) = ratios.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| {
-            (lo.min(r), hi.max(r))
-        });
-        let median = median_p99(&ratios).0;
-        if ratios.len() > 1 {
-            format!("{median:.2}x ({lo:.2}-{hi:.2})")
-        } else {
-            format!("{median:.2}x")
-        }
-    };
     let available: Vec<(&Reference, bool)> = [&TORCH, &JAX, &FETCH, &PINOCCHIO]
         .into_iter()
         .map(|r| (r, r.available(python)))
@@ -591,15 +593,15 @@ pub fn run_compare(
         }
     }
     let has = |name: &str| available.iter().any(|(r, ok)| r.name == name && *ok);
-    // The learner: this VM's speed drifts within minutes, so the sides alternate, ours then
-    // each reference, in three rounds.
-    const LEARN_ROUNDS: usize = 3;
+    // This VM's speed drifts within minutes, so in each pair the sides alternate in rounds
+    // (the learner: ours, then each reference; the simulator: MuJoCo, then each of ours).
+    const ROUNDS: usize = 3;
     let references: Vec<&Reference> = [&TORCH, &JAX].into_iter().filter(|r| has(r.name)).collect();
     for hidden in [vec![256, 256, 256], vec![256, 256]] {
         let mut ours: Vec<LearnRates> = Vec::new();
         let mut theirs: Vec<Vec<[f64; 2]>> = vec![Vec::new(); references.len()];
-        for round in 0..LEARN_ROUNDS {
-            println!("round {} of {LEARN_ROUNDS}", round + 1);
+        for round in 0..ROUNDS {
+            println!("round {} of {ROUNDS}", round + 1);
             ours.push(run_learn(&hidden, batch, obs, act, updates));
             for (r, rates) in references.iter().zip(theirs.iter_mut()) {
                 rates.push(run_learn_reference(
@@ -631,7 +633,7 @@ pub fn run_compare(
                 format!("{:.1} updates/s", median_p99(&a).0),
                 reference,
                 format!("{:.1}", median_p99(&b).0),
-                x(&a, &b),
+                paired_ratio(&a, &b),
             ]);
         };
         for shaped in [0, 1] {
@@ -653,10 +655,8 @@ pub fn run_compare(
         }
     }
     // The simulator: the project's contact tasks, as configured and with the faster physics
-    // (docs/sim.md), against MuJoCo's Fetch. This VM's speed drifts within minutes, so the
-    // sides alternate, MuJoCo then each of ours, in three rounds.
+    // (docs/sim.md), against MuJoCo's Fetch.
     if has(FETCH.name) {
-        const ROUNDS: usize = 3;
         let variants: Vec<(&str, bool)> = ["peg_insertion", "pick_and_place"]
             .into_iter()
             .flat_map(|task| [(task, false), (task, true)])
@@ -713,7 +713,7 @@ pub fn run_compare(
                 ),
                 "MuJoCo FetchPickAndPlace-v4 env (2 ms x 20 substeps)".into(),
                 format!("{:.1}x", median_p99(&env).0),
-                x(episode, &env),
+                paired_ratio(episode, &env),
             ]);
             if *task == "peg_insertion" {
                 rows.push([
@@ -724,7 +724,7 @@ pub fn run_compare(
                     ),
                     "MuJoCo raw mj_step, Fetch model (dt 2 ms)".into(),
                     format!("{:.1}x", median_p99(&raw).0),
-                    x(physics, &raw),
+                    paired_ratio(physics, &raw),
                 ]);
             }
         }
@@ -748,7 +748,7 @@ pub fn run_compare(
                 format!("{ours:.3} us"),
                 "pinocchio from Python".into(),
                 format!("{theirs:.3} us"),
-                x(&[theirs], &[ours]),
+                paired_ratio(&[theirs], &[ours]),
             ]);
         }
     }
@@ -766,4 +766,20 @@ pub fn run_compare(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::paired_ratio;
+
+    #[test]
+    fn a_paired_ratio_is_the_median_of_the_rounds_own_ratios() {
+        // Rounds of 2/1, 3/1 and 4/2: the ratios 2, 3, 2, whatever the medians of the sides
+        // (3 and 1) would give.
+        assert_eq!(
+            paired_ratio(&[2.0, 3.0, 4.0], &[1.0, 1.0, 2.0]),
+            "2.00x (2.00-3.00)"
+        );
+        assert_eq!(paired_ratio(&[1.5], &[1.0]), "1.50x");
+    }
 }
