@@ -555,10 +555,7 @@ pub fn fk_jacobian_us(calls: usize) -> f64 {
 /// when there is more than one round.
 fn paired_ratio(ours: &[f64], theirs: &[f64]) -> String {
     let ratios: Vec<f64> = ours.iter().zip(theirs).map(|(a, b)| a / b).collect();
-    let (lo, hi) = ratios.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &r| {
-        (lo.min(r), hi.max(r))
-    });
-    let median = median_p99(&ratios).0;
+    let [lo, median, hi] = [0.0, 0.5, 1.0].map(|p| percentile(&ratios, p));
     if ratios.len() > 1 {
         format!("{median:.2}x ({lo:.2}-{hi:.2})")
     } else {
