@@ -95,6 +95,84 @@ unsafe fn keep_positive_avx2(d: &mut [f32], x: Option<&[f32]>) -> usize {
     n
 }
 
+/// This core's f32 peak in GFLOP/s, measured: twelve independent chains of fused
+/// multiply-adds on the widest vectors the CPU has (AVX-512's 16 floats, else AVX2's 8) for
+/// `flops` floating-point operations, so the latency of one chain is hidden and both FMA units
+/// stay busy. `None` without FMA (or off x86-64). The ceiling a product is measured against.
+pub fn fma_peak(flops: f64) -> Option<(f64, &'static str)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let start = std::time::Instant::now();
+        let (done, width) = if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: this CPU has AVX-512F.
+            (unsafe { fma_chains_avx512(flops) }, "AVX-512")
+        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: this CPU has AVX2 and FMA.
+            (unsafe { fma_chains_avx2(flops) }, "AVX2 + FMA")
+        } else {
+            return None;
+        };
+        return Some((done / start.elapsed().as_secs_f64() / 1e9, width));
+    }
+    #[allow(unreachable_code)]
+    {
+        let _ = flops;
+        None
+    }
+}
+
+/// Twelve chains of 8-float FMAs, at least `flops` operations; returns how many it did.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_chains_avx2(flops: f64) -> f64 {
+    use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_set1_ps, _mm256_storeu_ps};
+    let (m, c) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+    let mut acc = [_mm256_set1_ps(1.0); 12];
+    let rounds = (flops / (12.0 * 16.0)).ceil() as u64;
+    for _ in 0..rounds {
+        for a in &mut acc {
+            *a = _mm256_fmadd_ps(*a, m, c);
+        }
+    }
+    let sum = acc
+        .iter()
+        .fold(_mm256_set1_ps(0.0), |s, &a| _mm256_add_ps(s, a));
+    let mut out = [0.0f32; 8];
+    // SAFETY: `out` holds the 8 floats stored.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), sum) };
+    std::hint::black_box(out);
+    rounds as f64 * 12.0 * 16.0
+}
+
+/// Twelve chains of 16-float FMAs, at least `flops` operations; returns how many it did.
+///
+/// # Safety
+/// The CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn fma_chains_avx512(flops: f64) -> f64 {
+    use std::arch::x86_64::{_mm512_add_ps, _mm512_fmadd_ps, _mm512_set1_ps, _mm512_storeu_ps};
+    let (m, c) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
+    let mut acc = [_mm512_set1_ps(1.0); 12];
+    let rounds = (flops / (12.0 * 32.0)).ceil() as u64;
+    for _ in 0..rounds {
+        for a in &mut acc {
+            *a = _mm512_fmadd_ps(*a, m, c);
+        }
+    }
+    let sum = acc
+        .iter()
+        .fold(_mm512_set1_ps(0.0), |s, &a| _mm512_add_ps(s, a));
+    let mut out = [0.0f32; 16];
+    // SAFETY: `out` holds the 16 floats stored.
+    unsafe { _mm512_storeu_ps(out.as_mut_ptr(), sum) };
+    std::hint::black_box(out);
+    rounds as f64 * 12.0 * 32.0
+}
+
 /// `v = max(v, 0)` (`NaN` and `-0.0` become `+0.0`).
 pub fn relu(v: &mut [f32]) {
     keep_positive(v, None);
@@ -533,6 +611,19 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fma_peak_counts_whole_rounds_of_twelve_chains() {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: checked just above.
+            let done = unsafe { fma_chains_avx2(1000.0) };
+            assert_eq!(done, 1152.0, "six rounds of 12 chains x 8 lanes x 2");
+            let (rate, width) = fma_peak(1e7).expect("a CPU with FMA has a peak");
+            assert!(rate.is_finite() && rate > 0.0, "{rate} GFLOP/s");
+            assert!(!width.is_empty());
+        }
+    }
 
     /// The loss `sum(out * weights)` of `net` at `x`, in f64 for finite differences.
     fn loss(net: &Dense, x: &[f32], rows: usize, weights: &[f32]) -> f64 {

@@ -274,6 +274,16 @@ pub fn run_learn(
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     product_rates(hidden.iter().copied().max().unwrap_or(256), batch);
+    let cores = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(2);
+    let peak = advice_policy::dense::fma_peak(4e9).map(|(rate, width)| {
+        println!(
+            "  this core's f32 peak ({width}, twelve FMA chains): {rate:.1} GFLOP/s, {:.1} on {cores} core(s)",
+            rate * cores as f64
+        );
+        rate * cores as f64
+    });
     let mut rates = LearnRates {
         advice: [0.0; 2],
         burn: [0.0; 2],
@@ -327,15 +337,19 @@ pub fn run_learn(
                 &mut rates.burn
             };
             slot[usize::from(shaped)] = rate;
+            let gflops = rate * flops / 1e9;
             println!(
-                "  {learner:6} {}: {rate:.1} updates/s ({:.2} ms each), about {:.1} GFLOP/s in matmuls",
+                "  {learner:6} {}: {rate:.1} updates/s ({:.2} ms each), about {gflops:.1} GFLOP/s in matmuls{}",
                 if shaped {
                     "with the GAN potential and demo states"
                 } else {
                     "without shaping"
                 },
                 1e3 / rate,
-                rate * flops / 1e9
+                peak.map_or(String::new(), |p| format!(
+                    ", {:.0} % of the peak",
+                    100.0 * gflops / p
+                ))
             );
         }
     }
