@@ -274,6 +274,7 @@ pub fn run_learn(
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     product_rates(hidden.iter().copied().max().unwrap_or(256), batch);
+    // The update runs on at most two threads (the twin critics, or each batch's two halves).
     let cores = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(2);
