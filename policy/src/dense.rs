@@ -121,57 +121,53 @@ pub fn fma_peak(flops: f64) -> Option<(f64, &'static str)> {
     }
 }
 
-/// Twelve chains of 8-float FMAs, at least `flops` operations; returns how many it did.
-///
-/// # Safety
-/// The CPU has AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn fma_chains_avx2(flops: f64) -> f64 {
-    use std::arch::x86_64::{_mm256_add_ps, _mm256_fmadd_ps, _mm256_set1_ps, _mm256_storeu_ps};
-    let (m, c) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
-    let mut acc = [_mm256_set1_ps(1.0); 12];
-    let rounds = (flops / (12.0 * 16.0)).ceil() as u64;
-    for _ in 0..rounds {
-        for a in &mut acc {
-            *a = _mm256_fmadd_ps(*a, m, c);
+/// An `unsafe fn $name(flops: f64) -> f64` compiled for `$feature`: twelve chains of
+/// `$lanes`-float FMAs (with that width's intrinsics), at least `flops` operations; returns how
+/// many it did. The caller makes sure the CPU has `$feature`.
+macro_rules! fma_chains {
+    ($(#[$m:meta])* $name:ident, $feature:literal, $lanes:literal,
+     $set1:ident, $fmadd:ident, $add:ident, $store:ident) => {
+        $(#[$m])*
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        unsafe fn $name(flops: f64) -> f64 {
+            use std::arch::x86_64::{$add, $fmadd, $set1, $store};
+            let (m, c) = ($set1(0.999_999), $set1(1e-7));
+            let mut acc = [$set1(1.0); 12];
+            let per_round = (12 * 2 * $lanes) as f64;
+            let rounds = (flops / per_round).ceil() as u64;
+            for _ in 0..rounds {
+                for a in &mut acc {
+                    *a = $fmadd(*a, m, c);
+                }
+            }
+            let sum = acc.iter().fold($set1(0.0), |s, &a| $add(s, a));
+            let mut out = [0.0f32; $lanes];
+            // SAFETY: `out` holds the `$lanes` floats stored.
+            unsafe { $store(out.as_mut_ptr(), sum) };
+            std::hint::black_box(out);
+            rounds as f64 * per_round
         }
-    }
-    let sum = acc
-        .iter()
-        .fold(_mm256_set1_ps(0.0), |s, &a| _mm256_add_ps(s, a));
-    let mut out = [0.0f32; 8];
-    // SAFETY: `out` holds the 8 floats stored.
-    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), sum) };
-    std::hint::black_box(out);
-    rounds as f64 * 12.0 * 16.0
+    };
 }
 
-/// Twelve chains of 16-float FMAs, at least `flops` operations; returns how many it did.
-///
-/// # Safety
-/// The CPU has AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn fma_chains_avx512(flops: f64) -> f64 {
-    use std::arch::x86_64::{_mm512_add_ps, _mm512_fmadd_ps, _mm512_set1_ps, _mm512_storeu_ps};
-    let (m, c) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
-    let mut acc = [_mm512_set1_ps(1.0); 12];
-    let rounds = (flops / (12.0 * 32.0)).ceil() as u64;
-    for _ in 0..rounds {
-        for a in &mut acc {
-            *a = _mm512_fmadd_ps(*a, m, c);
-        }
-    }
-    let sum = acc
-        .iter()
-        .fold(_mm512_set1_ps(0.0), |s, &a| _mm512_add_ps(s, a));
-    let mut out = [0.0f32; 16];
-    // SAFETY: `out` holds the 16 floats stored.
-    unsafe { _mm512_storeu_ps(out.as_mut_ptr(), sum) };
-    std::hint::black_box(out);
-    rounds as f64 * 12.0 * 32.0
-}
+fma_chains!(
+    /// [`fma_peak`]'s loop on AVX2's 8 floats.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
+    fma_chains_avx2, "avx2,fma", 8,
+    _mm256_set1_ps, _mm256_fmadd_ps, _mm256_add_ps, _mm256_storeu_ps
+);
+
+fma_chains!(
+    /// [`fma_peak`]'s loop on AVX-512's 16 floats.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    fma_chains_avx512, "avx512f", 16,
+    _mm512_set1_ps, _mm512_fmadd_ps, _mm512_add_ps, _mm512_storeu_ps
+);
 
 /// `v = max(v, 0)` (`NaN` and `-0.0` become `+0.0`).
 pub fn relu(v: &mut [f32]) {

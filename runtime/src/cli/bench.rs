@@ -269,21 +269,19 @@ pub fn run_learn(
         s
     };
     let (actor, critic) = (sizes(obs_dim, act_dim), sizes(obs_dim + act_dim, 1));
+    let available = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
-        "TD3 update, hidden {hidden:?}, batch {batch}, obs {obs_dim}, act {act_dim}, policy delay 2, {} thread(s) available",
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        "TD3 update, hidden {hidden:?}, batch {batch}, obs {obs_dim}, act {act_dim}, policy delay 2, {available} thread(s) available"
     );
     product_rates(hidden.iter().copied().max().unwrap_or(256), batch);
     // The update runs on at most two threads (the twin critics, or each batch's two halves).
-    let cores = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(2);
+    let cores = available.min(2);
     let peak = advice_policy::dense::fma_peak(4e9).map(|(rate, width)| {
+        let peak = rate * cores as f64;
         println!(
-            "  this core's f32 peak ({width}, twelve FMA chains): {rate:.1} GFLOP/s, {:.1} on {cores} core(s)",
-            rate * cores as f64
+            "  this core's f32 peak ({width}, twelve FMA chains): {rate:.1} GFLOP/s, {peak:.1} on {cores} core(s)"
         );
-        rate * cores as f64
+        peak
     });
     let mut rates = LearnRates {
         advice: [0.0; 2],
