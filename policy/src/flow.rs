@@ -161,6 +161,11 @@ pub struct FlowPotential {
     /// the bounded form.
     pub standardized: Option<(f64, f64, f64)>,
     obs_dim: usize,
+    /// The blocks as masked plain arrays, built on first use: the learner's path for `Phi` and
+    /// its action gradient ([`DenseMade`]).
+    dense: std::sync::OnceLock<Vec<DenseMade>>,
+    /// Buffers the learner's calls reuse (one per thread in flight).
+    tapes: std::sync::Mutex<Vec<FlowTape>>,
 }
 
 impl Maf {
@@ -417,6 +422,8 @@ impl FlowPotential {
             bounded_k: config.bounded_k,
             standardized: None,
             obs_dim,
+            dense: Default::default(),
+            tapes: Default::default(),
         };
         if config.standardize {
             // Over every pair; a pair whose density is not finite is left out of the moments.
@@ -501,6 +508,24 @@ impl FlowPotential {
 impl Potential for FlowPotential {
     fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         self.phi_of_log_prob(self.log_prob_of(obs, action))
+    }
+
+    fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
+        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, false, false)
+            .0
+    }
+
+    /// The same values and action gradients as burn's autodiff through `phi` (or `ascent`),
+    /// by the blocks' hand-written backward pass.
+    fn phi_and_grad(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        ascent: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, ascent, true)
     }
 
     /// `scale * log p / k` (standardised: `scale * z`): the bounded potential's maximisers,
@@ -614,11 +639,321 @@ impl FlowPotential {
                 }
             },
             obs_dim,
+            dense: Default::default(),
+            tapes: Default::default(),
         })
     }
 
     /// `Phi` for raw observation and action rows (f32, row-major).
     pub fn values(&self, obs: &[f32], actions: &[f32], act_dim: usize) -> Vec<f32> {
         Potential::values(self, obs, actions, self.obs_dim, act_dim)
+    }
+}
+
+/// One MADE block as plain row-major arrays with its masks applied: weights `[in, out]`, then
+/// biases, for the layers input -> hidden, hidden -> hidden, hidden -> `mu`, hidden -> `alpha`.
+#[derive(Debug, Clone)]
+struct DenseMade {
+    layers: [(Vec<f32>, Vec<f32>); 4],
+}
+
+/// What one block's forward pass keeps for the backward pass, on `rows` rows.
+#[derive(Debug, Default)]
+struct BlockTape {
+    /// The block's input `v` (after the order reversal).
+    v: Vec<f32>,
+    /// The two hidden layers' ReLU outputs.
+    h1: Vec<f32>,
+    h2: Vec<f32>,
+    /// `alpha` before its clamp.
+    alpha: Vec<f32>,
+    /// `exp(-alpha)` of the clamped `alpha`.
+    scale: Vec<f32>,
+    /// `(v - mu) * scale` before its clamp: the block's output `u` is its clamp.
+    t: Vec<f32>,
+}
+
+/// The buffers of one pass of the hand-written flow.
+#[derive(Debug, Default)]
+struct FlowTape {
+    blocks: Vec<BlockTape>,
+    mu: Vec<f32>,
+    grads: [Vec<f32>; 5],
+}
+
+/// `out = rows copies of b`, then `out += x w` (`x` `[rows, i]`, `w` `[i, o]`).
+fn affine(out: &mut Vec<f32>, x: &[f32], (w, b): &(Vec<f32>, Vec<f32>), rows: usize) {
+    let (o, i) = (b.len(), w.len() / b.len());
+    out.clear();
+    for _ in 0..rows {
+        out.extend_from_slice(b);
+    }
+    crate::dense::matmul((rows, o, i), out, true, x, false, w, false, 1);
+}
+
+/// Reverses the order of each `d`-wide row of `x` into `out`.
+fn flip_rows(out: &mut Vec<f32>, x: &[f32], d: usize) {
+    out.clear();
+    for row in x.chunks_exact(d) {
+        out.extend(row.iter().rev());
+    }
+}
+
+/// Whether a value passes burn's `clamp(lo, hi)` gradient: not filled by either bound.
+fn inside(x: f32, bound: f32) -> bool {
+    !(x > bound || x < -bound)
+}
+
+/// `logaddexp(x, -k) + k` and its slope `sigmoid(x + k)`.
+fn soft_floor_and_slope(x: f64, k: f64) -> (f64, f64) {
+    let m = x.max(-k);
+    let value = m + ((x - m).exp() + (-k - m).exp()).ln() + k;
+    (value, 1.0 / (1.0 + (-(x + k)).exp()))
+}
+
+impl FlowPotential {
+    fn dense(&self) -> &[DenseMade] {
+        self.dense.get_or_init(|| {
+            let [m1, m2, out] = &self.masks_data;
+            let masks = [m1, m2, out, out];
+            self.maf
+                .blocks
+                .iter()
+                .map(|block| DenseMade {
+                    layers: std::array::from_fn(|l| {
+                        let layer = &block.layers[l];
+                        let w = crate::nets::values(&layer.weight.val())
+                            .iter()
+                            .zip(masks[l])
+                            .map(|(w, m)| w * m)
+                            .collect();
+                        let b = crate::nets::values(&layer.bias.as_ref().expect("bias").val());
+                        (w, b)
+                    }),
+                })
+                .collect()
+        })
+    }
+
+    /// `Phi` (or the ascent form) at `log p = lp` and its derivative in `lp`, as
+    /// `phi_of_log_prob` and `ascent` compute them (a `NaN` density is the lowest potential,
+    /// without a slope).
+    fn phi_of(&self, lp: f32, ascent: bool) -> (f32, f32) {
+        let (value, slope) = if ascent {
+            if lp.is_nan() {
+                (-1e6, 0.0)
+            } else {
+                let c = match self.standardized {
+                    Some((_, std, _)) => self.scale / std,
+                    None => self.scale / self.bounded_k.max(1.0),
+                };
+                let mean = self.standardized.map_or(0.0, |(mean, _, _)| mean);
+                ((lp as f64 - mean) * c, c)
+            }
+        } else {
+            let (lp, live) = if lp.is_nan() {
+                (-1e30, 0.0)
+            } else {
+                (lp as f64, 1.0)
+            };
+            if let Some((mean, std, floor)) = self.standardized {
+                let z = (lp - mean) / std;
+                if floor > 0.0 {
+                    let (v, s) = soft_floor_and_slope(z, floor);
+                    (v * self.scale, live * s * self.scale / std)
+                } else {
+                    (z * self.scale, live * self.scale / std)
+                }
+            } else if self.bounded_k > 0.0 {
+                let k = self.bounded_k;
+                let (v, s) = soft_floor_and_slope(lp, k);
+                (v * self.scale / k, live * s * self.scale / k)
+            } else {
+                let p = lp.exp();
+                (
+                    (p + 1e-6).ln() * self.scale,
+                    live * self.scale * p / (p + 1e-6),
+                )
+            }
+        };
+        (value as f32, slope as f32)
+    }
+
+    /// `Phi` (or the ascent form) and, if `grad`, its action gradient: each half of the rows
+    /// on a thread of its own.
+    fn phi_and_grad_halves(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        n: usize,
+        m: usize,
+        ascent: bool,
+        grad: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let rows = obs.len() / n;
+        let mid = rows / 2;
+        self.dense();
+        let half = |o: &[f32], a: &[f32]| self.phi_and_grad_rows(o, a, n, m, ascent, grad);
+        let ((mut v0, mut g0), (v1, g1)) = rayon::join(
+            || half(&obs[..mid * n], &actions[..mid * m]),
+            || half(&obs[mid * n..], &actions[mid * m..]),
+        );
+        v0.extend(v1);
+        g0.extend(g1);
+        (v0, g0)
+    }
+
+    fn phi_and_grad_rows(
+        &self,
+        obs: &[f32],
+        actions: &[f32],
+        n: usize,
+        m: usize,
+        ascent: bool,
+        grad: bool,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let rows = obs.len() / n;
+        let d = self.dim;
+        let mut z = Vec::new();
+        crate::dense::concat_columns(&self.norm.normalize(obs), n, actions, m, rows, &mut z);
+        let mut tape = self
+            .tapes
+            .lock()
+            .ok()
+            .and_then(|mut t| t.pop())
+            .unwrap_or_default();
+        let lp = self.log_prob_taped(&z, rows, &mut tape);
+        let (phi, dlp): (Vec<f32>, Vec<f32>) = lp.iter().map(|&l| self.phi_of(l, ascent)).unzip();
+        let gradient = if grad {
+            let gz = self.input_gradient_taped(&dlp, rows, &mut tape);
+            (0..rows)
+                .flat_map(|r| gz[r * d + n..(r + 1) * d].iter().copied())
+                .collect()
+        } else {
+            Vec::new()
+        };
+        if let Ok(mut t) = self.tapes.lock() {
+            t.push(tape);
+        }
+        (phi, gradient)
+    }
+
+    /// `log p` of `rows` rows of `z` (flow coordinates), every block's values kept in `tape`.
+    fn log_prob_taped(&self, z: &[f32], rows: usize, tape: &mut FlowTape) -> Vec<f32> {
+        let d = self.dim;
+        let blocks = self.dense();
+        tape.blocks.resize_with(blocks.len(), BlockTape::default);
+        let mut log_det = vec![0.0f32; rows];
+        for (k, block) in blocks.iter().enumerate() {
+            let (done, rest) = tape.blocks.split_at_mut(k);
+            let bt = &mut rest[0];
+            match done.last() {
+                None => {
+                    bt.v.clear();
+                    bt.v.extend_from_slice(z);
+                }
+                Some(prev) => {
+                    let u: Vec<f32> = prev.t.iter().map(|t| t.clamp(-U_MAX, U_MAX)).collect();
+                    flip_rows(&mut bt.v, &u, d);
+                }
+            }
+            affine(&mut bt.h1, &bt.v, &block.layers[0], rows);
+            crate::dense::relu(&mut bt.h1);
+            affine(&mut bt.h2, &bt.h1, &block.layers[1], rows);
+            crate::dense::relu(&mut bt.h2);
+            affine(&mut tape.mu, &bt.h2, &block.layers[2], rows);
+            affine(&mut bt.alpha, &bt.h2, &block.layers[3], rows);
+            bt.scale.clear();
+            bt.t.clear();
+            for (r, ld) in log_det.iter_mut().enumerate() {
+                let mut sum = 0.0f32;
+                for i in r * d..(r + 1) * d {
+                    let alpha = bt.alpha[i].clamp(-ALPHA_MAX, ALPHA_MAX);
+                    let s = (-alpha).exp();
+                    bt.scale.push(s);
+                    bt.t.push((bt.v[i] - tape.mu[i]) * s);
+                    sum += alpha;
+                }
+                *ld -= sum;
+            }
+        }
+        let last = tape.blocks.last().expect("one block at least");
+        let constant = (d as f64 * 0.5 * (2.0 * std::f64::consts::PI).ln()) as f32;
+        (0..rows)
+            .map(|r| {
+                let squares: f32 = last.t[r * d..(r + 1) * d]
+                    .iter()
+                    .map(|t| t.clamp(-U_MAX, U_MAX).powi(2))
+                    .sum();
+                squares * -0.5 - constant + log_det[r]
+            })
+            .collect()
+    }
+
+    /// The gradient with respect to `z` of `sum_r dlp[r] * log p(z_r)`, by the backward pass
+    /// of the forward pass in `tape` (`[rows, d]`).
+    fn input_gradient_taped(&self, dlp: &[f32], rows: usize, tape: &mut FlowTape) -> Vec<f32> {
+        let d = self.dim;
+        let blocks = self.dense();
+        let h = blocks[0].layers[0].1.len();
+        let [g, g_mu, g_alpha, g_h, g_h1] = &mut tape.grads;
+        let last = tape.blocks.last().expect("one block at least");
+        // d log N(u) / d u = -u, with u the clamp of t.
+        g.clear();
+        g.extend(
+            last.t
+                .iter()
+                .enumerate()
+                .map(|(i, &t)| -t.clamp(-U_MAX, U_MAX) * dlp[i / d]),
+        );
+        for (k, (block, bt)) in blocks.iter().zip(&tape.blocks).enumerate().rev() {
+            // u = clamp(t), t = (v - mu) * exp(-alpha), log p gets -sum alpha.
+            g_mu.clear();
+            g_alpha.clear();
+            for i in 0..rows * d {
+                let gt = if inside(bt.t[i], U_MAX) { g[i] } else { 0.0 };
+                let direct = gt * bt.scale[i];
+                g_mu.push(-direct);
+                let ga = -(gt * bt.t[i]) - dlp[i / d];
+                g_alpha.push(if inside(bt.alpha[i], ALPHA_MAX) {
+                    ga
+                } else {
+                    0.0
+                });
+                g[i] = direct;
+            }
+            g_h.resize(rows * h, 0.0);
+            let (wm, wa) = (&block.layers[2].0, &block.layers[3].0);
+            crate::dense::matmul((rows, h, d), g_h, false, g_mu, false, wm, true, 1);
+            crate::dense::matmul((rows, h, d), g_h, true, g_alpha, false, wa, true, 1);
+            crate::dense::relu_mask(g_h, &bt.h2);
+            g_h1.resize(rows * h, 0.0);
+            crate::dense::matmul(
+                (rows, h, h),
+                g_h1,
+                false,
+                g_h,
+                false,
+                &block.layers[1].0,
+                true,
+                1,
+            );
+            crate::dense::relu_mask(g_h1, &bt.h1);
+            crate::dense::matmul(
+                (rows, d, h),
+                g,
+                true,
+                g_h1,
+                false,
+                &block.layers[0].0,
+                true,
+                1,
+            );
+            if k > 0 {
+                let flipped = std::mem::take(g);
+                flip_rows(g, &flipped, d);
+            }
+        }
+        g.clone()
     }
 }

@@ -363,3 +363,115 @@ fn a_standardised_flow_has_the_spread_of_its_scale_on_the_demonstrations_and_sur
     assert!(err.contains("log_p_std"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A flow seen only through `phi` and `ascent`, so the trait's defaults (burn's autodiff) apply.
+struct ThroughBurn<'a>(&'a FlowPotential);
+
+impl advice_policy::td3::Potential for ThroughBurn<'_> {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        self.0.phi(obs, action)
+    }
+    fn ascent(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        self.0.ascent(obs, action)
+    }
+}
+
+#[test]
+fn the_hand_written_phi_and_action_gradient_match_burns_autodiff_in_every_form() {
+    use advice_policy::td3::Potential;
+    let mut rng = Rng::new(21);
+    let (n, m) = (3, 2);
+    // Demonstrations along a curve, actions a function of the state plus noise.
+    let (mut obs, mut act) = (Vec::new(), Vec::new());
+    for _ in 0..400 {
+        let t = rng.range(-1.0, 1.0);
+        obs.extend([t, t * t, 0.3 * t].map(|x| (x + 0.02 * rng.range(-1.0, 1.0)) as f32));
+        act.extend([-t, 0.5 * t].map(|x| (x + 0.05 * rng.range(-1.0, 1.0)) as f32));
+    }
+    let base = FlowConfig {
+        layers: 3,
+        hidden: 24,
+        lr: 2e-3,
+        batch_size: 64,
+        steps: 150,
+        ..Default::default()
+    };
+    let forms = [
+        ("bounded", base.clone()),
+        (
+            "unbounded",
+            FlowConfig {
+                bounded_k: 0.0,
+                ..base.clone()
+            },
+        ),
+        (
+            "standardised",
+            FlowConfig {
+                standardize: true,
+                floor: 0.0,
+                ..base.clone()
+            },
+        ),
+        (
+            "standardised, floored",
+            FlowConfig {
+                standardize: true,
+                ..base.clone()
+            },
+        ),
+    ];
+    // Rows on the data, beside it and far away (where the floor is flat and alpha may clamp);
+    // an odd count, so the two threads' halves differ.
+    let rows = 37;
+    let (mut o, mut a) = (Vec::new(), Vec::new());
+    for r in 0..rows {
+        let spread = [0.05, 0.5, 4.0][r % 3];
+        o.extend_from_slice(&obs[r * n..(r + 1) * n]);
+        for v in o.iter_mut().rev().take(n) {
+            *v += (spread * rng.range(-1.0, 1.0)) as f32;
+        }
+        a.extend((0..m).map(|_| (spread * rng.range(-1.0, 1.0)) as f32));
+    }
+    let close = |x: f32, y: f32| (x - y).abs() <= 2e-4 * (1.0 + y.abs());
+    for (name, config) in forms {
+        let (flow, _) = FlowPotential::train(&config, &obs, &act, n, m, |_, _| {});
+        let burn = ThroughBurn(&flow);
+        let values = Potential::values(&flow, &o, &a, n, m);
+        let reference = Potential::values(&burn, &o, &a, n, m);
+        for (r, (v, w)) in values.iter().zip(&reference).enumerate() {
+            assert!(close(*v, *w), "{name}, row {r}: Phi {v} against burn's {w}");
+        }
+        for ascent in [false, true] {
+            let (v, g) = flow.phi_and_grad(&o, &a, n, m, ascent);
+            let (w, h) = burn.phi_and_grad(&o, &a, n, m, ascent);
+            assert_eq!((v.len(), g.len()), (rows, rows * m));
+            for (r, (v, w)) in v.iter().zip(&w).enumerate() {
+                assert!(
+                    close(*v, *w),
+                    "{name}, ascent {ascent}, row {r}: {v} against {w}"
+                );
+            }
+            for (i, (g, h)) in g.iter().zip(&h).enumerate() {
+                assert!(
+                    close(*g, *h),
+                    "{name}, ascent {ascent}, row {}, action {}: dPhi/da {g} against burn's {h}",
+                    i / m,
+                    i % m
+                );
+            }
+            assert!(
+                g.iter().any(|x| x.abs() > 1e-3),
+                "{name}: a gradient that is not zero"
+            );
+        }
+    }
+}

@@ -352,7 +352,94 @@ pub fn run_learn(
             );
         }
     }
+    flow_rates(
+        &buffer,
+        &demo,
+        (obs_dim, act_dim),
+        hidden,
+        (batch, updates),
+        &mut rng,
+    );
     rates
+}
+
+/// A potential seen only through `phi` and `ascent`, so its values and action gradient take
+/// the trait's default path, burn's autodiff.
+struct ThroughAutodiff<'a>(&'a dyn advice_policy::td3::Potential);
+
+impl advice_policy::td3::Potential for ThroughAutodiff<'_> {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        self.0.phi(obs, action)
+    }
+    fn ascent(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        self.0.ascent(obs, action)
+    }
+}
+
+/// The shaped update with the flow potential (4 MADE blocks as wide as the networks' widest
+/// layer, the tasks' flow), its `Phi` and action gradient by the flow's hand-written passes
+/// and by burn's autodiff.
+fn flow_rates(
+    buffer: &advice_policy::replay::ReplayBuffer,
+    demo: &advice_policy::td3::Demos,
+    (obs_dim, act_dim): (usize, usize),
+    hidden: &[usize],
+    (batch, updates): (usize, usize),
+    rng: &mut Rng,
+) {
+    use advice_policy::flow::{FlowConfig, FlowPotential};
+    use advice_policy::td3::{Potential, Td3, Td3Config};
+    let config = FlowConfig {
+        hidden: hidden.iter().copied().max().unwrap_or(256),
+        steps: 20,
+        ..Default::default()
+    };
+    let (flow, _) = FlowPotential::train(
+        &config,
+        &demo.obs,
+        &demo.actions,
+        obs_dim,
+        act_dim,
+        |_, _| {},
+    );
+    let through_burn = ThroughAutodiff(&flow);
+    for (label, p) in [
+        ("hand-written", &flow as &dyn Potential),
+        ("through burn's autodiff", &through_burn),
+    ] {
+        let mut td3 = Td3::new(
+            Td3Config {
+                hidden: hidden.to_vec(),
+                batch_size: batch,
+                demo_batch_size: batch / 2,
+                ..Default::default()
+            },
+            obs_dim,
+            act_dim,
+        );
+        for _ in 0..10 {
+            td3.update(&buffer.sample(batch, rng), Some(p), Some(demo));
+        }
+        let start = Instant::now();
+        for _ in 0..updates {
+            td3.update(&buffer.sample(batch, rng), Some(p), Some(demo));
+        }
+        let rate = updates as f64 / start.elapsed().as_secs_f64();
+        println!(
+            "  advice with the flow potential ({} blocks of {}), its Phi {label}: {rate:.1} updates/s ({:.2} ms each)",
+            config.layers,
+            config.hidden,
+            1e3 / rate
+        );
+    }
 }
 
 /// What the learner's products reach on their own: a `[batch, width] x [width, width]` product
