@@ -326,6 +326,29 @@ impl Tape {
     }
 }
 
+/// Buffers that calls in flight on several threads take and give back, so that a hot path
+/// allocates them once.
+#[derive(Debug, Default)]
+pub struct Pool<T>(std::sync::Mutex<Vec<T>>);
+
+impl<T: Default> Pool<T> {
+    /// A buffer given back earlier, or a new one.
+    pub fn take(&self) -> T {
+        self.0
+            .lock()
+            .ok()
+            .and_then(|mut t| t.pop())
+            .unwrap_or_default()
+    }
+
+    /// Gives `buffer` back for the next call.
+    pub fn put(&self, buffer: T) {
+        if let Ok(mut t) = self.0.lock() {
+            t.push(buffer);
+        }
+    }
+}
+
 /// Resizes `v` to `len` without shrinking its allocation.
 fn fit(v: &mut Vec<f32>, len: usize) {
     v.resize(len, 0.0);

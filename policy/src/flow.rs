@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Rng;
 use crate::nets::{RunningNorm, soft_floor, tensor2};
-use crate::td3::Potential;
+use crate::td3::{Potential, on_row_halves};
 
 /// Flow settings (reference values in the docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -165,7 +165,7 @@ pub struct FlowPotential {
     /// its action gradient ([`DenseMade`]).
     dense: std::sync::OnceLock<Vec<DenseMade>>,
     /// Buffers the learner's calls reuse (one per thread in flight).
-    tapes: std::sync::Mutex<Vec<FlowTape>>,
+    tapes: crate::dense::Pool<FlowTape>,
 }
 
 impl Maf {
@@ -511,8 +511,10 @@ impl Potential for FlowPotential {
     }
 
     fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
-        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, false, false)
-            .0
+        on_row_halves(obs, actions, (obs_dim, act_dim), |o, a| {
+            self.phi_and_grad_rows(o, a, obs_dim, act_dim, false, false)
+        })
+        .0
     }
 
     /// The same values and action gradients as burn's autodiff through `phi` (or `ascent`),
@@ -525,7 +527,9 @@ impl Potential for FlowPotential {
         act_dim: usize,
         ascent: bool,
     ) -> (Vec<f32>, Vec<f32>) {
-        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, ascent, true)
+        on_row_halves(obs, actions, (obs_dim, act_dim), |o, a| {
+            self.phi_and_grad_rows(o, a, obs_dim, act_dim, ascent, true)
+        })
     }
 
     /// `scale * log p / k` (standardised: `scale * z`): the bounded potential's maximisers,
@@ -779,30 +783,6 @@ impl FlowPotential {
         (value as f32, slope as f32)
     }
 
-    /// `Phi` (or the ascent form) and, if `grad`, its action gradient: each half of the rows
-    /// on a thread of its own.
-    fn phi_and_grad_halves(
-        &self,
-        obs: &[f32],
-        actions: &[f32],
-        n: usize,
-        m: usize,
-        ascent: bool,
-        grad: bool,
-    ) -> (Vec<f32>, Vec<f32>) {
-        let rows = obs.len() / n;
-        let mid = rows / 2;
-        self.dense();
-        let half = |o: &[f32], a: &[f32]| self.phi_and_grad_rows(o, a, n, m, ascent, grad);
-        let ((mut v0, mut g0), (v1, g1)) = rayon::join(
-            || half(&obs[..mid * n], &actions[..mid * m]),
-            || half(&obs[mid * n..], &actions[mid * m..]),
-        );
-        v0.extend(v1);
-        g0.extend(g1);
-        (v0, g0)
-    }
-
     fn phi_and_grad_rows(
         &self,
         obs: &[f32],
@@ -816,12 +796,7 @@ impl FlowPotential {
         let d = self.dim;
         let mut z = Vec::new();
         crate::dense::concat_columns(&self.norm.normalize(obs), n, actions, m, rows, &mut z);
-        let mut tape = self
-            .tapes
-            .lock()
-            .ok()
-            .and_then(|mut t| t.pop())
-            .unwrap_or_default();
+        let mut tape = self.tapes.take();
         let lp = self.log_prob_taped(&z, rows, &mut tape);
         let (phi, dlp): (Vec<f32>, Vec<f32>) = lp.iter().map(|&l| self.phi_of(l, ascent)).unzip();
         let gradient = if grad {
@@ -832,9 +807,7 @@ impl FlowPotential {
         } else {
             Vec::new()
         };
-        if let Ok(mut t) = self.tapes.lock() {
-            t.push(tape);
-        }
+        self.tapes.put(tape);
         (phi, gradient)
     }
 

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Rng;
 use crate::nets::{Mlp, RunningNorm, soft_floor, tensor2, values};
-use crate::td3::Potential;
+use crate::td3::{Potential, on_row_halves};
 
 /// WGAN-GP settings (reference values in the docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -128,7 +128,7 @@ pub struct GanPotential {
     dense: std::sync::OnceLock<crate::dense::Dense>,
     /// Tapes the learner's calls reuse (one per thread in flight), so that an update
     /// allocates no activation buffers.
-    tapes: std::sync::Mutex<Vec<crate::dense::Tape>>,
+    tapes: crate::dense::Pool<crate::dense::Tape>,
 }
 
 /// Loss curves of training.
@@ -313,8 +313,10 @@ impl Potential for GanPotential {
     }
 
     fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
-        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, false, false)
-            .0
+        on_row_halves(obs, actions, (obs_dim, act_dim), |o, a| {
+            self.phi_and_grad_rows(o, a, obs_dim, act_dim, false, false)
+        })
+        .0
     }
 
     /// The same values and action gradients as burn's autodiff through `phi`, by the
@@ -327,34 +329,13 @@ impl Potential for GanPotential {
         act_dim: usize,
         ascent: bool,
     ) -> (Vec<f32>, Vec<f32>) {
-        self.phi_and_grad_halves(obs, actions, obs_dim, act_dim, ascent, true)
+        on_row_halves(obs, actions, (obs_dim, act_dim), |o, a| {
+            self.phi_and_grad_rows(o, a, obs_dim, act_dim, ascent, true)
+        })
     }
 }
 
 impl GanPotential {
-    /// `Phi` (or `eta * z`) and, if `grad`, its action gradient: each half of the rows on a
-    /// thread of its own.
-    fn phi_and_grad_halves(
-        &self,
-        obs: &[f32],
-        actions: &[f32],
-        n: usize,
-        m: usize,
-        ascent: bool,
-        grad: bool,
-    ) -> (Vec<f32>, Vec<f32>) {
-        let rows = obs.len() / n;
-        let mid = rows / 2;
-        let half = |o: &[f32], a: &[f32]| self.phi_and_grad_rows(o, a, n, m, ascent, grad);
-        let ((mut v0, mut g0), (v1, g1)) = rayon::join(
-            || half(&obs[..mid * n], &actions[..mid * m]),
-            || half(&obs[mid * n..], &actions[mid * m..]),
-        );
-        v0.extend(v1);
-        g0.extend(g1);
-        (v0, g0)
-    }
-
     fn phi_and_grad_rows(
         &self,
         obs: &[f32],
@@ -367,19 +348,19 @@ impl GanPotential {
         let x = self.critic_input(obs, actions, obs_dim, act_dim);
         let rows = obs.len() / obs_dim;
         let net = self.dense();
-        let mut tape = self.take_tape();
+        let mut tape = self.tapes.take();
         let (phi, dd): (Vec<f32>, Vec<f32>) = net
             .forward(&x, rows, &mut tape, 1)
             .iter()
             .map(|&d| self.of_critic(d, ascent))
             .unzip();
         if !grad {
-            self.return_tape(tape);
+            self.tapes.put(tape);
             return (phi, Vec::new());
         }
         let mut gx = Vec::new();
         net.backward(&mut tape, &dd, None, Some(&mut gx), 1);
-        self.return_tape(tape);
+        self.tapes.put(tape);
         let width = obs_dim + act_dim;
         let grad = (0..rows)
             .flat_map(|r| gx[r * width + obs_dim..(r + 1) * width].iter().copied())
@@ -391,20 +372,6 @@ impl GanPotential {
 impl GanPotential {
     fn dense(&self) -> &crate::dense::Dense {
         self.dense.get_or_init(|| self.critic.to_dense())
-    }
-
-    fn take_tape(&self) -> crate::dense::Tape {
-        self.tapes
-            .lock()
-            .ok()
-            .and_then(|mut t| t.pop())
-            .unwrap_or_default()
-    }
-
-    fn return_tape(&self, tape: crate::dense::Tape) {
-        if let Ok(mut t) = self.tapes.lock() {
-            t.push(tape);
-        }
     }
 
     /// The critic's input rows `[normalise(s) | a]`.

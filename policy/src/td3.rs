@@ -76,6 +76,39 @@ pub trait Potential {
     }
 }
 
+/// A potential seen only through `phi` and `ascent`, so its values and action gradient take
+/// the trait's defaults, burn's autodiff: the reference the hand-written passes are tested and
+/// timed against.
+pub struct Autodiff<'a>(pub &'a dyn Potential);
+
+impl Potential for Autodiff<'_> {
+    fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        self.0.phi(obs, action)
+    }
+
+    fn ascent(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        self.0.ascent(obs, action)
+    }
+}
+
+/// `rows(obs, actions)` of a hand-written potential (values, and action gradients or nothing)
+/// on each half of the rows on a thread of its own, the halves' outputs joined in order.
+pub(crate) fn on_row_halves(
+    obs: &[f32],
+    actions: &[f32],
+    (n, m): (usize, usize),
+    rows: impl Fn(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + Sync,
+) -> (Vec<f32>, Vec<f32>) {
+    let mid = obs.len() / n / 2;
+    let ((mut v0, mut g0), (v1, g1)) = rayon::join(
+        || rows(&obs[..mid * n], &actions[..mid * m]),
+        || rows(&obs[mid * n..], &actions[mid * m..]),
+    );
+    v0.extend(v1);
+    g0.extend(g1);
+    (v0, g0)
+}
+
 /// TD3 hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]

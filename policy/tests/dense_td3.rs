@@ -8,7 +8,7 @@ use advice_policy::gan::GanPotential;
 use advice_policy::nets::Mlp;
 use advice_policy::replay::ReplayBuffer;
 use advice_policy::td3::{
-    Demos, Objective, Potential, Td3, Td3Config, critic_weight, target_bounds,
+    Autodiff, Demos, Objective, Potential, Td3, Td3Config, critic_weight, target_bounds,
 };
 use advice_policy::td3_burn::BurnTd3;
 
@@ -345,7 +345,7 @@ fn the_gan_potentials_hand_written_gradient_is_burns() {
         for ascent in [false, true] {
             let (v, g) = gan.phi_and_grad(&obs, &act, N, M, ascent);
             // The trait's default: burn's autodiff through `phi`/`ascent`.
-            let (rv, rg) = ThroughBurn(&gan).phi_and_grad(&obs, &act, N, M, ascent);
+            let (rv, rg) = Autodiff(&gan).phi_and_grad(&obs, &act, N, M, ascent);
             for (a, b) in v.iter().zip(&rv).chain(g.iter().zip(&rg)) {
                 assert!(
                     (a - b).abs() < 1e-4 * (1.0 + b.abs()),
@@ -357,26 +357,6 @@ fn the_gan_potentials_hand_written_gradient_is_burns() {
                 "a gradient that is not zero"
             );
         }
-    }
-}
-
-/// The GAN potential seen only through `phi` and `ascent`, so the trait's defaults apply.
-struct ThroughBurn<'a>(&'a GanPotential);
-
-impl Potential for ThroughBurn<'_> {
-    fn phi(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        action: burn::tensor::Tensor<2>,
-    ) -> burn::tensor::Tensor<2> {
-        self.0.phi(obs, action)
-    }
-    fn ascent(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        action: burn::tensor::Tensor<2>,
-    ) -> burn::tensor::Tensor<2> {
-        self.0.ascent(obs, action)
     }
 }
 

@@ -364,26 +364,6 @@ fn a_standardised_flow_has_the_spread_of_its_scale_on_the_demonstrations_and_sur
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// A flow seen only through `phi` and `ascent`, so the trait's defaults (burn's autodiff) apply.
-struct ThroughBurn<'a>(&'a FlowPotential);
-
-impl advice_policy::td3::Potential for ThroughBurn<'_> {
-    fn phi(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        action: burn::tensor::Tensor<2>,
-    ) -> burn::tensor::Tensor<2> {
-        self.0.phi(obs, action)
-    }
-    fn ascent(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        action: burn::tensor::Tensor<2>,
-    ) -> burn::tensor::Tensor<2> {
-        self.0.ascent(obs, action)
-    }
-}
-
 #[test]
 fn the_hand_written_phi_and_action_gradient_match_burns_autodiff_in_every_form() {
     use advice_policy::td3::Potential;
@@ -444,7 +424,7 @@ fn the_hand_written_phi_and_action_gradient_match_burns_autodiff_in_every_form()
     let close = |x: f32, y: f32| (x - y).abs() <= 2e-4 * (1.0 + y.abs());
     for (name, config) in forms {
         let (flow, _) = FlowPotential::train(&config, &obs, &act, n, m, |_, _| {});
-        let burn = ThroughBurn(&flow);
+        let burn = advice_policy::td3::Autodiff(&flow);
         let values = Potential::values(&flow, &o, &a, n, m);
         let reference = Potential::values(&burn, &o, &a, n, m);
         for (r, (v, w)) in values.iter().zip(&reference).enumerate() {

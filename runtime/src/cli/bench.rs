@@ -363,27 +363,6 @@ pub fn run_learn(
     rates
 }
 
-/// A potential seen only through `phi` and `ascent`, so its values and action gradient take
-/// the trait's default path, burn's autodiff.
-struct ThroughAutodiff<'a>(&'a dyn advice_policy::td3::Potential);
-
-impl advice_policy::td3::Potential for ThroughAutodiff<'_> {
-    fn phi(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        action: burn::tensor::Tensor<2>,
-    ) -> burn::tensor::Tensor<2> {
-        self.0.phi(obs, action)
-    }
-    fn ascent(
-        &self,
-        obs: burn::tensor::Tensor<2>,
-        action: burn::tensor::Tensor<2>,
-    ) -> burn::tensor::Tensor<2> {
-        self.0.ascent(obs, action)
-    }
-}
-
 /// The shaped update with the flow potential (4 MADE blocks as wide as the networks' widest
 /// layer, the tasks' flow), its `Phi` and action gradient by the flow's hand-written passes
 /// and by burn's autodiff.
@@ -410,7 +389,7 @@ fn flow_rates(
         act_dim,
         |_, _| {},
     );
-    let through_burn = ThroughAutodiff(&flow);
+    let through_burn = advice_policy::td3::Autodiff(&flow);
     for (label, p) in [
         ("hand-written", &flow as &dyn Potential),
         ("through burn's autodiff", &through_burn),
