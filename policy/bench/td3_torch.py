@@ -7,13 +7,17 @@ smoothing (noise 0.2, clip 0.5), clipped double Q, policy delay 2, polyak tau 0.
 replay of 10 000 random transitions. With shaping: a potential Phi = D(s, a) (an MLP of the
 same widths, as the untrained GAN critic of the Rust benchmark) adds gamma * Phi(s', a') -
 Phi(s, a) to the reward and Phi(s, pi(s)) to the actor objective, whose batch also holds
-batch/2 demonstration states.
+batch/2 demonstration states. The flow-shaped variant takes as Phi the bounded log density
+(k = 5) of a masked autoregressive flow of 4 MADE blocks as wide as the widest layer (two
+masked hidden layers, mu and alpha heads, the order reversed between blocks), as
+`advice_policy::flow::FlowPotential`.
 
     advice bench learn --torch PYTHON   # runs this script right after the burn numbers
     PYTHON policy/bench/td3_torch.py --hidden 256,256 --updates 100
 """
 
 import argparse
+import math
 import time
 
 import torch
@@ -29,6 +33,48 @@ def mlp(sizes, out_act=None):
     if out_act is not None:
         layers.append(out_act)
     return nn.Sequential(*layers)
+
+
+def made_masks(d, h):
+    degrees_in = torch.arange(1, d + 1)
+    degrees_hidden = torch.arange(h) % max(d - 1, 1) + 1
+    m1 = (degrees_hidden[None, :] >= degrees_in[:, None]).float()
+    m2 = (degrees_hidden[None, :] >= degrees_hidden[:, None]).float()
+    out = (degrees_in[None, :] > degrees_hidden[:, None]).float()
+    # nn.Linear keeps its weight as [out, in].
+    return m1.T, m2.T, out.T
+
+
+class Maf(nn.Module):
+    def __init__(self, d, h, blocks=4):
+        super().__init__()
+        self.d = d
+        self.blocks = nn.ModuleList(
+            nn.ModuleList([nn.Linear(d, h), nn.Linear(h, h), nn.Linear(h, d), nn.Linear(h, d)])
+            for _ in range(blocks)
+        )
+        for name, m in zip(("m1", "m2", "out"), made_masks(d, h)):
+            self.register_buffer(name, m)
+
+    def log_prob(self, z):
+        v, log_det = z, torch.zeros(z.shape[0], 1)
+        masks = (self.m1, self.m2, self.out, self.out)
+        for k, layers in enumerate(self.blocks):
+            if k > 0:
+                v = v.flip(1)
+            w = [layer.weight * m for layer, m in zip(layers, masks)]
+            h1 = torch.relu(nn.functional.linear(v, w[0], layers[0].bias))
+            h2 = torch.relu(nn.functional.linear(h1, w[1], layers[1].bias))
+            mu = nn.functional.linear(h2, w[2], layers[2].bias)
+            alpha = nn.functional.linear(h2, w[3], layers[3].bias).clamp(-30.0, 30.0)
+            v = ((v - mu) * torch.exp(-alpha)).clamp(-1e3, 1e3)
+            log_det = log_det - alpha.sum(1, keepdim=True)
+        log_normal = -0.5 * (v**2).sum(1, keepdim=True) - 0.5 * self.d * math.log(2 * math.pi)
+        return log_normal + log_det
+
+    def forward(self, x, scale=3.0, k=5.0):
+        lp = self.log_prob(x)
+        return scale * (torch.logaddexp(lp, torch.full_like(lp, -k)) + k) / k
 
 
 class Td3:
@@ -106,13 +152,16 @@ def main():
     demo = torch.randn(1000, args.obs)
     phi_net = mlp([args.obs + args.act, *hidden, 1])
     phi_net.requires_grad_(False)
+    flow = Maf(args.obs + args.act, max(hidden))
+    flow.requires_grad_(False)
     print(
         f"PyTorch {torch.__version__}, TD3 update, hidden {hidden}, batch {args.batch}, "
         f"obs {args.obs}, act {args.act}, {torch.get_num_threads()} thread(s)"
     )
-    for shaped in (False, True):
+    for variant in ("none", "gan", "flow"):
         td3 = Td3(args.obs, args.act, hidden)
-        phi = phi_net if shaped else None
+        phi = {"none": None, "gan": phi_net, "flow": flow}[variant]
+        shaped = phi is not None
 
         def step():
             i = torch.randint(0, size, (args.batch,))
@@ -125,8 +174,13 @@ def main():
         for _ in range(args.updates):
             step()
         rate = args.updates / (time.perf_counter() - start)
-        label = "with the potential and demo states" if shaped else "without shaping"
-        print(f"  {label}: {rate:.1f} updates/s ({1e3 / rate:.2f} ms each)")
+        label = {
+            "none": "without shaping",
+            "gan": "with the potential and demo states",
+            "flow": "flow-shaped update",
+        }[variant]
+        detail = f", 4 MADE blocks of {max(hidden)}" if variant == "flow" else ""
+        print(f"  {label}: {rate:.1f} updates/s ({1e3 / rate:.2f} ms each{detail})")
 
 
 if __name__ == "__main__":

@@ -664,10 +664,15 @@ fn run(cli: Cli) -> Result<()> {
                     &reference, &python, &hidden, batch, obs, act, updates,
                 )?;
                 println!(
-                    "advice / {}: {:.2}x without shaping, {:.2}x with shaping",
+                    "advice / {}: {:.2}x without shaping, {:.2}x with shaping{}",
                     reference.name,
                     rates.advice[0] / theirs[0],
-                    rates.advice[1] / theirs[1]
+                    rates.advice[1] / theirs[1],
+                    if theirs[2].is_finite() {
+                        format!(", {:.2}x flow-shaped", rates.flow / theirs[2])
+                    } else {
+                        String::new()
+                    }
                 );
             }
             Ok(())

@@ -232,6 +232,8 @@ pub struct LearnRates {
     pub advice: [f64; 2],
     /// `advice_policy::td3_burn::BurnTd3`.
     pub burn: [f64; 2],
+    /// `Td3` shaped by the flow potential, its `Phi` hand-written.
+    pub flow: f64,
 }
 
 /// `advice bench learn`: TD3 updates per second at the given sizes, with and without the
@@ -286,6 +288,7 @@ pub fn run_learn(
     let mut rates = LearnRates {
         advice: [0.0; 2],
         burn: [0.0; 2],
+        flow: 0.0,
     };
     for learner in ["advice", "burn"] {
         for shaped in [false, true] {
@@ -352,7 +355,7 @@ pub fn run_learn(
             );
         }
     }
-    flow_rates(
+    rates.flow = flow_rates(
         &buffer,
         &demo,
         (obs_dim, act_dim),
@@ -365,7 +368,7 @@ pub fn run_learn(
 
 /// The shaped update with the flow potential (4 MADE blocks as wide as the networks' widest
 /// layer, the tasks' flow), its `Phi` and action gradient by the flow's hand-written passes
-/// and by burn's autodiff.
+/// and by burn's autodiff; returns the first.
 fn flow_rates(
     buffer: &advice_policy::replay::ReplayBuffer,
     demo: &advice_policy::td3::Demos,
@@ -373,7 +376,7 @@ fn flow_rates(
     hidden: &[usize],
     (batch, updates): (usize, usize),
     rng: &mut Rng,
-) {
+) -> f64 {
     use advice_policy::flow::{FlowConfig, FlowPotential};
     use advice_policy::td3::{Potential, Td3, Td3Config};
     let config = FlowConfig {
@@ -390,6 +393,7 @@ fn flow_rates(
         |_, _| {},
     );
     let through_burn = advice_policy::td3::Autodiff(&flow);
+    let mut first = f64::NAN;
     for (label, p) in [
         ("hand-written", &flow as &dyn Potential),
         ("through burn's autodiff", &through_burn),
@@ -412,6 +416,9 @@ fn flow_rates(
             td3.update(&buffer.sample(batch, rng), Some(p), Some(demo));
         }
         let rate = updates as f64 / start.elapsed().as_secs_f64();
+        if first.is_nan() {
+            first = rate;
+        }
         println!(
             "  advice with the flow potential ({} blocks of {}), its Phi {label}: {rate:.1} updates/s ({:.2} ms each)",
             config.layers,
@@ -419,6 +426,7 @@ fn flow_rates(
             1e3 / rate
         );
     }
+    first
 }
 
 /// What the learner's products reach on their own: a `[batch, width] x [width, width]` product
@@ -561,7 +569,8 @@ fn number_after(text: &str, key: &str) -> Option<f64> {
 }
 
 /// The same TD3 update in PyTorch or JAX (`reference`), with the same sizes and all cores.
-/// Its lines are printed as they come; its two rates (without, with shaping) are returned.
+/// Its lines are printed as they come; its rates without shaping, GAN-shaped and flow-shaped
+/// (`NaN` where the reference has no flow) are returned.
 pub fn run_learn_reference(
     reference: &Reference,
     python: &std::path::Path,
@@ -570,7 +579,7 @@ pub fn run_learn_reference(
     obs_dim: usize,
     act_dim: usize,
     updates: usize,
-) -> anyhow::Result<[f64; 2]> {
+) -> anyhow::Result<[f64; 3]> {
     let widths: Vec<String> = hidden.iter().map(usize::to_string).collect();
     let args: Vec<String> = [
         "--hidden",
@@ -592,7 +601,11 @@ pub fn run_learn_reference(
         number_after(&text, "without shaping:"),
         number_after(&text, "demo states:"),
     ) {
-        (Some(without), Some(with)) => Ok([without, with]),
+        (Some(without), Some(with)) => Ok([
+            without,
+            with,
+            number_after(&text, "flow-shaped update:").unwrap_or(f64::NAN),
+        ]),
         _ => anyhow::bail!(
             "the {} benchmark printed no two rates:\n{text}",
             reference.name
@@ -675,7 +688,7 @@ pub fn run_compare(
     let references: Vec<&Reference> = [&TORCH, &JAX].into_iter().filter(|r| has(r.name)).collect();
     for hidden in [vec![256, 256, 256], vec![256, 256]] {
         let mut ours: Vec<LearnRates> = Vec::new();
-        let mut theirs: Vec<Vec<[f64; 2]>> = vec![Vec::new(); references.len()];
+        let mut theirs: Vec<Vec<[f64; 3]>> = vec![Vec::new(); references.len()];
         for round in 0..ROUNDS {
             println!("round {} of {ROUNDS}", round + 1);
             ours.push(run_learn(&hidden, batch, obs, act, updates));
@@ -685,48 +698,61 @@ pub fn run_compare(
                 )?);
             }
         }
-        let column = |rates: &[[f64; 2]], shaped: usize| -> Vec<f64> {
-            rates.iter().map(|r| r[shaped]).collect()
+        // Per round: without shaping, GAN-shaped, flow-shaped (NaN where a side has none).
+        let column = |rates: &[[f64; 3]], variant: usize| -> Vec<f64> {
+            rates.iter().map(|r| r[variant]).collect()
         };
-        let advice: Vec<[f64; 2]> = ours.iter().map(|r| r.advice).collect();
-        let burn: Vec<[f64; 2]> = ours.iter().map(|r| r.burn).collect();
-        let label = |shaped: bool| {
+        let advice: Vec<[f64; 3]> = ours
+            .iter()
+            .map(|r| [r.advice[0], r.advice[1], r.flow])
+            .collect();
+        let burn: Vec<[f64; 3]> = ours
+            .iter()
+            .map(|r| [r.burn[0], r.burn[1], f64::NAN])
+            .collect();
+        let label = |variant: usize| {
+            let shaping = match variant {
+                0 => "no shaping".to_string(),
+                1 => "GAN-shaped, 128 demo states".to_string(),
+                _ => format!(
+                    "flow-shaped (4 MADE blocks of {}), 128 demo states",
+                    hidden[0]
+                ),
+            };
             format!(
-                "TD3 update, {} x {}, batch {batch}, {}",
+                "TD3 update, {} x {}, batch {batch}, {shaping}",
                 hidden.len(),
-                hidden[0],
-                if shaped {
-                    "GAN-shaped, 128 demo states"
-                } else {
-                    "no shaping"
-                }
+                hidden[0]
             )
         };
-        let mut row = |shaped: usize, reference: String, rates: &[[f64; 2]]| {
-            let (a, b) = (column(&advice, shaped), column(rates, shaped));
+        let mut row = |variant: usize, reference: String, rates: &[[f64; 3]]| {
+            let (a, b) = (column(&advice, variant), column(rates, variant));
+            if b.iter().any(|r| !r.is_finite()) {
+                return;
+            }
             rows.push([
-                label(shaped == 1),
+                label(variant),
                 format!("{:.1} updates/s", median_p99(&a).0),
                 reference,
                 format!("{:.1}", median_p99(&b).0),
                 paired_ratio(&a, &b),
             ]);
         };
-        for shaped in [0, 1] {
+        for variant in [0, 1] {
             row(
-                shaped,
+                variant,
                 "burn 0.22 autodiff (the same Rust update)".into(),
                 &burn,
             );
         }
         for (r, rates) in references.iter().zip(&theirs) {
-            for shaped in [0, 1] {
+            for variant in [0, 1, 2] {
                 let name = if r.name == "JAX" {
                     "JAX (jit, CleanRL's style)"
                 } else {
                     "PyTorch (eager)"
                 };
-                row(shaped, name.into(), rates);
+                row(variant, name.into(), rates);
             }
         }
     }
