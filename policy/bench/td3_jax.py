@@ -9,7 +9,9 @@ on the host and handed to the compiled functions. MLPs with ReLU and a tanh acto
 mean/std input normalisation, target policy smoothing (noise 0.2, clip 0.5), clipped double Q,
 policy delay 2, polyak tau 0.005. With shaping: a potential Phi = D(s, a) (an MLP of the same
 widths) adds gamma * Phi(s', a') - Phi(s, a) to the reward and Phi(s, pi(s)) to the actor
-objective, whose batch also holds batch/2 demonstration states.
+objective, whose batch also holds batch/2 demonstration states. The flow-shaped variant takes
+as Phi the bounded log density (k = 5) of a masked autoregressive flow of 4 MADE blocks as wide
+as the widest layer, as `td3_torch.py` and `advice_policy::flow::FlowPotential` do.
 
     advice bench learn --jax PYTHON   # runs this script after the burn and PyTorch numbers
     PYTHON policy/bench/td3_jax.py --hidden 256,256 --updates 100
@@ -42,6 +44,38 @@ def mlp(params, x):
     return x @ w + b
 
 
+def made_masks(d, h):
+    degrees_in = np.arange(1, d + 1)
+    degrees_hidden = np.arange(h) % max(d - 1, 1) + 1
+    m1 = (degrees_hidden[None, :] >= degrees_in[:, None]).astype(np.float32)
+    m2 = (degrees_hidden[None, :] >= degrees_hidden[:, None]).astype(np.float32)
+    out = (degrees_in[None, :] > degrees_hidden[:, None]).astype(np.float32)
+    return m1, m2, out
+
+
+def init_maf(key, d, h, blocks=4):
+    keys = jax.random.split(key, blocks)
+    layers = [init_mlp(k, [d, h, h, d]) + init_mlp(jax.random.fold_in(k, 1), [h, d]) for k in keys]
+    return layers, tuple(jnp.asarray(m) for m in made_masks(d, h))
+
+
+def maf_phi(params, x, scale=3.0, k=5.0):
+    blocks, (m1, m2, out) = params
+    d = x.shape[1]
+    v, log_det = x, jnp.zeros((x.shape[0], 1))
+    for i, ((w1, b1), (w2, b2), (wm, bm), (wa, ba)) in enumerate(blocks):
+        if i > 0:
+            v = v[:, ::-1]
+        h1 = jax.nn.relu(v @ (w1 * m1) + b1)
+        h2 = jax.nn.relu(h1 @ (w2 * m2) + b2)
+        mu = h2 @ (wm * out) + bm
+        alpha = jnp.clip(h2 @ (wa * out) + ba, -30.0, 30.0)
+        v = jnp.clip((v - mu) * jnp.exp(-alpha), -1e3, 1e3)
+        log_det = log_det - alpha.sum(1, keepdims=True)
+    lp = -0.5 * (v**2).sum(1, keepdims=True) - 0.5 * d * np.log(2 * np.pi) + log_det
+    return scale * (jnp.logaddexp(lp, -k) + k) / k
+
+
 def adam_init(params):
     zeros = jax.tree_util.tree_map(jnp.zeros_like, params)
     return (zeros, zeros, jnp.zeros((), jnp.int32))
@@ -59,7 +93,9 @@ def adam_step(params, grads, state, lr=3e-4, b1=0.9, b2=0.999, eps=1e-8):
     return params, (m, v, t)
 
 
-def make_steps(shaped, gamma=0.99, tau=0.005):
+def make_steps(potential, gamma=0.99, tau=0.005):
+    shaped = potential is not None
+
     def critic_step(state, key, obs, action, reward, next_obs, done, phi):
         actor_t, q_t, q, q_opt, mean, std = (
             state["actor_t"], state["q_t"], state["q"], state["q_opt"], state["mean"], state["std"]
@@ -69,7 +105,7 @@ def make_steps(shaped, gamma=0.99, tau=0.005):
         a2 = jnp.clip(jnp.tanh(mlp(actor_t, n)) + noise, -1.0, 1.0)
         r = reward
         if shaped:
-            shaping = gamma * mlp(phi, jnp.concatenate([next_obs, a2], 1)) - mlp(
+            shaping = gamma * potential(phi, jnp.concatenate([next_obs, a2], 1)) - potential(
                 phi, jnp.concatenate([obs, action], 1)
             )
             r = r + shaping * (1 - done)
@@ -93,7 +129,7 @@ def make_steps(shaped, gamma=0.99, tau=0.005):
             pi = jnp.tanh(mlp(actor, s))
             objective = mlp(state["q"][0], jnp.concatenate([s, pi], 1))
             if shaped:
-                objective = objective + mlp(phi, jnp.concatenate([raw, pi], 1))
+                objective = objective + potential(phi, jnp.concatenate([raw, pi], 1))
             return -objective.mean()
 
         value, grads = jax.value_and_grad(loss)(state["actor"])
@@ -129,13 +165,16 @@ def main():
     demo = rng.standard_normal((1000, args.obs), dtype=np.float32)
     key = jax.random.PRNGKey(1)
     key, kphi = jax.random.split(key)
-    phi = init_mlp(kphi, [args.obs + args.act, *hidden, 1])
+    gan = init_mlp(kphi, [args.obs + args.act, *hidden, 1])
+    flow = init_maf(jax.random.fold_in(kphi, 2), args.obs + args.act, max(hidden))
     threads = os.cpu_count()
     print(
         f"JAX {jax.__version__} ({jax.default_backend()}), TD3 update, hidden {hidden}, "
         f"batch {args.batch}, obs {args.obs}, act {args.act}, {threads} core(s), jit"
     )
-    for shaped in (False, True):
+    for variant in ("none", "gan", "flow"):
+        potential, phi = {"none": (None, None), "gan": (mlp, gan), "flow": (maf_phi, flow)}[variant]
+        shaped = potential is not None
         keys = jax.random.split(key, 4)
         actor = init_mlp(keys[0], [args.obs, *hidden, args.act])
         q = (
@@ -152,7 +191,7 @@ def main():
             "mean": jnp.zeros(args.obs),
             "std": jnp.ones(args.obs),
         }
-        critic_step, actor_step = make_steps(shaped)
+        critic_step, actor_step = make_steps(potential)
         noise_key = keys[3]
         updates = 0
 
@@ -176,8 +215,13 @@ def main():
             state, noise_key, updates = step(state, noise_key, updates)
         jax.block_until_ready(state)
         rate = args.updates / (time.perf_counter() - start)
-        label = "with the potential and demo states" if shaped else "without shaping"
-        print(f"  {label}: {rate:.1f} updates/s ({1e3 / rate:.2f} ms each)")
+        label = {
+            "none": "without shaping",
+            "gan": "with the potential and demo states",
+            "flow": "flow-shaped update",
+        }[variant]
+        detail = f", 4 MADE blocks of {max(hidden)}" if variant == "flow" else ""
+        print(f"  {label}: {rate:.1f} updates/s ({1e3 / rate:.2f} ms each{detail})")
 
 
 if __name__ == "__main__":
