@@ -17,7 +17,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::Rng;
-use crate::nets::{RunningNorm, soft_floor, tensor2};
+use crate::nets::{RunningNorm, soft_floor, soft_floor_and_slope, tensor2};
 use crate::td3::{Potential, on_row_halves};
 
 /// Flow settings (reference values in the docs).
@@ -706,13 +706,6 @@ fn flip_rows(out: &mut Vec<f32>, x: &[f32], d: usize) {
 /// Whether a value passes burn's `clamp(lo, hi)` gradient: not filled by either bound.
 fn inside(x: f32, bound: f32) -> bool {
     !(x > bound || x < -bound)
-}
-
-/// `logaddexp(x, -k) + k` and its slope `sigmoid(x + k)`.
-fn soft_floor_and_slope(x: f64, k: f64) -> (f64, f64) {
-    let m = x.max(-k);
-    let value = m + ((x - m).exp() + (-k - m).exp()).ln() + k;
-    (value, 1.0 / (1.0 + (-(x + k)).exp()))
 }
 
 impl FlowPotential {

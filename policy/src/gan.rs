@@ -393,10 +393,7 @@ impl GanPotential {
         let z = (d as f64 - self.d_mean) / self.d_std;
         if self.floor > 0.0 && !ascent {
             // eta * (logaddexp(z, -k) + k); its slope in z is sigmoid(z + k).
-            let k = self.floor;
-            let m = z.max(-k);
-            let value = m + ((z - m).exp() + (-k - m).exp()).ln() + k;
-            let slope = 1.0 / (1.0 + (-(z + k)).exp());
+            let (value, slope) = crate::nets::soft_floor_and_slope(z, self.floor);
             (
                 (self.eta * value) as f32,
                 (self.eta * slope / self.d_std) as f32,

@@ -45,6 +45,14 @@ pub fn soft_floor(x: Tensor<2>, k: f64) -> Tensor<2> {
     lse + k
 }
 
+/// [`soft_floor`] of one value in f64, `logaddexp(x, -k) + k`, and its slope `sigmoid(x + k)`:
+/// the hand-written potentials' form of it.
+pub fn soft_floor_and_slope(x: f64, k: f64) -> (f64, f64) {
+    let m = x.max(-k);
+    let value = m + ((x - m).exp() + (-k - m).exp()).ln() + k;
+    (value, 1.0 / (1.0 + (-(x + k)).exp()))
+}
+
 impl Mlp {
     /// Layers of `sizes` (input first), initialised like PyTorch's `nn.Linear`
     /// (uniform in +-1/sqrt(fan_in)) from `rng`.
