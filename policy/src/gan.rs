@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Rng;
 use crate::nets::{Mlp, RunningNorm, soft_floor, tensor2, values};
-use crate::td3::{Potential, on_row_halves};
+use crate::td3::Potential;
 
 /// WGAN-GP settings (reference values in the docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -312,26 +312,18 @@ impl Potential for GanPotential {
         self.standardized(obs, action).mul_scalar(self.eta)
     }
 
-    fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
-        on_row_halves(obs, actions, (obs_dim, act_dim), |o, a| {
-            self.phi_and_grad_rows(o, a, obs_dim, act_dim, false, false)
-        })
-        .0
-    }
-
     /// The same values and action gradients as burn's autodiff through `phi`, by the
     /// critic's hand-written backward pass.
-    fn phi_and_grad(
+    fn rows(
         &self,
         obs: &[f32],
         actions: &[f32],
         obs_dim: usize,
         act_dim: usize,
         ascent: bool,
-    ) -> (Vec<f32>, Vec<f32>) {
-        on_row_halves(obs, actions, (obs_dim, act_dim), |o, a| {
-            self.phi_and_grad_rows(o, a, obs_dim, act_dim, ascent, true)
-        })
+        grad: bool,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        Some(self.phi_and_grad_rows(obs, actions, obs_dim, act_dim, ascent, grad))
     }
 }
 

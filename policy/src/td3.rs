@@ -27,7 +27,7 @@ use crate::nets::{RunningNorm, tensor2, values};
 use crate::replay::Batch;
 
 /// A state-action potential `Phi(s, a)` for shaping. `obs` are raw observations.
-pub trait Potential {
+pub trait Potential: Sync {
     /// `Phi` of each row, `[batch, 1]`; differentiable with respect to `action`.
     fn phi(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2>;
 
@@ -38,8 +38,29 @@ pub trait Potential {
         self.phi(obs, action)
     }
 
+    /// A hand-written `Phi` (or, if `ascent`, the ascent form) of a block of raw rows and, if
+    /// `grad`, its action gradient, which `values` and `phi_and_grad` run on each half of their
+    /// rows on a thread of its own. None (the default): the potential has none, and they take
+    /// burn's autodiff through `phi` and `ascent`.
+    fn rows(
+        &self,
+        _obs: &[f32],
+        _actions: &[f32],
+        _obs_dim: usize,
+        _act_dim: usize,
+        _ascent: bool,
+        _grad: bool,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        None
+    }
+
     /// `Phi` for raw observation and action rows (f32, row-major).
     fn values(&self, obs: &[f32], actions: &[f32], obs_dim: usize, act_dim: usize) -> Vec<f32> {
+        if let Some((value, _)) =
+            on_row_halves(self, obs, actions, (obs_dim, act_dim), false, false)
+        {
+            return value;
+        }
         let rows = obs.len() / obs_dim;
         let device = Device::flex().autodiff();
         let o = tensor2(obs.to_vec(), rows, obs_dim, &device);
@@ -58,6 +79,9 @@ pub trait Potential {
         act_dim: usize,
         ascent: bool,
     ) -> (Vec<f32>, Vec<f32>) {
+        if let Some(hand) = on_row_halves(self, obs, actions, (obs_dim, act_dim), ascent, true) {
+            return hand;
+        }
         let rows = obs.len() / obs_dim;
         let device = Device::flex().autodiff();
         let o = tensor2(obs.to_vec(), rows, obs_dim, &device);
@@ -91,22 +115,25 @@ impl Potential for Autodiff<'_> {
     }
 }
 
-/// `rows(obs, actions)` of a hand-written potential (values, and action gradients or nothing)
-/// on each half of the rows on a thread of its own, the halves' outputs joined in order.
-pub(crate) fn on_row_halves(
+/// [`Potential::rows`] on each half of the rows on a thread of its own, the halves' outputs
+/// joined in order; None if the potential has no hand-written rows.
+fn on_row_halves<P: Potential + ?Sized>(
+    p: &P,
     obs: &[f32],
     actions: &[f32],
     (n, m): (usize, usize),
-    rows: impl Fn(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + Sync,
-) -> (Vec<f32>, Vec<f32>) {
+    ascent: bool,
+    grad: bool,
+) -> Option<(Vec<f32>, Vec<f32>)> {
     let mid = obs.len() / n / 2;
-    let ((mut v0, mut g0), (v1, g1)) = rayon::join(
-        || rows(&obs[..mid * n], &actions[..mid * m]),
-        || rows(&obs[mid * n..], &actions[mid * m..]),
+    let (first, second) = rayon::join(
+        || p.rows(&obs[..mid * n], &actions[..mid * m], n, m, ascent, grad),
+        || p.rows(&obs[mid * n..], &actions[mid * m..], n, m, ascent, grad),
     );
+    let ((mut v0, mut g0), (v1, g1)) = (first?, second?);
     v0.extend(v1);
     g0.extend(g1);
-    (v0, g0)
+    Some((v0, g0))
 }
 
 /// TD3 hyperparameters.
