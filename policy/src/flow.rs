@@ -687,11 +687,10 @@ fn affine(out: &mut Vec<f32>, x: &[f32], (w, b): &(Vec<f32>, Vec<f32>), rows: us
     crate::dense::matmul((rows, o, i), out, true, x, false, w, false, 1);
 }
 
-/// Reverses the order of each `d`-wide row of `x` into `out`.
-fn flip_rows(out: &mut Vec<f32>, x: &[f32], d: usize) {
-    out.clear();
-    for row in x.chunks_exact(d) {
-        out.extend(row.iter().rev());
+/// Reverses the order of each `d`-wide row of `x` in place.
+fn flip_rows(x: &mut [f32], d: usize) {
+    for row in x.chunks_exact_mut(d) {
+        row.reverse();
     }
 }
 
@@ -811,8 +810,9 @@ impl FlowPotential {
                     bt.v.extend_from_slice(z);
                 }
                 Some(prev) => {
-                    let u: Vec<f32> = prev.t.iter().map(|t| t.clamp(-U_MAX, U_MAX)).collect();
-                    flip_rows(&mut bt.v, &u, d);
+                    bt.v.clear();
+                    bt.v.extend(prev.t.iter().map(|t| t.clamp(-U_MAX, U_MAX)));
+                    flip_rows(&mut bt.v, d);
                 }
             }
             affine(&mut bt.h1, &bt.v, &block.layers[0], rows);
@@ -908,8 +908,7 @@ impl FlowPotential {
                 1,
             );
             if k > 0 {
-                let flipped = std::mem::take(g);
-                flip_rows(g, &flipped, d);
+                flip_rows(g, d);
             }
         }
         g.clone()

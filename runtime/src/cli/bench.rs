@@ -393,7 +393,7 @@ fn flow_rates(
         |_, _| {},
     );
     let through_burn = advice_policy::td3::Autodiff(&flow);
-    let mut first = f64::NAN;
+    let mut rates = Vec::with_capacity(2);
     for (label, p) in [
         ("hand-written", &flow as &dyn Potential),
         ("through burn's autodiff", &through_burn),
@@ -416,9 +416,7 @@ fn flow_rates(
             td3.update(&buffer.sample(batch, rng), Some(p), Some(demo));
         }
         let rate = updates as f64 / start.elapsed().as_secs_f64();
-        if first.is_nan() {
-            first = rate;
-        }
+        rates.push(rate);
         println!(
             "  advice with the flow potential ({} blocks of {}), its Phi {label}: {rate:.1} updates/s ({:.2} ms each)",
             config.layers,
@@ -426,7 +424,7 @@ fn flow_rates(
             1e3 / rate
         );
     }
-    first
+    rates[0]
 }
 
 /// What the learner's products reach on their own: a `[batch, width] x [width, width]` product
