@@ -178,3 +178,30 @@ fn a_wider_align_tolerance_hovers_less_above_the_hole_and_still_succeeds() {
     );
     assert_eq!(default.mean_return(), strict.mean_return());
 }
+
+#[test]
+fn the_suboptimal_pick_and_place_demonstrator_succeeds_by_a_clearly_longer_carry() {
+    let start = [
+        "task.start_low=[0.5, 0.0, 0.2]",
+        "task.start_high=[0.5, 0.0, 0.2]",
+    ];
+    let with = |extra: &[&'static str]| [&start[..], extra].concat();
+    let optimal = rate("pick_and_place", &with(&["expert.noise=0.0"]), 40);
+    let suboptimal = rate(
+        "pick_and_place",
+        &with(&["expert.kind=\"suboptimal\"", "expert.noise=0.0"]),
+        40,
+    );
+    assert!(optimal.success_rate() >= 0.95, "{}", optimal.success_rate());
+    assert!(
+        suboptimal.success_rate() >= 0.95,
+        "{}",
+        suboptimal.success_rate()
+    );
+    let (o, s) = (
+        optimal.mean_steps_to_success().unwrap(),
+        suboptimal.mean_steps_to_success().unwrap(),
+    );
+    assert!(s > o + 6.0, "suboptimal {s} steps vs optimal {o}");
+    assert!(suboptimal.mean_return() < optimal.mean_return() - 6.0);
+}

@@ -762,9 +762,12 @@ impl Config {
                 "`sim.rigid_fingers = true` with pick and place: the task grasps the cube with the fingers; set it false".into(),
             ));
         }
-        if e.kind == ExpertKind::Suboptimal && t.kind != TaskKind::Peg2d {
+        if e.kind == ExpertKind::Suboptimal
+            && !matches!(t.kind, TaskKind::Peg2d | TaskKind::PickAndPlace)
+        {
             return Err(ConfigError::Invalid(
-                "`expert.kind = \"suboptimal\"` is defined for peg2d only".into(),
+                "`expert.kind = \"suboptimal\"` is defined for peg2d and pick_and_place only"
+                    .into(),
             ));
         }
         Ok(())

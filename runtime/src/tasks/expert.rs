@@ -1,5 +1,5 @@
 //! Scripted demonstrators: a near-optimal expert for every task and, for peg2d, the paper's
-//! suboptimal one. Each is a [`Policy`] on the task's observation, so a demonstration is
+//! suboptimal one (and its like for pick and place). Each is a [`Policy`] on the task's observation, so a demonstration is
 //! exactly what a learned policy would see and do.
 
 use advice_policy::noise::add_gaussian;
@@ -15,7 +15,8 @@ use super::task::{GRIPPER_MAX, Task, TaskKind};
 pub enum ExpertKind {
     /// Near-optimal: the shortest safe path.
     Optimal,
-    /// Peg2d only: lifts far too high, and pushes away from the optimal path where it passes.
+    /// Peg2d and pick and place: lifts far too high, and pushes away from the optimal path
+    /// where it passes (on pick and place, once it holds the object).
     Suboptimal,
 }
 
@@ -29,10 +30,11 @@ pub struct ExpertConfig {
     pub noise: f64,
     /// Proportional gain (1/s) of the expert's position controller.
     pub gain: f64,
-    /// Height (m) above the hole the suboptimal expert lifts the peg to.
+    /// Height (m) above the hole (pick and place: the goal) the suboptimal expert lifts the
+    /// peg (the object) to.
     pub lift_height: f64,
-    /// Suboptimal peg2d expert: how fast (action units) it pushes away from the hole while it
-    /// climbs.
+    /// Suboptimal expert: how fast (action units) it pushes away from the hole (the goal)
+    /// while it climbs.
     #[serde(default = "default_push_away")]
     pub push_away: f64,
     /// Peg tasks: the share of episodes (0-1) in which the demonstrator misses: it aims
@@ -63,6 +65,11 @@ fn default_align_tolerance() -> f64 {
 
 /// Height (m) above the hole mouth at which the peg experts line up before descending.
 const HOVER: f64 = 0.012;
+
+/// The lateral distance (m) from the goal within which the suboptimal pick-and-place
+/// demonstrator comes down: wider than its noise moves the object in a step, so that it does
+/// not climb again on the way down.
+const PICK_OVER_GOAL: f64 = 0.015;
 
 /// A scripted demonstrator.
 pub struct Expert {
@@ -140,6 +147,28 @@ impl Expert {
         }
     }
 
+    /// The suboptimal pick-and-place demonstrator's carry, peg2d's detour in 3-D: while the
+    /// object it holds is not over the goal it first climbs to `lift_height` above the goal,
+    /// pushing away from the goal as it climbs, then moves over and comes down. `to_goal` is
+    /// the goal minus the object.
+    fn carry_suboptimal(&self, to_goal: [f64; 3]) -> [f64; 3] {
+        let lift = self.config.lift_height;
+        let height = -to_goal[2];
+        let lateral = to_goal[0].hypot(to_goal[1]);
+        if lateral < PICK_OVER_GOAL && height < lift + 0.01 {
+            to_goal.map(|e| self.toward(e))
+        } else if height < lift - 0.01 {
+            let away = self.config.push_away / lateral;
+            [-to_goal[0] * away, -to_goal[1] * away, 1.0]
+        } else {
+            [
+                self.toward(to_goal[0]),
+                self.toward(to_goal[1]),
+                self.toward(lift - height),
+            ]
+        }
+    }
+
     fn pick(&self, obs: &[f64]) -> [f64; 4] {
         let side = self.task.config.pick.scene.object_side;
         let width = obs[6] * GRIPPER_MAX;
@@ -151,12 +180,11 @@ impl Expert {
             && lateral < 0.015
             && to_object[2].abs() < 0.02;
         if holding {
-            return [
-                self.toward(to_goal[0]),
-                self.toward(to_goal[1]),
-                self.toward(to_goal[2]),
-                -1.0,
-            ];
+            let [x, y, z] = match self.kind {
+                ExpertKind::Optimal => to_goal.map(|e| self.toward(e)),
+                ExpertKind::Suboptimal => self.carry_suboptimal(to_goal),
+            };
+            return [x, y, z, -1.0];
         }
         let at_object = lateral < 0.008 && to_object[2].abs() < 0.006;
         if at_object {
