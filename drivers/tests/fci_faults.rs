@@ -101,19 +101,25 @@ fn lost_states_are_cycles_the_client_cannot_answer() {
     let t0 = arm.read().unwrap().time;
     drive(&mut arm, 1000).expect("5 % lost states do not stop the motion");
     let s = arm.read().unwrap();
-    // About one cycle in 20 had no state: the 1000 commands took about 1050 robot cycles,
-    // and the robot counts the unanswered ones as lost.
+    // About one cycle in 20 had no state: the 1000 commands took about 1050 robot cycles, and
+    // the robot counts the unanswered ones as lost. (On a loaded host the client misses
+    // cycles of its own besides, which the robot counts alike: no upper bound here.)
     let cycles = ((s.time - t0) / 0.001).round();
-    assert!(
-        (1020.0..=1100.0).contains(&cycles),
-        "{cycles} cycles for 1000 commands"
-    );
+    assert!(cycles >= 1020.0, "{cycles} cycles for 1000 commands");
     assert!(
         (0.85..=0.99).contains(&s.command_success_rate),
         "{}",
         s.command_success_rate
     );
     arm.stop().unwrap();
+    // The robot's own count: about 5 % of the states it owed the client were withheld.
+    let served = robot.stop().unwrap();
+    let owed = (served.states + served.states_withheld) as f64;
+    let share = served.states_withheld as f64 / owed;
+    assert!(
+        (0.03..=0.07).contains(&share),
+        "{share} of {owed} states withheld"
+    );
 }
 
 #[test]

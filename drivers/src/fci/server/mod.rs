@@ -114,6 +114,8 @@ pub enum ServeError {
 pub struct ServeSummary {
     /// States sent.
     pub states: u64,
+    /// States a client was owed and not sent: withheld by the `state_loss` fault.
+    pub states_withheld: u64,
     /// Commands received that answered their state.
     pub commands: u64,
     /// Clients that connected.
@@ -344,7 +346,11 @@ impl SimRobot {
             self.fill_state();
             let state_lost = self.config.faults.state_loss > 0.0
                 && self.uniform() < self.config.faults.state_loss;
-            if let Some(to) = client.as_ref().and_then(|c| c.udp).filter(|_| !state_lost) {
+            let to = client.as_ref().and_then(|c| c.udp);
+            if state_lost && to.is_some() {
+                self.summary.states_withheld += 1;
+            }
+            if let Some(to) = to.filter(|_| !state_lost) {
                 self.delay_state();
                 let n = self.version.state_size();
                 self.state.encode(self.version, &mut out[..n]);
