@@ -1,6 +1,6 @@
 //! Scripted demonstrators: a near-optimal expert for every task and, for peg2d, the paper's
-//! suboptimal one (and its like for pick and place). Each is a [`Policy`] on the task's observation, so a demonstration is
-//! exactly what a learned policy would see and do.
+//! suboptimal one (and its like for pick and place). Each is a [`Policy`] on the task's
+//! observation, so a demonstration is exactly what a learned policy would see and do.
 
 use advice_policy::noise::add_gaussian;
 use advice_policy::{Policy, Rng};
