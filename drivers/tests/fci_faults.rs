@@ -76,7 +76,8 @@ fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
     let rate = arm.read().unwrap().command_success_rate;
     // 5 % lost by the fault, and on a busy two-core machine some late ones besides (both count
     // in the robot's rate; 0.84 seen with the test suite running beside it, lower with training
-    // runs too): the upper side is the fault's, the lower only a loose floor.
+    // runs too): the upper side is the fault's, the lower only a loose floor (the robot's own
+    // count below is the load-free check).
     assert!(
         (0.5..=0.99).contains(&rate),
         "success rate {rate}, about 0.95 expected"
@@ -84,6 +85,14 @@ fn random_command_loss_keeps_the_motion_and_shows_in_the_success_rate() {
     arm.stop().unwrap();
     let served = robot.stop().unwrap();
     assert!(served.reflexes.is_empty(), "{:?}", served.reflexes);
+    // The robot's own count, which the host's load does not move: about 5 % of the commands it
+    // received were dropped by the fault.
+    let share = served.commands_dropped as f64 / served.commands as f64;
+    assert!(
+        (0.03..=0.07).contains(&share),
+        "{share} of {} commands dropped",
+        served.commands
+    );
 }
 
 #[test]

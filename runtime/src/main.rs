@@ -1104,10 +1104,11 @@ fn sim_robot(cfg: &Config, seconds: f64, live: Option<String>) -> Result<()> {
         );
     })?;
     println!(
-        "sim-robot: served {} states ({} withheld by the state_loss fault), {} commands received, {} clients; its own stalls: {} ({} cycles skipped); reflexes: [{}]; settings taken: [{}]; refused: {}",
+        "sim-robot: served {} states ({} withheld by the state_loss fault), {} commands received ({} dropped by the command faults), {} clients; its own stalls: {} ({} cycles skipped); reflexes: [{}]; settings taken: [{}]; refused: {}",
         summary.states,
         summary.states_withheld,
         summary.commands,
+        summary.commands_dropped,
         summary.clients,
         summary.stalls,
         summary.cycles_skipped,

@@ -118,6 +118,8 @@ pub struct ServeSummary {
     pub states_withheld: u64,
     /// Commands received that answered their state.
     pub commands: u64,
+    /// Of those, the commands the `command_loss` or burst fault dropped as if never received.
+    pub commands_dropped: u64,
     /// Clients that connected.
     pub clients: u64,
     /// Reflexes triggered, with their flag names.
@@ -414,8 +416,12 @@ impl SimRobot {
         }
         if got.is_some() {
             self.summary.commands += 1;
+            if self.drop_by_fault() {
+                self.summary.commands_dropped += 1;
+                return None;
+            }
         }
-        got.filter(|_| !self.drop_by_fault())
+        got
     }
 
     fn drop_by_fault(&mut self) -> bool {
