@@ -72,7 +72,9 @@ fn every_transition_crosses_and_weights_come_back() {
         client.wait(Duration::from_millis(20)).unwrap();
         client.recv_transitions(&mut got).unwrap();
         client.recv_episodes(&mut episodes).unwrap();
-        if !published && start.elapsed() > Duration::from_millis(800) {
+        // The weights go out once the first ten transitions are in (a slow start of the
+        // control process must not let them arrive before those), and not before 800 ms.
+        if !published && got.len() >= 10 && start.elapsed() > Duration::from_millis(800) {
             client
                 .publish_blob(&ActorWeights::random(&[4, 32, 2], 1, 5).to_blob())
                 .unwrap();
