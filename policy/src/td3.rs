@@ -232,6 +232,14 @@ pub struct Td3Config {
     /// actions; `a*` is the best one found. 0: none.
     #[serde(default)]
     pub greedy_candidates: usize,
+    /// With a fade (`critic_fade`): the fade starts once the replay holds a transition of the
+    /// learner's own actors whose reward is above the floor `reward_range[0]` (the task's
+    /// reward first seen, [`Td3::note_reward`]), not at the end of the warm-up. Until then the
+    /// critic's weight `w` is 0 and the actor follows the advice alone, so a run whose
+    /// exploration has not yet found the reward keeps its advice; after the fade the objective
+    /// is the method's, as without it. false: the fade starts after `critic_warmup`.
+    #[serde(default)]
+    pub fade_on_reward: bool,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -264,6 +272,7 @@ impl Default for Td3Config {
             shaped_critic: true,
             actor_ascent: false,
             greedy_candidates: 0,
+            fade_on_reward: false,
             seed: 1,
         }
     }
@@ -458,6 +467,9 @@ pub struct Td3 {
     pub updates: u64,
     /// Network steps undone because they made a loss or a weight non-finite.
     pub skipped: u64,
+    /// With `fade_on_reward`: the update count at which a rewarded transition was first noted
+    /// ([`Td3::note_reward`]); None before.
+    pub rewarded_at: Option<u64>,
     /// Threads a single matrix product may use (the twin critics run on two threads of their
     /// own, each product on one).
     threads: usize,
@@ -525,11 +537,40 @@ impl Td3 {
             rng,
             updates: 0,
             skipped: 0,
+            rewarded_at: None,
             obs_dim,
             act_dim,
             config,
             threads: std::thread::available_parallelism().map_or(1, |n| n.get().min(8)),
             scratch: Scratch::default(),
+        }
+    }
+
+    /// Notes the reward of a transition of the learner's own actors: with `fade_on_reward`,
+    /// the first one above `reward_range[0]` starts the fade at the present update count.
+    pub fn note_reward(&mut self, reward: f64) {
+        let c = &self.config;
+        if c.fade_on_reward && self.rewarded_at.is_none() && reward > c.reward_range[0] {
+            self.rewarded_at = Some(self.updates);
+        }
+    }
+
+    /// The critic's weight `w` in the method's actor objective at the present update: the
+    /// fade's ([`critic_weight`]), from the end of the warm-up or, with `fade_on_reward`, from
+    /// the update at which the reward was first noted (0 before); 1 without a potential
+    /// (`shaped` false).
+    pub fn critic_weight(&self, shaped: bool) -> f32 {
+        let c = &self.config;
+        if !shaped || !c.fade_on_reward {
+            return c.critic_weight(self.updates, shaped);
+        }
+        match self.rewarded_at {
+            None => 0.0,
+            Some(at) => critic_weight(
+                self.updates,
+                c.critic_warmup.max(at as usize),
+                c.critic_fade,
+            ),
         }
     }
 
@@ -766,7 +807,7 @@ impl Td3 {
                     }
                     let rows = raw.len() / n;
                     let s = self.norm.normalize(&raw);
-                    let w = c.critic_weight(self.updates, potential.is_some());
+                    let w = self.critic_weight(potential.is_some());
                     let phi_weight = c.phi_weight(w);
                     let mut loss =
                         self.q_term(&s, &raw, rows, potential, 1.0, w, phi_weight, &mut grads);
@@ -1102,6 +1143,9 @@ impl Td3 {
         meta.insert("hidden".into(), format!("{:?}", self.config.hidden));
         meta.insert("updates".into(), self.updates.to_string());
         meta.insert("norm_count".into(), self.norm.count().to_string());
+        if let Some(at) = self.rewarded_at {
+            meta.insert("rewarded_at".into(), at.to_string());
+        }
         let (mean, m2) = self.norm.moments();
         crate::checkpoint::save_dense(
             path,
@@ -1152,12 +1196,21 @@ impl Td3 {
         let m2 = ckpt.vector("norm.m2", &[n])?;
         let count = ckpt.meta_number("norm_count")?;
         let updates = ckpt.meta_number("updates")?;
+        // Absent in a checkpoint written before the reward was first noted.
+        let rewarded_at = match ckpt.meta("rewarded_at") {
+            Ok(v) => Some(v.parse::<u64>().map_err(|_| CheckpointError::Format {
+                path: path.to_path_buf(),
+                message: format!("rewarded_at = {v:?}: want an update count"),
+            })?),
+            Err(_) => None,
+        };
         self.actor = actor;
         self.critics = [q1, q2];
         self.actor_target = actor_target;
         self.critics_target = [q1_target, q2_target];
         self.norm = RunningNorm::from_moments(count, &mean, &m2);
         self.updates = updates as u64;
+        self.rewarded_at = rewarded_at;
         Ok(())
     }
 

@@ -61,6 +61,10 @@ impl BurnTd3 {
             config.shaped_critic,
             "the burn reference has the shaped critic only (learn.td3.shaped_critic = true)"
         );
+        assert!(
+            !config.fade_on_reward,
+            "the burn reference fades from the warm-up only (learn.td3.fade_on_reward = false)"
+        );
         let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);
         let sizes = |i: usize, o: usize| {

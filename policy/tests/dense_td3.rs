@@ -516,6 +516,85 @@ fn an_unshaped_critic_learns_the_tasks_reward_and_the_advice_fades_out_of_the_ac
 }
 
 #[test]
+fn with_fade_on_reward_the_advice_holds_until_a_reward_is_noted_and_the_mark_is_checkpointed() {
+    let mut rng = Rng::new(19);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let fresh = |fade_on_reward: bool| {
+        Td3::new(
+            Td3Config {
+                shaped_critic: false,
+                critic_fade: 4,
+                fade_on_reward,
+                ..config()
+            },
+            N,
+            M,
+        )
+    };
+    let step = |td3: &mut Td3, sampler: &mut Rng, updates: usize| {
+        for _ in 0..updates {
+            let batch = buffer.sample(64, sampler);
+            td3.update(&batch, Some(&gan as &dyn Potential), Some(&demos));
+        }
+    };
+    let (mut gated, mut timed) = (fresh(true), fresh(false));
+    let (mut s1, mut s2) = (Rng::new(5), Rng::new(5));
+    // Rewards at the floor (-1) are not the task's reward.
+    gated.note_reward(-1.0);
+    timed.note_reward(-1.0);
+    step(&mut gated, &mut s1, 6);
+    step(&mut timed, &mut s2, 6);
+    assert_eq!(gated.rewarded_at, None, "a floor reward started the fade");
+    assert_eq!(
+        gated.critic_weight(true),
+        0.0,
+        "the fade ran before any reward"
+    );
+    assert_eq!(
+        timed.critic_weight(true),
+        1.0,
+        "the timed fade of 4 updates is not over at 6"
+    );
+    assert_eq!(
+        gated.critic_weight(false),
+        1.0,
+        "without a potential w is 1"
+    );
+    assert_ne!(
+        gated.actor.params, timed.actor.params,
+        "holding the advice left the actor's steps as the timed fade's"
+    );
+    // The first reward above the floor starts the fade at the present update.
+    gated.note_reward(-0.5);
+    gated.note_reward(0.0);
+    assert_eq!(gated.rewarded_at, Some(6));
+    step(&mut gated, &mut s1, 2);
+    assert!(
+        (gated.critic_weight(true) - 0.5).abs() < 1e-6,
+        "w two updates into a fade of 4"
+    );
+    // The mark survives a checkpoint, and a learner restored from one written before any
+    // reward has none.
+    let dir = std::env::temp_dir().join(format!("advice-fade-on-reward-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("td3.safetensors");
+    gated.save(&path, &[]).unwrap();
+    let mut restored = fresh(true);
+    restored.restore(&path).unwrap();
+    assert_eq!(restored.rewarded_at, Some(6));
+    assert_eq!(restored.critic_weight(true), gated.critic_weight(true));
+    fresh(true).save(&path, &[]).unwrap();
+    restored.restore(&path).unwrap();
+    assert_eq!(
+        restored.rewarded_at, None,
+        "a checkpoint without the mark restored one"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn shaped_updates_give_the_same_bits_on_one_thread_and_on_two() {
     // Odd row counts, so that the halves differ in size.
     let config = Td3Config {

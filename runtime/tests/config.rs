@@ -164,6 +164,25 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
     .unwrap_err()
     .to_string();
     assert!(msg.contains("learn.td3.greedy_candidates"), "{msg}");
+    // The fade started by the first reward needs a fade to start.
+    let msg = load(None, None, &sets(&["learn.td3.fade_on_reward=true"]))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("learn.td3.fade_on_reward") && msg.contains("critic_fade"),
+        "{msg}"
+    );
+    assert!(
+        load(
+            None,
+            None,
+            &sets(&["learn.td3.fade_on_reward=true", "learn.td3.critic_fade=100"])
+        )
+        .unwrap()
+        .learn
+        .td3
+        .fade_on_reward
+    );
     assert!(matches!(
         load(Some("peg3d"), None, &[]),
         Err(ConfigError::UnknownTask(_))

@@ -729,6 +729,11 @@ impl Config {
                 "learn.td3.greedy_candidates > 0 with learn.td3.critic_fade = 0: the pull towards the greedy action weighs 1 - w, which is 0 from the first update; set a fade".into(),
             ));
         }
+        if td3.fade_on_reward && td3.critic_fade == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.fade_on_reward with learn.td3.critic_fade = 0: there is no fade to start; set a fade".into(),
+            ));
+        }
         if td3.actor_ascent && td3.shaped_critic {
             return Err(ConfigError::Invalid(
                 "learn.td3.actor_ascent with learn.td3.shaped_critic = true: the shaped critic's value carries -Phi, which only Phi itself cancels in the actor's objective; set shaped_critic = false".into(),

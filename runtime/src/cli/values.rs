@@ -132,7 +132,7 @@ impl RunValues {
         };
         let c = &td3.config;
         let ascent = c.actor_ascends();
-        let critic_weight = c.critic_weight(td3.updates, potential.is_some());
+        let critic_weight = td3.critic_weight(potential.is_some());
         let phi_weight = c.phi_weight(critic_weight);
         Ok(Self {
             td3,

@@ -237,6 +237,7 @@ impl Learner<'_> {
         done: bool,
     ) {
         self.td3.norm.update(obs);
+        self.td3.note_reward(reward);
         self.fold(actor, obs, action, reward, next_obs, done);
     }
 
@@ -588,7 +589,7 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 "charts/targets_clipped": last.clipped_share,
                 "charts/updates": learner.td3.updates,
                 "charts/updates_skipped": learner.td3.skipped,
-                "charts/critic_weight": learner.td3.config.critic_weight(learner.td3.updates, learner.potential.is_some()),
+                "charts/critic_weight": learner.td3.critic_weight(learner.potential.is_some()),
                 "losses/discriminator": done.disc_loss,
                 "charts/gail_reward_mean": learner.gail.as_ref().map(|_| done.gail_reward.unwrap_or(0.0)),
                 "charts/updates_per_s": done.updates as f64 / secs.max(1e-9),
