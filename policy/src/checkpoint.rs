@@ -245,6 +245,15 @@ impl Checkpoint {
             })
     }
 
+    /// A numeric metadata entry that files written before it existed lack: None if absent.
+    /// Present but not a number is refused as [`Checkpoint::meta_number`] refuses it.
+    pub fn meta_number_if_present(&self, key: &str) -> Result<Option<f64>, CheckpointError> {
+        match self.meta(key) {
+            Err(CheckpointError::Missing { .. }) => Ok(None),
+            _ => self.meta_number(key).map(Some),
+        }
+    }
+
     /// A tensor's values, checked to have `shape` and to be finite.
     pub fn vector(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, CheckpointError> {
         let st = self.tensors();

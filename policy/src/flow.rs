@@ -621,9 +621,9 @@ impl FlowPotential {
             bounded_k: ck.meta_number("bounded_k")?,
             // Files of the bounded form (and those written before the standardised one
             // existed) carry no moments.
-            standardized: match ck.meta("log_p_mean") {
-                Err(crate::checkpoint::CheckpointError::Missing { .. }) => None,
-                _ => {
+            standardized: match ck.meta_number_if_present("log_p_mean")? {
+                None => None,
+                Some(mean) => {
                     let std = ck.meta_number("log_p_std")?;
                     if !(std.is_finite() && std > 0.0) {
                         return Err(crate::checkpoint::CheckpointError::Missing {
@@ -631,7 +631,7 @@ impl FlowPotential {
                             name: format!("a positive finite log_p_std (it is {std})"),
                         });
                     }
-                    Some((ck.meta_number("log_p_mean")?, std, ck.meta_number("floor")?))
+                    Some((mean, std, ck.meta_number("floor")?))
                 }
             },
             obs_dim,

@@ -448,10 +448,7 @@ impl GanPotential {
         let eta = ck.meta_number("eta")?;
         let (d_mean, d_std) = (ck.meta_number("d_mean")?, ck.meta_number("d_std")?);
         // Files written before the floor existed are unbounded.
-        let floor = match ck.meta("floor") {
-            Err(crate::checkpoint::CheckpointError::Missing { .. }) => 0.0,
-            _ => ck.meta_number("floor")?,
-        };
+        let floor = ck.meta_number_if_present("floor")?.unwrap_or(0.0);
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend(&hidden);
         sizes.push(1);

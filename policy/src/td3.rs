@@ -1197,13 +1197,9 @@ impl Td3 {
         let count = ckpt.meta_number("norm_count")?;
         let updates = ckpt.meta_number("updates")?;
         // Absent in a checkpoint written before the reward was first noted.
-        let rewarded_at = match ckpt.meta("rewarded_at") {
-            Ok(v) => Some(v.parse::<u64>().map_err(|_| CheckpointError::Format {
-                path: path.to_path_buf(),
-                message: format!("rewarded_at = {v:?}: want an update count"),
-            })?),
-            Err(_) => None,
-        };
+        let rewarded_at = ckpt
+            .meta_number_if_present("rewarded_at")?
+            .map(|at| at as u64);
         self.actor = actor;
         self.critics = [q1, q2];
         self.actor_target = actor_target;
