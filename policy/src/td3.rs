@@ -232,6 +232,21 @@ pub struct Td3Config {
     /// actions; `a*` is the best one found. 0: none.
     #[serde(default)]
     pub greedy_candidates: usize,
+    /// With `greedy_candidates`: the best action found for each actor state is remembered
+    /// ([`GreedyMemory`]) and joins that state's candidates at every later update, with a
+    /// copy of it moved by Gaussian noise (std [`GREEDY_MEMORY_STEP`]). The potential is
+    /// fixed while TD3 trains, so a state's `a*` only improves: the search over actions
+    /// accumulates over the updates that sample the state, instead of starting anew with
+    /// `greedy_candidates` random actions each time. Costs two more `Phi` rows per actor row.
+    #[serde(default)]
+    pub greedy_memory: bool,
+    /// With `greedy_candidates`: in a state where a candidate beats the actor's own action by
+    /// `Phi`, the actor's objective there is the pull alone, without `Phi`'s gradient at its
+    /// action (which climbs to the nearest maximum, a lower one there, and outweighs the pull
+    /// where that maximum is narrow). Where the actor's own action is the best found, `Phi`'s
+    /// gradient refines it as without this.
+    #[serde(default)]
+    pub greedy_gate: bool,
     /// With a fade (`critic_fade`): the fade starts once the replay holds a transition of the
     /// learner's own actors whose reward is above the floor `reward_range[0]` (the task's
     /// reward first seen, [`Td3::note_reward`]), not at the end of the warm-up. Until then the
@@ -272,6 +287,8 @@ impl Default for Td3Config {
             shaped_critic: true,
             actor_ascent: false,
             greedy_candidates: 0,
+            greedy_memory: false,
+            greedy_gate: false,
             fade_on_reward: false,
             seed: 1,
         }
@@ -470,10 +487,72 @@ pub struct Td3 {
     /// With `fade_on_reward`: the update count at which a rewarded transition was first noted
     /// ([`Td3::note_reward`]); None before.
     pub rewarded_at: Option<u64>,
+    /// With `greedy_memory`: the best action found so far per actor state.
+    greedy_memory: GreedyMemory,
     /// Threads a single matrix product may use (the twin critics run on two threads of their
     /// own, each product on one).
     threads: usize,
     scratch: Scratch,
+}
+
+/// What [`Td3::greedy_targets`] found: the actor's actions `pi` with the tape of their
+/// pass, each state's greedy action, and whether it is the actor's own.
+struct Greedy {
+    pi: Vec<f32>,
+    tape: Tape,
+    targets: Vec<f32>,
+    own_best: Vec<bool>,
+}
+
+/// Standard deviation of the step from a state's remembered best action that joins its
+/// candidates (`greedy_memory`), in the actions' units (each in `[-1, 1]`).
+pub const GREEDY_MEMORY_STEP: f32 = 0.1;
+
+/// The best action found so far per actor state (`greedy_memory`), keyed by the state's bits.
+/// Bounded: at [`GreedyMemory::CAPACITY`] states it starts again empty. Not checkpointed (a
+/// restored learner starts it anew, as it does Adam's moments).
+#[derive(Default)]
+struct GreedyMemory {
+    /// State hash to row.
+    rows: std::collections::HashMap<u64, usize>,
+    /// The states `[rows, obs_dim]` and their best actions `[rows, act_dim]`.
+    states: Vec<f32>,
+    actions: Vec<f32>,
+}
+
+impl GreedyMemory {
+    const CAPACITY: usize = 1 << 18;
+
+    fn key(state: &[f32]) -> u64 {
+        // FNV-1a over the bits.
+        state.iter().fold(0xcbf2_9ce4_8422_2325, |h, v| {
+            (h ^ v.to_bits() as u64).wrapping_mul(0x0000_0100_0000_01b3)
+        })
+    }
+
+    /// The remembered action of `state` (not of another state whose hash it shares).
+    fn get(&self, state: &[f32]) -> Option<&[f32]> {
+        let n = state.len();
+        let r = *self.rows.get(&Self::key(state))?;
+        let m = self.actions.len() / self.rows.len();
+        (self.states[r * n..(r + 1) * n] == *state).then(|| &self.actions[r * m..(r + 1) * m])
+    }
+
+    fn insert(&mut self, state: &[f32], action: &[f32]) {
+        let (n, m) = (state.len(), action.len());
+        if self.rows.len() >= Self::CAPACITY {
+            *self = Self::default();
+        }
+        let next = self.rows.len();
+        let r = *self.rows.entry(Self::key(state)).or_insert(next);
+        if r == next {
+            self.states.extend_from_slice(state);
+            self.actions.extend_from_slice(action);
+        } else {
+            self.states[r * n..(r + 1) * n].copy_from_slice(state);
+            self.actions[r * m..(r + 1) * m].copy_from_slice(action);
+        }
+    }
 }
 
 /// One critic's step towards `y`: forward on `x`, the loss `mean((q - y)^2)` (returned with
@@ -538,6 +617,7 @@ impl Td3 {
             updates: 0,
             skipped: 0,
             rewarded_at: None,
+            greedy_memory: GreedyMemory::default(),
             obs_dim,
             act_dim,
             config,
@@ -796,7 +876,8 @@ impl Td3 {
                 (Objective::Td3Bc, Some(d)) => {
                     let s = self.scratch.obs.clone();
                     let weight = c.bc_lambda as f32;
-                    let q = self.q_term(&s, &batch.obs, b, None, weight, 1.0, 1.0, &mut grads);
+                    let q =
+                        self.q_term(&s, &batch.obs, b, None, weight, 1.0, 1.0, None, &mut grads);
                     q + self.bc_term(d, &mut grads)
                 }
                 _ => {
@@ -809,10 +890,22 @@ impl Td3 {
                     let s = self.norm.normalize(&raw);
                     let w = self.critic_weight(potential.is_some());
                     let phi_weight = c.phi_weight(w);
-                    let mut loss =
-                        self.q_term(&s, &raw, rows, potential, 1.0, w, phi_weight, &mut grads);
-                    if let Some(p) = potential.filter(|_| c.greedy_candidates > 0 && w < 1.0) {
-                        loss += self.greedy_pull(p, &s, &raw, rows, 1.0 - w, &mut grads);
+                    let pulled = potential.filter(|_| c.greedy_candidates > 0 && w < 1.0);
+                    // With the gate the search runs first: it decides where Phi's gradient
+                    // is kept.
+                    let mut greedy = pulled
+                        .filter(|_| c.greedy_gate)
+                        .map(|p| self.greedy_targets(p, &s, &raw, rows));
+                    let keep = greedy.as_ref().map(|g| &g.own_best[..]);
+                    let mut loss = self.q_term(
+                        &s, &raw, rows, potential, 1.0, w, phi_weight, keep, &mut grads,
+                    );
+                    if let Some(p) = pulled {
+                        let g = match greedy.take() {
+                            Some(g) => g,
+                            None => self.greedy_targets(p, &s, &raw, rows),
+                        };
+                        loss += self.greedy_pull(g, rows, 1.0 - w, &mut grads);
                     }
                     loss
                 }
@@ -836,59 +929,107 @@ impl Td3 {
         stats
     }
 
-    /// `pull * mean ||pi(s) - a*||^2` over the `rows` normalised states `s` (raw `raw`), its
-    /// gradient added to `grads`: each state's greedy action `a*` is, of
-    /// `config.greedy_candidates` uniform random actions and the actor's own `pi(s)`, the one
-    /// of highest `Phi`.
-    fn greedy_pull(
+    /// Each of the `rows` normalised states' (`s`, raw `raw`) greedy action `a*`: of the
+    /// actor's own `pi(s)`, with `greedy_memory` the state's remembered best and a step from
+    /// it, and `config.greedy_candidates` uniform random actions, the one of highest `Phi`.
+    fn greedy_targets(
         &mut self,
         potential: &dyn Potential,
         s: &[f32],
         raw: &[f32],
         rows: usize,
-        pull: f32,
-        grads: &mut [f32],
-    ) -> f32 {
+    ) -> Greedy {
+        let memory = self.config.greedy_memory;
+        let remembered = if memory { 2 } else { 0 };
         let (n, m, k) = (
             self.obs_dim,
             self.act_dim,
-            self.config.greedy_candidates + 1,
+            self.config.greedy_candidates + 1 + remembered,
         );
-        let tape = &mut self.scratch.halves[0].actor;
+        let mut tape = std::mem::take(&mut self.scratch.actor_tape);
         let pi: Vec<f32> = self
             .actor
-            .forward(s, rows, tape, 1)
+            .forward(s, rows, &mut tape, 1)
             .iter()
             .map(|v| v.tanh())
             .collect();
-        // Row `r`'s candidates: its own action first, then the random ones.
+        // Row `r`'s candidates: its own action first; with the memory, the state's
+        // remembered best and a step from it (two random actions for a state not yet seen);
+        // then the random ones.
         let mut obs = Vec::with_capacity(rows * k * n);
         let mut actions = Vec::with_capacity(rows * k * m);
         for r in 0..rows {
-            for j in 0..k {
-                obs.extend_from_slice(&raw[r * n..(r + 1) * n]);
-                if j == 0 {
-                    actions.extend_from_slice(&pi[r * m..(r + 1) * m]);
-                } else {
-                    actions.extend((0..m).map(|_| self.rng.range(-1.0, 1.0) as f32));
+            let state = &raw[r * n..(r + 1) * n];
+            for _ in 0..k {
+                obs.extend_from_slice(state);
+            }
+            actions.extend_from_slice(&pi[r * m..(r + 1) * m]);
+            if memory {
+                match self.greedy_memory.get(state) {
+                    Some(best) => {
+                        actions.extend_from_slice(best);
+                        for &b in best {
+                            let step = GREEDY_MEMORY_STEP * self.rng.normal() as f32;
+                            actions.push((b + step).clamp(-1.0, 1.0));
+                        }
+                    }
+                    None => actions.extend((0..2 * m).map(|_| self.rng.range(-1.0, 1.0) as f32)),
                 }
+            }
+            for _ in 0..self.config.greedy_candidates * m {
+                actions.push(self.rng.range(-1.0, 1.0) as f32);
             }
         }
         let phi = potential.values(&obs, &actions, n, m);
-        let scale = pull / rows as f32;
-        let mut loss = 0.0f32;
-        let mut dpi = Vec::with_capacity(rows * m);
+        let mut targets = Vec::with_capacity(rows * m);
+        let mut own_best = Vec::with_capacity(rows);
         for r in 0..rows {
             let scores = &phi[r * k..(r + 1) * k];
-            let best = (1..k).fold(0, |b, j| if scores[j] > scores[b] { j } else { b });
+            // The best candidate of the search; the memory keeps it (not the actor's own
+            // action, so the search goes on from its own best wherever the actor is).
+            let found = (2..k).fold(1, |b, j| {
+                if scores[j] > scores[b] || scores[b].is_nan() {
+                    j
+                } else {
+                    b
+                }
+            });
+            let best = if scores[found] > scores[0] { found } else { 0 };
             let target = &actions[(r * k + best) * m..(r * k + best + 1) * m];
-            for (p, t) in pi[r * m..(r + 1) * m].iter().zip(target) {
-                loss += (p - t) * (p - t);
-                dpi.push(2.0 * scale * (p - t));
+            targets.extend_from_slice(target);
+            own_best.push(best == 0);
+            if memory {
+                let found = &actions[(r * k + found) * m..(r * k + found + 1) * m];
+                self.greedy_memory.insert(&raw[r * n..(r + 1) * n], found);
             }
         }
+        Greedy {
+            pi,
+            tape,
+            targets,
+            own_best,
+        }
+    }
+
+    /// `pull * mean ||pi(s) - a*||^2` over the `rows` states of `greedy`, its gradient added
+    /// to `grads`.
+    fn greedy_pull(&mut self, greedy: Greedy, rows: usize, pull: f32, grads: &mut [f32]) -> f32 {
+        let Greedy {
+            pi,
+            mut tape,
+            targets,
+            ..
+        } = greedy;
+        let scale = pull / rows as f32;
+        let mut loss = 0.0f32;
+        let mut dpi = Vec::with_capacity(pi.len());
+        for (p, t) in pi.iter().zip(&targets) {
+            loss += (p - t) * (p - t);
+            dpi.push(2.0 * scale * (p - t));
+        }
         let mut g = vec![0.0; self.actor.params.len()];
-        Self::actor_backward(&self.actor, tape, &pi, &mut dpi, &mut g, 1);
+        Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, &mut g, 1);
+        self.scratch.actor_tape = tape;
         crate::dense::add_into(grads, &g);
         scale * loss
     }
@@ -914,7 +1055,7 @@ impl Td3 {
     /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + v * Phi(raw_r, pi(s_r)))`
     /// over normalised states `s` (raw `raw`), `w` the critic's weight `q_weight`, `v` the
     /// potential's `phi_weight`, `Phi` only if `potential` is given: its value, with its
-    /// gradient added to `grads`. Each half of the rows runs on a thread of its own (the
+    /// gradient added to `grads` (`Phi`'s only in the rows `phi_rows` keeps, if given). Each half of the rows runs on a thread of its own (the
     /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
     #[allow(clippy::too_many_arguments)]
     fn q_term(
@@ -926,6 +1067,7 @@ impl Td3 {
         weight: f32,
         q_weight: f32,
         phi_weight: f32,
+        phi_rows: Option<&[bool]>,
         grads: &mut [f32],
     ) -> f32 {
         let (n, m) = (self.obs_dim, self.act_dim);
@@ -946,8 +1088,15 @@ impl Td3 {
         let phi_grad = potential.map(|p| {
             let mut pi = h0.pi.clone();
             pi.extend_from_slice(&h1.pi);
-            let (phi, grad) = p.phi_and_grad(raw, &pi, n, m, ascent);
+            let (phi, mut grad) = p.phi_and_grad(raw, &pi, n, m, ascent);
             total += phi_weight * phi.iter().sum::<f32>();
+            if let Some(keep) = phi_rows {
+                for (g, &k) in grad.chunks_mut(m).zip(keep) {
+                    if !k {
+                        g.fill(0.0);
+                    }
+                }
+            }
             grad
         });
         let (g0, g1) = match &phi_grad {

@@ -751,9 +751,10 @@ fn an_actor_off_a_flat_potential_climbs_its_ascent_form_only_when_asked() {
     );
 }
 
-/// A potential with a narrow peak at the action `TARGET` and almost no slope elsewhere: the
-/// gradient of `Phi` does not find it from most actions, a search over actions does.
-struct Needle;
+/// A potential with a narrow peak of squared width `.0` at the action `TARGET` and almost no
+/// slope elsewhere: the gradient of `Phi` does not find it from most actions, a search over
+/// actions does.
+struct Needle(f32);
 
 impl Potential for Needle {
     fn phi(
@@ -765,7 +766,7 @@ impl Potential for Needle {
         (action - target)
             .powi_scalar(2)
             .sum_dim(1)
-            .mul_scalar(-1.0 / 0.02)
+            .mul_scalar(-1.0 / self.0)
             .exp()
     }
 }
@@ -789,7 +790,7 @@ fn the_greedy_pull_brings_the_actor_to_a_peak_its_gradient_misses_and_ends_with_
         let mut sampler = Rng::new(9);
         for _ in 0..updates {
             let batch = buffer.sample(64, &mut sampler);
-            td3.update(&batch, Some(&Needle), Some(&demos));
+            td3.update(&batch, Some(&Needle(0.02)), Some(&demos));
         }
         let distance = distance_to_target(&td3, &buffer);
         (td3.actor.params.clone(), distance)
@@ -806,5 +807,85 @@ fn the_greedy_pull_brings_the_actor_to_a_peak_its_gradient_misses_and_ends_with_
         run(6, 32, 2).0,
         run(6, 0, 2).0,
         "the pull outlived the fade"
+    );
+}
+
+/// 64 random states, each sampled at nearly every update of a batch of 64.
+fn few_states() -> ReplayBuffer {
+    let mut rng = Rng::new(31);
+    let mut buffer = ReplayBuffer::new(N, M, 64);
+    for _ in 0..64 {
+        let o: Vec<f64> = (0..N).map(|_| rng.normal()).collect();
+        let a: Vec<f64> = (0..M).map(|_| rng.range(-1.0, 1.0)).collect();
+        buffer.push(&o, &a, -1.0, &o, false);
+    }
+    buffer
+}
+
+/// The actor's mean distance to `TARGET` after `updates` updates with the advice in the
+/// actor only and the pull to the best of 8 candidates, on [`few_states`].
+fn pulled_distance(
+    potential: &dyn Potential,
+    updates: usize,
+    greedy_memory: bool,
+    greedy_gate: bool,
+) -> f32 {
+    let buffer = few_states();
+    let mut td3 = Td3::new(
+        Td3Config {
+            shaped_critic: false,
+            critic_fade: 10_000,
+            greedy_candidates: 8,
+            greedy_memory,
+            greedy_gate,
+            ..config()
+        },
+        N,
+        M,
+    );
+    let mut sampler = Rng::new(9);
+    for _ in 0..updates {
+        td3.update(&buffer.sample(64, &mut sampler), Some(potential), None);
+    }
+    distance_to_target(&td3, &buffer)
+}
+
+#[test]
+fn the_remembered_best_action_finds_a_peak_too_narrow_for_fresh_candidates() {
+    let fresh = pulled_distance(&Needle(0.001), 300, false, false);
+    let remembered = pulled_distance(&Needle(0.001), 300, true, false);
+    assert!(
+        remembered < 0.5 * fresh,
+        "with the memory the actor is {remembered} from the peak, with fresh candidates only {fresh}"
+    );
+}
+
+/// A narrow peak of 10 at `TARGET` beside a broad hill of 6 at `-TARGET`: the hill's slope
+/// reaches the actions the actor starts from and is steeper than the pull.
+struct PeakBesideHill;
+
+impl Potential for PeakBesideHill {
+    fn phi(
+        &self,
+        obs: burn::tensor::Tensor<2>,
+        action: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        let hill = (action.clone() + target_rows(&action))
+            .powi_scalar(2)
+            .sum_dim(1)
+            .mul_scalar(-1.0 / 0.3)
+            .exp()
+            .mul_scalar(0.6);
+        (Needle(0.02).phi(obs, action) + hill).mul_scalar(10.0)
+    }
+}
+
+#[test]
+fn where_the_search_beats_the_actor_the_gate_leaves_the_pull_alone() {
+    let ungated = pulled_distance(&PeakBesideHill, 1000, true, false);
+    let gated = pulled_distance(&PeakBesideHill, 1000, true, true);
+    assert!(
+        gated < 0.5 * ungated,
+        "with the gate the actor is {gated} from the higher peak, without it {ungated}"
     );
 }

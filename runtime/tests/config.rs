@@ -183,6 +183,37 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         .td3
         .fade_on_reward
     );
+    // The memory of the search and its gate need a search.
+    for key in ["greedy_memory", "greedy_gate"] {
+        let msg = load(
+            None,
+            None,
+            &sets(&[
+                format!("learn.td3.{key}=true").as_str(),
+                "learn.td3.critic_fade=100",
+            ]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            msg.contains(&format!("learn.td3.{key}")) && msg.contains("greedy_candidates"),
+            "{msg}"
+        );
+    }
+    let td3 = load(
+        None,
+        None,
+        &sets(&[
+            "learn.td3.greedy_memory=true",
+            "learn.td3.greedy_gate=true",
+            "learn.td3.greedy_candidates=16",
+            "learn.td3.critic_fade=100",
+        ]),
+    )
+    .unwrap()
+    .learn
+    .td3;
+    assert!(td3.greedy_memory && td3.greedy_gate);
     assert!(matches!(
         load(Some("peg3d"), None, &[]),
         Err(ConfigError::UnknownTask(_))

@@ -729,6 +729,16 @@ impl Config {
                 "learn.td3.greedy_candidates > 0 with learn.td3.critic_fade = 0: the pull towards the greedy action weighs 1 - w, which is 0 from the first update; set a fade".into(),
             ));
         }
+        if td3.greedy_memory && td3.greedy_candidates == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.greedy_memory with learn.td3.greedy_candidates = 0: there is no search over actions to remember; set greedy_candidates".into(),
+            ));
+        }
+        if td3.greedy_gate && td3.greedy_candidates == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.greedy_gate with learn.td3.greedy_candidates = 0: there is no search over actions to gate Phi's gradient by; set greedy_candidates".into(),
+            ));
+        }
         if td3.fade_on_reward && td3.critic_fade == 0 {
             return Err(ConfigError::Invalid(
                 "learn.td3.fade_on_reward with learn.td3.critic_fade = 0: there is no fade to start; set a fade".into(),
