@@ -232,11 +232,12 @@ pub struct Td3Config {
     /// actions; `a*` is the best one found. 0: none.
     #[serde(default)]
     pub greedy_candidates: usize,
-    /// With `greedy_candidates`: the best action found for each actor state is remembered
-    /// ([`GreedyMemory`]) and joins that state's candidates at every later update, with a
-    /// copy of it moved by Gaussian noise (std [`GREEDY_MEMORY_STEP`]). The potential is
-    /// fixed while TD3 trains, so a state's `a*` only improves: the search over actions
-    /// accumulates over the updates that sample the state, instead of starting anew with
+    /// With `greedy_candidates`: the best of the search's candidates for each actor state
+    /// (the actor's own action aside) is remembered ([`GreedyMemory`]) and joins that
+    /// state's candidates at every later update, with a copy of it moved by Gaussian noise
+    /// (std [`GREEDY_MEMORY_STEP`]). The potential is fixed while TD3 trains, so a state's
+    /// remembered best only improves: the search over actions goes on over the updates that
+    /// sample the state, wherever the actor is, instead of starting anew with
     /// `greedy_candidates` random actions each time. Costs two more `Phi` rows per actor row.
     #[serde(default)]
     pub greedy_memory: bool,
@@ -508,7 +509,8 @@ struct Greedy {
 /// candidates (`greedy_memory`), in the actions' units (each in `[-1, 1]`).
 pub const GREEDY_MEMORY_STEP: f32 = 0.1;
 
-/// The best action found so far per actor state (`greedy_memory`), keyed by the state's bits.
+/// The search's best action so far per actor state (`greedy_memory`), keyed by the state's
+/// bits.
 /// Bounded: at [`GreedyMemory::CAPACITY`] states it starts again empty. Not checkpointed (a
 /// restored learner starts it anew, as it does Adam's moments).
 #[derive(Default)]
@@ -1055,8 +1057,9 @@ impl Td3 {
     /// The actor objective `-weight * mean_r (w * Q1(s_r, pi(s_r)) + v * Phi(raw_r, pi(s_r)))`
     /// over normalised states `s` (raw `raw`), `w` the critic's weight `q_weight`, `v` the
     /// potential's `phi_weight`, `Phi` only if `potential` is given: its value, with its
-    /// gradient added to `grads` (`Phi`'s only in the rows `phi_rows` keeps, if given). Each half of the rows runs on a thread of its own (the
-    /// potential sees all rows at once); the halves' gradients are summed in a fixed order.
+    /// gradient added to `grads` (`Phi`'s only in the rows `phi_rows` keeps, if given). Each
+    /// half of the rows runs on a thread of its own (the potential sees all rows at once); the
+    /// halves' gradients are summed in a fixed order.
     #[allow(clippy::too_many_arguments)]
     fn q_term(
         &mut self,
