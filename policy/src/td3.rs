@@ -895,7 +895,7 @@ impl Td3 {
                     let pulled = potential.filter(|_| c.greedy_candidates > 0 && w < 1.0);
                     // With the gate the search runs first: it decides where Phi's gradient
                     // is kept.
-                    let mut greedy = pulled
+                    let greedy = pulled
                         .filter(|_| c.greedy_gate)
                         .map(|p| self.greedy_targets(p, &s, &raw, rows));
                     let keep = greedy.as_ref().map(|g| &g.own_best[..]);
@@ -903,10 +903,7 @@ impl Td3 {
                         &s, &raw, rows, potential, 1.0, w, phi_weight, keep, &mut grads,
                     );
                     if let Some(p) = pulled {
-                        let g = match greedy.take() {
-                            Some(g) => g,
-                            None => self.greedy_targets(p, &s, &raw, rows),
-                        };
+                        let g = greedy.unwrap_or_else(|| self.greedy_targets(p, &s, &raw, rows));
                         loss += self.greedy_pull(g, rows, 1.0 - w, &mut grads);
                     }
                     loss

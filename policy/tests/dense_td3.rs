@@ -16,8 +16,13 @@ const N: usize = 6;
 const M: usize = 3;
 
 fn buffer(rng: &mut Rng) -> ReplayBuffer {
-    let mut buffer = ReplayBuffer::new(N, M, 2000);
-    for i in 0..2000 {
+    buffer_of(rng, 2000)
+}
+
+/// A full buffer of `size` random transitions.
+fn buffer_of(rng: &mut Rng, size: usize) -> ReplayBuffer {
+    let mut buffer = ReplayBuffer::new(N, M, size);
+    for i in 0..size {
         let o: Vec<f64> = (0..N).map(|_| rng.normal()).collect();
         let a: Vec<f64> = (0..M).map(|_| rng.range(-1.0, 1.0)).collect();
         let next: Vec<f64> = o.iter().map(|x| x + 0.1 * rng.normal()).collect();
@@ -810,27 +815,16 @@ fn the_greedy_pull_brings_the_actor_to_a_peak_its_gradient_misses_and_ends_with_
     );
 }
 
-/// 64 random states, each sampled at nearly every update of a batch of 64.
-fn few_states() -> ReplayBuffer {
-    let mut rng = Rng::new(31);
-    let mut buffer = ReplayBuffer::new(N, M, 64);
-    for _ in 0..64 {
-        let o: Vec<f64> = (0..N).map(|_| rng.normal()).collect();
-        let a: Vec<f64> = (0..M).map(|_| rng.range(-1.0, 1.0)).collect();
-        buffer.push(&o, &a, -1.0, &o, false);
-    }
-    buffer
-}
-
 /// The actor's mean distance to `TARGET` after `updates` updates with the advice in the
-/// actor only and the pull to the best of 8 candidates, on [`few_states`].
+/// actor only and the pull to the best of 8 candidates, on 64 states (each sampled at nearly
+/// every update of a batch of 64).
 fn pulled_distance(
     potential: &dyn Potential,
     updates: usize,
     greedy_memory: bool,
     greedy_gate: bool,
 ) -> f32 {
-    let buffer = few_states();
+    let buffer = buffer_of(&mut Rng::new(31), 64);
     let mut td3 = Td3::new(
         Td3Config {
             shaped_critic: false,
