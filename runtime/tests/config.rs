@@ -200,15 +200,22 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
             "{msg}"
         );
     }
+    // The gate drops Phi's gradient, which the shaped critic's objective needs as part of Q.
+    let gated = [
+        "learn.td3.greedy_memory=true",
+        "learn.td3.greedy_gate=true",
+        "learn.td3.greedy_candidates=16",
+        "learn.td3.critic_fade=100",
+    ];
+    let msg = load(None, None, &sets(&gated)).unwrap_err().to_string();
+    assert!(
+        msg.contains("learn.td3.greedy_gate") && msg.contains("shaped_critic"),
+        "{msg}"
+    );
     let td3 = load(
         None,
         None,
-        &sets(&[
-            "learn.td3.greedy_memory=true",
-            "learn.td3.greedy_gate=true",
-            "learn.td3.greedy_candidates=16",
-            "learn.td3.critic_fade=100",
-        ]),
+        &sets(&[&gated[..], &["learn.td3.shaped_critic=false"]].concat()),
     )
     .unwrap()
     .learn

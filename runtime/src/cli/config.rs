@@ -739,6 +739,11 @@ impl Config {
                 "learn.td3.greedy_gate with learn.td3.greedy_candidates = 0: there is no search over actions to gate Phi's gradient by; set greedy_candidates".into(),
             ));
         }
+        if td3.greedy_gate && td3.shaped_critic {
+            return Err(ConfigError::Invalid(
+                "learn.td3.greedy_gate with learn.td3.shaped_critic = true: the shaped critic's value is Q - Phi, so Phi in the actor's objective Q~ + Phi is part of Q, not advice beside it, and gating its gradient away leaves the actor climbing Q - Phi; set shaped_critic = false".into(),
+            ));
+        }
         if td3.fade_on_reward && td3.critic_fade == 0 {
             return Err(ConfigError::Invalid(
                 "learn.td3.fade_on_reward with learn.td3.critic_fade = 0: there is no fade to start; set a fade".into(),
