@@ -245,8 +245,9 @@ pub struct Td3Config {
     /// `Phi`, the actor's objective there is the pull alone, without `Phi`'s gradient at its
     /// action (which climbs to the nearest maximum, a lower one there, and outweighs the pull
     /// where that maximum is narrow). Where the actor's own action is the best found, `Phi`'s
-    /// gradient refines it as without this. For the unshaped critic (`shaped_critic` false):
-    /// the shaped critic's value is `Q - Phi`, so there `Phi` is part of the objective's `Q`.
+    /// gradient refines it as without this. Only with the unshaped critic (`shaped_critic`
+    /// false): the shaped critic's value is `Q - Phi`, so in its objective `Q~ + Phi` the
+    /// potential is part of `Q` (the configuration refuses the two together).
     #[serde(default)]
     pub greedy_gate: bool,
     /// With a fade (`critic_fade`): the fade starts once the replay holds a transition of the
