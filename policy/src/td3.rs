@@ -258,6 +258,14 @@ pub struct Td3Config {
     /// is the method's, as without it. false: the fade starts after `critic_warmup`.
     #[serde(default)]
     pub fade_on_reward: bool,
+    /// With a fade (`critic_fade`): the critic's weight `w` never exceeds the share of this
+    /// many rewarded transitions of the learner's own actors it has seen (a reward above the
+    /// floor `reward_range[0]`, [`Td3::note_reward`]): `w = min(w_fade, seen / fade_evidence)`.
+    /// The advice is then withdrawn no faster than the task's reward is found: a run whose
+    /// first reward was a lucky one keeps its advice until more come. Where the count keeps
+    /// ahead of the fade, `w` and every bit are the fade's alone. 0: no cap.
+    #[serde(default)]
+    pub fade_evidence: u64,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -293,6 +301,7 @@ impl Default for Td3Config {
             greedy_memory: false,
             greedy_gate: false,
             fade_on_reward: false,
+            fade_evidence: 0,
             seed: 1,
         }
     }
@@ -490,6 +499,9 @@ pub struct Td3 {
     /// With `fade_on_reward`: the update count at which a rewarded transition was first noted
     /// ([`Td3::note_reward`]); None before.
     pub rewarded_at: Option<u64>,
+    /// Rewarded transitions of the learner's own actors noted so far ([`Td3::note_reward`]),
+    /// the evidence of `fade_evidence`.
+    pub rewarded: u64,
     /// With `greedy_memory`: the best action found so far per actor state.
     greedy_memory: GreedyMemory,
     /// Threads a single matrix product may use (the twin critics run on two threads of their
@@ -621,6 +633,7 @@ impl Td3 {
             updates: 0,
             skipped: 0,
             rewarded_at: None,
+            rewarded: 0,
             greedy_memory: GreedyMemory::default(),
             obs_dim,
             act_dim,
@@ -630,31 +643,42 @@ impl Td3 {
         }
     }
 
-    /// Notes the reward of a transition of the learner's own actors: with `fade_on_reward`,
-    /// the first one above `reward_range[0]` starts the fade at the present update count.
+    /// Notes the reward of a transition of the learner's own actors: one above
+    /// `reward_range[0]` is counted (`rewarded`, the evidence of `fade_evidence`) and, with
+    /// `fade_on_reward`, the first such starts the fade at the present update count.
     pub fn note_reward(&mut self, reward: f64) {
         let c = &self.config;
-        if c.fade_on_reward && self.rewarded_at.is_none() && reward > c.reward_range[0] {
-            self.rewarded_at = Some(self.updates);
+        if reward > c.reward_range[0] {
+            self.rewarded += 1;
+            if c.fade_on_reward && self.rewarded_at.is_none() {
+                self.rewarded_at = Some(self.updates);
+            }
         }
     }
 
     /// The critic's weight `w` in the method's actor objective at the present update: the
     /// fade's ([`critic_weight`]), from the end of the warm-up or, with `fade_on_reward`, from
-    /// the update at which the reward was first noted (0 before); 1 without a potential
-    /// (`shaped` false).
+    /// the update at which the reward was first noted (0 before), capped by the evidence
+    /// with `fade_evidence`; 1 without a potential (`shaped` false).
     pub fn critic_weight(&self, shaped: bool) -> f32 {
         let c = &self.config;
-        if !shaped || !c.fade_on_reward {
-            return c.critic_weight(self.updates, shaped);
-        }
-        match self.rewarded_at {
-            None => 0.0,
-            Some(at) => critic_weight(
-                self.updates,
-                c.critic_warmup.max(at as usize),
-                c.critic_fade,
-            ),
+        let w = if !shaped || !c.fade_on_reward {
+            c.critic_weight(self.updates, shaped)
+        } else {
+            match self.rewarded_at {
+                None => 0.0,
+                Some(at) => critic_weight(
+                    self.updates,
+                    c.critic_warmup.max(at as usize),
+                    c.critic_fade,
+                ),
+            }
+        };
+        if shaped && c.fade_evidence > 0 && c.critic_fade > 0 {
+            let cap = (self.rewarded as f64 / c.fade_evidence as f64).min(1.0) as f32;
+            w.min(cap)
+        } else {
+            w
         }
     }
 
@@ -1297,6 +1321,7 @@ impl Td3 {
         if let Some(at) = self.rewarded_at {
             meta.insert("rewarded_at".into(), at.to_string());
         }
+        meta.insert("rewarded".into(), self.rewarded.to_string());
         let (mean, m2) = self.norm.moments();
         crate::checkpoint::save_dense(
             path,
@@ -1351,6 +1376,8 @@ impl Td3 {
         let rewarded_at = ckpt
             .meta_number_if_present("rewarded_at")?
             .map(|at| at as u64);
+        // Absent in a checkpoint written before the count was kept.
+        let rewarded = ckpt.meta_number_if_present("rewarded")?.unwrap_or(0.0) as u64;
         self.actor = actor;
         self.critics = [q1, q2];
         self.actor_target = actor_target;
@@ -1358,6 +1385,7 @@ impl Td3 {
         self.norm = RunningNorm::from_moments(count, &mean, &m2);
         self.updates = updates as u64;
         self.rewarded_at = rewarded_at;
+        self.rewarded = rewarded;
         Ok(())
     }
 

@@ -65,6 +65,10 @@ impl BurnTd3 {
             !config.fade_on_reward,
             "the burn reference fades from the warm-up only (learn.td3.fade_on_reward = false)"
         );
+        assert!(
+            config.fade_evidence == 0,
+            "the burn reference's fade has no cap (learn.td3.fade_evidence = 0)"
+        );
         let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);
         let sizes = |i: usize, o: usize| {

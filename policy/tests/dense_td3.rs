@@ -521,6 +521,84 @@ fn an_unshaped_critic_learns_the_tasks_reward_and_the_advice_fades_out_of_the_ac
 }
 
 #[test]
+fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed() {
+    let mut rng = Rng::new(23);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let fresh = |fade_evidence: u64| {
+        Td3::new(
+            Td3Config {
+                shaped_critic: false,
+                critic_fade: 8,
+                fade_on_reward: true,
+                fade_evidence,
+                ..config()
+            },
+            N,
+            M,
+        )
+    };
+    let step = |td3: &mut Td3, sampler: &mut Rng, updates: usize| {
+        for _ in 0..updates {
+            let batch = buffer.sample(64, sampler);
+            td3.update(&batch, Some(&gan as &dyn Potential), Some(&demos));
+        }
+    };
+    // One reward: the uncapped fade runs on its clock, the capped one stays at 1 / 4.
+    let (mut capped, mut clocked) = (fresh(4), fresh(0));
+    let (mut s1, mut s2) = (Rng::new(7), Rng::new(7));
+    for td3 in [&mut capped, &mut clocked] {
+        td3.note_reward(-1.0);
+        td3.note_reward(0.0);
+    }
+    assert_eq!(capped.rewarded, 1, "a floor reward was counted");
+    step(&mut capped, &mut s1, 6);
+    step(&mut clocked, &mut s2, 6);
+    assert!((clocked.critic_weight(true) - 0.75).abs() < 1e-6);
+    assert!(
+        (capped.critic_weight(true) - 0.25).abs() < 1e-6,
+        "w {} with one reward of four",
+        capped.critic_weight(true)
+    );
+    assert_ne!(
+        capped.actor.params, clocked.actor.params,
+        "the cap left the actor's steps as the clock's"
+    );
+    // More rewards lift the cap: w is the clock's again, and stays under 1 until both allow.
+    for _ in 0..3 {
+        capped.note_reward(-0.5);
+    }
+    assert_eq!(capped.rewarded, 4);
+    assert!((capped.critic_weight(true) - 0.75).abs() < 1e-6);
+    step(&mut capped, &mut s1, 4);
+    assert_eq!(capped.critic_weight(true), 1.0);
+    assert_eq!(
+        capped.critic_weight(false),
+        1.0,
+        "without a potential w is 1"
+    );
+    // Where the count stays ahead of the clock, the bits are the uncapped fade's.
+    let (mut ahead, mut plain) = (fresh(1), fresh(0));
+    let (mut s3, mut s4) = (Rng::new(9), Rng::new(9));
+    ahead.note_reward(0.0);
+    plain.note_reward(0.0);
+    step(&mut ahead, &mut s3, 10);
+    step(&mut plain, &mut s4, 10);
+    assert_eq!(ahead.actor.params, plain.actor.params);
+    // The count survives a checkpoint.
+    let dir = std::env::temp_dir().join(format!("advice-fade-evidence-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("td3.safetensors");
+    capped.save(&path, &[]).unwrap();
+    let mut restored = fresh(4);
+    restored.restore(&path).unwrap();
+    assert_eq!(restored.rewarded, 4);
+    assert_eq!(restored.critic_weight(true), capped.critic_weight(true));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn with_fade_on_reward_the_advice_holds_until_a_reward_is_noted_and_the_mark_is_checkpointed() {
     let mut rng = Rng::new(19);
     let buffer = buffer(&mut rng);

@@ -164,25 +164,30 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
     .unwrap_err()
     .to_string();
     assert!(msg.contains("learn.td3.greedy_candidates"), "{msg}");
-    // The fade started by the first reward needs a fade to start.
-    let msg = load(None, None, &sets(&["learn.td3.fade_on_reward=true"]))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        msg.contains("learn.td3.fade_on_reward") && msg.contains("critic_fade"),
-        "{msg}"
-    );
-    assert!(
-        load(
+    // The fade started by the first reward, and the fade capped by the evidence, need a fade.
+    for (key, value) in [("fade_on_reward", "true"), ("fade_evidence", "50")] {
+        let set = format!("learn.td3.{key}={value}");
+        let msg = load(None, None, &sets(&[set.as_str()]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains(&format!("learn.td3.{key}")) && msg.contains("critic_fade"),
+            "{msg}"
+        );
+        let td3 = load(
             None,
             None,
-            &sets(&["learn.td3.fade_on_reward=true", "learn.td3.critic_fade=100"])
+            &sets(&[set.as_str(), "learn.td3.critic_fade=100"]),
         )
         .unwrap()
         .learn
-        .td3
-        .fade_on_reward
-    );
+        .td3;
+        let got = match key {
+            "fade_on_reward" => td3.fade_on_reward.to_string(),
+            _ => td3.fade_evidence.to_string(),
+        };
+        assert_eq!(got, value, "learn.td3.{key} was not taken");
+    }
     // The memory of the search and its gate need a search.
     for key in ["greedy_memory", "greedy_gate"] {
         let msg = load(

@@ -749,6 +749,11 @@ impl Config {
                 "learn.td3.fade_on_reward with learn.td3.critic_fade = 0: there is no fade to start; set a fade".into(),
             ));
         }
+        if td3.fade_evidence > 0 && td3.critic_fade == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.fade_evidence with learn.td3.critic_fade = 0: there is no fade to cap; set a fade".into(),
+            ));
+        }
         if td3.actor_ascent && td3.shaped_critic {
             return Err(ConfigError::Invalid(
                 "learn.td3.actor_ascent with learn.td3.shaped_critic = true: the shaped critic's value carries -Phi, which only Phi itself cancels in the actor's objective; set shaped_critic = false".into(),

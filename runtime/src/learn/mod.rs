@@ -453,11 +453,14 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
     let mut received = 0u64;
     if let Start::Restart { logs, .. } = start {
         let saved_norm = learner.td3.norm.clone();
+        let saved_rewarded = learner.td3.rewarded;
         let (loaded, newest, logged_episodes) = load_logs(logs, &mut learner)?;
         received = logged_episodes;
         if resume {
-            // The checkpoint's statistics are what its networks were trained through.
+            // The checkpoint's statistics are what its networks were trained through, and its
+            // count of rewarded transitions already holds the logged ones it saw.
             learner.td3.norm = saved_norm;
+            learner.td3.rewarded = saved_rewarded;
         }
         version = newest;
         learner.rng = Rng::new(l.td3.seed.wrapping_add(17 + received));
