@@ -266,6 +266,13 @@ pub struct Td3Config {
     /// ahead of the fade, `w` and every bit are the fade's alone. 0: no cap.
     #[serde(default)]
     pub fade_evidence: u64,
+    /// With `fade_on_reward`: the update by which the fade starts if no reward has been noted
+    /// yet, so that advice whose exploration never reaches the reward is still withdrawn and
+    /// TD3 explores on its own after the fade (as without `fade_on_reward`). Where the first
+    /// reward comes earlier, every bit is `fade_on_reward`'s alone. 0: none (the advice holds
+    /// until a reward comes).
+    #[serde(default)]
+    pub fade_deadline: u64,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -302,6 +309,7 @@ impl Default for Td3Config {
             greedy_gate: false,
             fade_on_reward: false,
             fade_evidence: 0,
+            fade_deadline: 0,
             seed: 1,
         }
     }
@@ -658,14 +666,16 @@ impl Td3 {
 
     /// The critic's weight `w` in the method's actor objective at the present update: the
     /// fade's ([`critic_weight`]), from the end of the warm-up or, with `fade_on_reward`, from
-    /// the update at which the reward was first noted (0 before), capped by the evidence
+    /// the update at which the reward was first noted (0 before; or from `fade_deadline` if
+    /// that comes first), capped by the evidence
     /// with `fade_evidence`; 1 without a potential (`shaped` false).
     pub fn critic_weight(&self, shaped: bool) -> f32 {
         let c = &self.config;
         let w = if !shaped || !c.fade_on_reward {
             c.critic_weight(self.updates, shaped)
         } else {
-            match self.rewarded_at {
+            let deadline = Some(c.fade_deadline).filter(|&d| d > 0 && self.updates >= d);
+            match [self.rewarded_at, deadline].into_iter().flatten().min() {
                 None => 0.0,
                 Some(at) => critic_weight(
                     self.updates,

@@ -66,8 +66,8 @@ impl BurnTd3 {
             "the burn reference fades from the warm-up only (learn.td3.fade_on_reward = false)"
         );
         assert!(
-            config.fade_evidence == 0,
-            "the burn reference's fade has no cap (learn.td3.fade_evidence = 0)"
+            config.fade_evidence == 0 && config.fade_deadline == 0,
+            "the burn reference's fade has no cap or deadline (learn.td3.fade_evidence = 0, fade_deadline = 0)"
         );
         let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);

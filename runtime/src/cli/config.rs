@@ -749,6 +749,11 @@ impl Config {
                 "learn.td3.fade_on_reward with learn.td3.critic_fade = 0: there is no fade to start; set a fade".into(),
             ));
         }
+        if td3.fade_deadline > 0 && !td3.fade_on_reward {
+            return Err(ConfigError::Invalid(
+                "learn.td3.fade_deadline without learn.td3.fade_on_reward: the fade already starts on its clock; set fade_on_reward = true".into(),
+            ));
+        }
         if td3.fade_evidence > 0 && td3.critic_fade == 0 {
             return Err(ConfigError::Invalid(
                 "learn.td3.fade_evidence with learn.td3.critic_fade = 0: there is no fade to cap; set a fade".into(),
