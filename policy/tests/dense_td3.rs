@@ -599,6 +599,62 @@ fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed
 }
 
 #[test]
+fn with_fade_deadline_the_fade_starts_by_the_deadline_without_a_reward() {
+    let mut rng = Rng::new(29);
+    let buffer = buffer(&mut rng);
+    let demos = demos(&mut rng);
+    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let fresh = |fade_deadline: u64| {
+        Td3::new(
+            Td3Config {
+                shaped_critic: false,
+                critic_fade: 4,
+                fade_on_reward: true,
+                fade_deadline,
+                ..config()
+            },
+            N,
+            M,
+        )
+    };
+    let step = |td3: &mut Td3, sampler: &mut Rng, updates: usize| {
+        for _ in 0..updates {
+            let batch = buffer.sample(64, sampler);
+            td3.update(&batch, Some(&gan as &dyn Potential), Some(&demos));
+        }
+    };
+    // No reward: without a deadline the advice holds; with one at update 2 the fade starts
+    // there, and a reward after it does not move the start.
+    let (mut due, mut waiting) = (fresh(2), fresh(0));
+    let (mut s1, mut s2) = (Rng::new(3), Rng::new(3));
+    step(&mut due, &mut s1, 1);
+    assert_eq!(
+        due.critic_weight(true),
+        0.0,
+        "the fade started before its deadline"
+    );
+    step(&mut due, &mut s1, 2);
+    step(&mut waiting, &mut s2, 3);
+    assert_eq!(waiting.critic_weight(true), 0.0);
+    assert!((due.critic_weight(true) - 0.25).abs() < 1e-6);
+    due.note_reward(0.0);
+    step(&mut due, &mut s1, 1);
+    assert!((due.critic_weight(true) - 0.5).abs() < 1e-6);
+    assert_ne!(due.actor.params, waiting.actor.params);
+    // A reward before the deadline starts the fade as without one, bit for bit.
+    let (mut early, mut plain) = (fresh(5), fresh(0));
+    let (mut s3, mut s4) = (Rng::new(4), Rng::new(4));
+    step(&mut early, &mut s3, 1);
+    step(&mut plain, &mut s4, 1);
+    early.note_reward(0.0);
+    plain.note_reward(0.0);
+    step(&mut early, &mut s3, 8);
+    step(&mut plain, &mut s4, 8);
+    assert_eq!(early.critic_weight(true), 1.0);
+    assert_eq!(early.actor.params, plain.actor.params);
+}
+
+#[test]
 fn with_fade_on_reward_the_advice_holds_until_a_reward_is_noted_and_the_mark_is_checkpointed() {
     let mut rng = Rng::new(19);
     let buffer = buffer(&mut rng);

@@ -188,6 +188,18 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         };
         assert_eq!(got, value, "learn.td3.{key} was not taken");
     }
+    // The deadline is one for the fade that waits for a reward.
+    let msg = load(
+        None,
+        None,
+        &sets(&["learn.td3.fade_deadline=2000", "learn.td3.critic_fade=100"]),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        msg.contains("learn.td3.fade_deadline") && msg.contains("fade_on_reward"),
+        "{msg}"
+    );
     // The memory of the search and its gate need a search.
     for key in ["greedy_memory", "greedy_gate"] {
         let msg = load(
