@@ -205,3 +205,70 @@ fn the_suboptimal_pick_and_place_demonstrator_succeeds_by_a_clearly_longer_carry
     assert!(s > o + 6.0, "suboptimal {s} steps vs optimal {o}");
     assert!(suboptimal.mean_return() < optimal.mean_return() - 6.0);
 }
+
+#[test]
+fn the_fine_offset_appends_the_tips_offset_at_the_fits_scale_and_the_expert_still_succeeds() {
+    let s = 0.005;
+    for (task, plain, offsets) in [
+        ("peg_insertion_real", 6, vec![0, 1, 2]),
+        ("peg2d", 4, vec![0, 1]),
+    ] {
+        let set = format!("task.fine_offset={s}");
+        let config = advice_runtime::cli::config::load(Some(task), None, &[set.clone()]).unwrap();
+        let task_ = advice_runtime::tasks::Task::new(config.task.clone());
+        assert_eq!(task_.obs_dim(), plain + offsets.len(), "{task}");
+        assert_eq!(task_.obs_names().len(), task_.obs_dim());
+        let arm = advice_drivers::SimArm::from_config(config.sim.clone(), task_.scene()).unwrap();
+        let mut runner = advice_runtime::tasks::EpisodeRunner::new(arm, task_.clone()).unwrap();
+        let mut expert = advice_runtime::tasks::Expert::new(task_, config.expert.clone(), 1);
+        let mut seen = Vec::new();
+        runner
+            .run(0, &mut expert, &mut advice_policy::Rng::new(3), |step| {
+                seen.push(step.obs.to_vec())
+            })
+            .unwrap();
+        let mut resolved = 0;
+        for obs in &seen {
+            assert_eq!(obs.len(), plain + offsets.len());
+            for (k, &i) in offsets.iter().enumerate() {
+                let fine = obs[plain + k];
+                assert!(
+                    (fine - (obs[i] / s).tanh()).abs() < 1e-12,
+                    "{task}: component {} is {fine}, the offset {}",
+                    plain + k,
+                    obs[i]
+                );
+                // Within the fit the channel is far from saturated.
+                resolved += usize::from(obs[i].abs() < s && fine.abs() < 0.8);
+            }
+        }
+        assert!(
+            resolved > 0,
+            "{task}: the tip never came within {s} m of the hole"
+        );
+        // The expert reads the plain offsets, so it succeeds as without the channel.
+        assert_eq!(
+            rate(task, &[set.as_str()], 10).success_rate(),
+            1.0,
+            "{task}"
+        );
+    }
+    let msg = advice_runtime::cli::config::load(
+        Some("pick_and_place"),
+        None,
+        &["task.fine_offset=0.005".to_string()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(msg.contains("task.fine_offset"), "{msg}");
+    for bad in ["-0.001", "0.5", "nan"] {
+        let msg = advice_runtime::cli::config::load(
+            Some("peg2d"),
+            None,
+            &[format!("task.fine_offset={bad}")],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(msg.contains("task.fine_offset"), "{bad}: {msg}");
+    }
+}

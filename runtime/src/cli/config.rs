@@ -452,6 +452,12 @@ impl Config {
         range("task.max_speed", t.max_speed, 0.001, 1.7)?;
         range("task.min_start_distance", t.min_start_distance, 0.0, 1.0)?;
         range("task.above_hole_height", t.above_hole_height, 0.0, 0.5)?;
+        range("task.fine_offset", t.fine_offset, 0.0, 0.1)?;
+        if t.fine_offset > 0.0 && t.kind == TaskKind::PickAndPlace {
+            return Err(ConfigError::Invalid(
+                "task.fine_offset with task.kind = \"pick_and_place\": it resolves the peg tip's offset from the hole; set it to 0".into(),
+            ));
+        }
         ordered("task.start_low/start_high", &t.start_low, &t.start_high)?;
         ordered(
             "task.workspace_low/workspace_high",

@@ -61,6 +61,12 @@ pub struct TaskConfig {
     pub workspace_high: [f64; 3],
     /// Height band (m) above the hole that counts as "above the hole" for the real reward.
     pub above_hole_height: f64,
+    /// Peg tasks: the scale (m) of more observation components, `tanh(d / fine_offset)` of
+    /// each of the tip's offsets `d` from the hole's mouth (x, y, z; peg2d x, z), appended after
+    /// the others: the offset resolved at the scale of the peg's fit, where the plain offsets
+    /// differ by a few hundredths of their spread. 0: none.
+    #[serde(default)]
+    pub fine_offset: f64,
     /// The peg-in-hole scene.
     pub peg: PegInHole,
     /// The pick-and-place scene and goal.
@@ -198,11 +204,7 @@ impl Task {
 
     /// Length of the observation vector.
     pub fn obs_dim(&self) -> usize {
-        match self.config.kind {
-            TaskKind::PegInsertion => 6,
-            TaskKind::Peg2d => 4,
-            TaskKind::PickAndPlace => 16,
-        }
+        self.obs_names().len()
     }
 
     /// Length of the action vector (each component in [-1, 1]).
@@ -216,8 +218,23 @@ impl Task {
 
     /// Names of the observation components, for logs.
     pub fn obs_names(&self) -> Vec<&'static str> {
+        let fine = self.config.fine_offset > 0.0;
         match self.config.kind {
+            TaskKind::PegInsertion if fine => vec![
+                "tip_dx",
+                "tip_dy",
+                "tip_dz",
+                "vx",
+                "vy",
+                "vz",
+                "tip_fine_x",
+                "tip_fine_y",
+                "tip_fine_z",
+            ],
             TaskKind::PegInsertion => vec!["tip_dx", "tip_dy", "tip_dz", "vx", "vy", "vz"],
+            TaskKind::Peg2d if fine => {
+                vec!["tip_dx", "tip_dz", "vx", "vz", "tip_fine_x", "tip_fine_z"]
+            }
             TaskKind::Peg2d => vec!["tip_dx", "tip_dz", "vx", "vz"],
             TaskKind::PickAndPlace => vec![
                 "tcp_x", "tcp_y", "tcp_z", "vx", "vy", "vz", "gripper", "obj_dx", "obj_dy",
@@ -286,11 +303,17 @@ impl Task {
         match c.kind {
             TaskKind::PegInsertion => {
                 let d = sub(self.peg_tip(state), c.peg.hole_top);
-                obs.copy_from_slice(&[d[0], d[1], d[2], v[0] / s, v[1] / s, v[2] / s]);
+                obs[..6].copy_from_slice(&[d[0], d[1], d[2], v[0] / s, v[1] / s, v[2] / s]);
+                if c.fine_offset > 0.0 {
+                    obs[6..].copy_from_slice(&d.map(|x| (x / c.fine_offset).tanh()));
+                }
             }
             TaskKind::Peg2d => {
                 let d = sub(self.peg_tip(state), c.peg.hole_top);
-                obs.copy_from_slice(&[d[0], d[2], v[0] / s, v[2] / s]);
+                obs[..4].copy_from_slice(&[d[0], d[2], v[0] / s, v[2] / s]);
+                if c.fine_offset > 0.0 {
+                    obs[4..].copy_from_slice(&[d[0], d[2]].map(|x| (x / c.fine_offset).tanh()));
+                }
             }
             TaskKind::PickAndPlace => {
                 let (object, object_v) = world.object().unwrap_or(([0.0; 3], [0.0; 3]));
