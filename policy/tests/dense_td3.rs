@@ -520,30 +520,51 @@ fn an_unshaped_critic_learns_the_tasks_reward_and_the_advice_fades_out_of_the_ac
     );
 }
 
+/// The fade tests' world: a replay buffer, demonstrations and an untrained GAN potential.
+struct FadeBench {
+    buffer: ReplayBuffer,
+    demos: Demos,
+    gan: GanPotential,
+}
+
+impl FadeBench {
+    fn new(seed: u64) -> Self {
+        let mut rng = Rng::new(seed);
+        let buffer = buffer(&mut rng);
+        let demos = demos(&mut rng);
+        let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+        Self { buffer, demos, gan }
+    }
+
+    /// A learner with the unshaped critic and a fade of `critic_fade` updates; `keys` sets
+    /// the fade's other keys.
+    fn learner(critic_fade: usize, keys: impl FnOnce(&mut Td3Config)) -> Td3 {
+        let mut config = Td3Config {
+            shaped_critic: false,
+            critic_fade,
+            ..config()
+        };
+        keys(&mut config);
+        Td3::new(config, N, M)
+    }
+
+    /// `updates` updates with the potential and the demonstrations, batches drawn by `sampler`.
+    fn step(&self, td3: &mut Td3, sampler: &mut Rng, updates: usize) {
+        for _ in 0..updates {
+            let batch = self.buffer.sample(64, sampler);
+            td3.update(&batch, Some(&self.gan as &dyn Potential), Some(&self.demos));
+        }
+    }
+}
+
 #[test]
 fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed() {
-    let mut rng = Rng::new(23);
-    let buffer = buffer(&mut rng);
-    let demos = demos(&mut rng);
-    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let bench = FadeBench::new(23);
     let fresh = |fade_evidence: u64| {
-        Td3::new(
-            Td3Config {
-                shaped_critic: false,
-                critic_fade: 8,
-                fade_on_reward: true,
-                fade_evidence,
-                ..config()
-            },
-            N,
-            M,
-        )
-    };
-    let step = |td3: &mut Td3, sampler: &mut Rng, updates: usize| {
-        for _ in 0..updates {
-            let batch = buffer.sample(64, sampler);
-            td3.update(&batch, Some(&gan as &dyn Potential), Some(&demos));
-        }
+        FadeBench::learner(8, |c| {
+            c.fade_on_reward = true;
+            c.fade_evidence = fade_evidence;
+        })
     };
     // One reward: the uncapped fade runs on its clock, the capped one stays at 1 / 4.
     let (mut capped, mut clocked) = (fresh(4), fresh(0));
@@ -553,8 +574,8 @@ fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed
         td3.note_reward(0.0);
     }
     assert_eq!(capped.rewarded, 1, "a floor reward was counted");
-    step(&mut capped, &mut s1, 6);
-    step(&mut clocked, &mut s2, 6);
+    bench.step(&mut capped, &mut s1, 6);
+    bench.step(&mut clocked, &mut s2, 6);
     assert!((clocked.critic_weight(true) - 0.75).abs() < 1e-6);
     assert!(
         (capped.critic_weight(true) - 0.25).abs() < 1e-6,
@@ -571,7 +592,7 @@ fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed
     }
     assert_eq!(capped.rewarded, 4);
     assert!((capped.critic_weight(true) - 0.75).abs() < 1e-6);
-    step(&mut capped, &mut s1, 4);
+    bench.step(&mut capped, &mut s1, 4);
     assert_eq!(capped.critic_weight(true), 1.0);
     assert_eq!(
         capped.critic_weight(false),
@@ -583,8 +604,8 @@ fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed
     let (mut s3, mut s4) = (Rng::new(9), Rng::new(9));
     ahead.note_reward(0.0);
     plain.note_reward(0.0);
-    step(&mut ahead, &mut s3, 10);
-    step(&mut plain, &mut s4, 10);
+    bench.step(&mut ahead, &mut s3, 10);
+    bench.step(&mut plain, &mut s4, 10);
     assert_eq!(ahead.actor.params, plain.actor.params);
     // The count survives a checkpoint.
     let dir = std::env::temp_dir().join(format!("advice-fade-evidence-{}", std::process::id()));
@@ -600,91 +621,55 @@ fn with_fade_evidence_the_weight_waits_for_rewards_and_the_count_is_checkpointed
 
 #[test]
 fn with_fade_deadline_the_fade_starts_by_the_deadline_without_a_reward() {
-    let mut rng = Rng::new(29);
-    let buffer = buffer(&mut rng);
-    let demos = demos(&mut rng);
-    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
+    let bench = FadeBench::new(29);
     let fresh = |fade_deadline: u64| {
-        Td3::new(
-            Td3Config {
-                shaped_critic: false,
-                critic_fade: 4,
-                fade_on_reward: true,
-                fade_deadline,
-                ..config()
-            },
-            N,
-            M,
-        )
-    };
-    let step = |td3: &mut Td3, sampler: &mut Rng, updates: usize| {
-        for _ in 0..updates {
-            let batch = buffer.sample(64, sampler);
-            td3.update(&batch, Some(&gan as &dyn Potential), Some(&demos));
-        }
+        FadeBench::learner(4, |c| {
+            c.fade_on_reward = true;
+            c.fade_deadline = fade_deadline;
+        })
     };
     // No reward: without a deadline the advice holds; with one at update 2 the fade starts
     // there, and a reward after it does not move the start.
     let (mut due, mut waiting) = (fresh(2), fresh(0));
     let (mut s1, mut s2) = (Rng::new(3), Rng::new(3));
-    step(&mut due, &mut s1, 1);
+    bench.step(&mut due, &mut s1, 1);
     assert_eq!(
         due.critic_weight(true),
         0.0,
         "the fade started before its deadline"
     );
-    step(&mut due, &mut s1, 2);
-    step(&mut waiting, &mut s2, 3);
+    bench.step(&mut due, &mut s1, 2);
+    bench.step(&mut waiting, &mut s2, 3);
     assert_eq!(waiting.critic_weight(true), 0.0);
     assert!((due.critic_weight(true) - 0.25).abs() < 1e-6);
     due.note_reward(0.0);
-    step(&mut due, &mut s1, 1);
+    bench.step(&mut due, &mut s1, 1);
     assert!((due.critic_weight(true) - 0.5).abs() < 1e-6);
     assert_ne!(due.actor.params, waiting.actor.params);
     // A reward before the deadline starts the fade as without one, bit for bit.
     let (mut early, mut plain) = (fresh(5), fresh(0));
     let (mut s3, mut s4) = (Rng::new(4), Rng::new(4));
-    step(&mut early, &mut s3, 1);
-    step(&mut plain, &mut s4, 1);
+    bench.step(&mut early, &mut s3, 1);
+    bench.step(&mut plain, &mut s4, 1);
     early.note_reward(0.0);
     plain.note_reward(0.0);
-    step(&mut early, &mut s3, 8);
-    step(&mut plain, &mut s4, 8);
+    bench.step(&mut early, &mut s3, 8);
+    bench.step(&mut plain, &mut s4, 8);
     assert_eq!(early.critic_weight(true), 1.0);
     assert_eq!(early.actor.params, plain.actor.params);
 }
 
 #[test]
 fn with_fade_on_reward_the_advice_holds_until_a_reward_is_noted_and_the_mark_is_checkpointed() {
-    let mut rng = Rng::new(19);
-    let buffer = buffer(&mut rng);
-    let demos = demos(&mut rng);
-    let gan = GanPotential::untrained(N, M, &[16, 16], 2.0, 4);
-    let fresh = |fade_on_reward: bool| {
-        Td3::new(
-            Td3Config {
-                shaped_critic: false,
-                critic_fade: 4,
-                fade_on_reward,
-                ..config()
-            },
-            N,
-            M,
-        )
-    };
-    let step = |td3: &mut Td3, sampler: &mut Rng, updates: usize| {
-        for _ in 0..updates {
-            let batch = buffer.sample(64, sampler);
-            td3.update(&batch, Some(&gan as &dyn Potential), Some(&demos));
-        }
-    };
+    let bench = FadeBench::new(19);
+    let fresh = |fade_on_reward: bool| FadeBench::learner(4, |c| c.fade_on_reward = fade_on_reward);
     let (mut gated, mut timed) = (fresh(true), fresh(false));
     let (mut s1, mut s2) = (Rng::new(5), Rng::new(5));
     // Rewards at the floor (-1) are not the task's reward.
     gated.note_reward(-1.0);
     timed.note_reward(-1.0);
-    step(&mut gated, &mut s1, 6);
-    step(&mut timed, &mut s2, 6);
+    bench.step(&mut gated, &mut s1, 6);
+    bench.step(&mut timed, &mut s2, 6);
     assert_eq!(gated.rewarded_at, None, "a floor reward started the fade");
     assert_eq!(
         gated.critic_weight(true),
@@ -709,7 +694,7 @@ fn with_fade_on_reward_the_advice_holds_until_a_reward_is_noted_and_the_mark_is_
     gated.note_reward(-0.5);
     gated.note_reward(0.0);
     assert_eq!(gated.rewarded_at, Some(6));
-    step(&mut gated, &mut s1, 2);
+    bench.step(&mut gated, &mut s1, 2);
     assert!(
         (gated.critic_weight(true) - 0.5).abs() < 1e-6,
         "w two updates into a fade of 4"
