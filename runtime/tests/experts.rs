@@ -214,7 +214,9 @@ fn the_fine_offset_appends_the_tips_offset_at_the_fits_scale_and_the_expert_stil
         ("peg2d", 4, vec![0, 1]),
     ] {
         let set = format!("task.fine_offset={s}");
-        let config = advice_runtime::cli::config::load(Some(task), None, &[set.clone()]).unwrap();
+        let config =
+            advice_runtime::cli::config::load(Some(task), None, std::slice::from_ref(&set))
+                .unwrap();
         let task_ = advice_runtime::tasks::Task::new(config.task.clone());
         assert_eq!(task_.obs_dim(), plain + offsets.len(), "{task}");
         assert_eq!(task_.obs_names().len(), task_.obs_dim());
