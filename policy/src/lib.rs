@@ -13,6 +13,7 @@ pub mod nets;
 pub mod noise;
 pub mod replay;
 mod rng;
+pub mod sil;
 pub mod td3;
 pub mod td3_burn;
 

@@ -25,6 +25,7 @@ use crate::Rng;
 use crate::dense::{Adam, Dense, Tape, concat_columns};
 use crate::nets::{RunningNorm, tensor2, values};
 use crate::replay::Batch;
+use crate::sil::OwnSuccesses;
 
 /// A state-action potential `Phi(s, a)` for shaping. `obs` are raw observations.
 pub trait Potential: Sync {
@@ -273,6 +274,19 @@ pub struct Td3Config {
     /// until a reward comes).
     #[serde(default)]
     pub fade_deadline: u64,
+    /// Self-imitation ([`crate::sil`]): the weight of `mean(keep * (pi(s) - a)^2)` in the
+    /// method's actor objective, over `self_imitation_batch` steps drawn from the learner's
+    /// own episodes that reached the goal (a reward of at least `reward_range[1]`), `keep` 1
+    /// where the step's discounted return to its episode's end exceeds the critic's value of
+    /// it (`Q1(s, a)`, plus `Phi(s, a)` with the shaped critic, whose value is `Q - Phi`) and
+    /// 0 elsewhere. A policy that found the goal and then left it is pulled back to its own
+    /// rewarded actions until the critic values them as they paid. 0: off (no draw, every bit
+    /// as without it).
+    #[serde(default)]
+    pub self_imitation: f64,
+    /// With `self_imitation`: the kept steps drawn per actor update.
+    #[serde(default = "self_imitation_batch")]
+    pub self_imitation_batch: usize,
     /// Seed of initialisation and sampling noise.
     pub seed: u64,
 }
@@ -310,6 +324,8 @@ impl Default for Td3Config {
             fade_on_reward: false,
             fade_evidence: 0,
             fade_deadline: 0,
+            self_imitation: 0.0,
+            self_imitation_batch: self_imitation_batch(),
             seed: 1,
         }
     }
@@ -317,6 +333,10 @@ impl Default for Td3Config {
 
 fn one() -> usize {
     1
+}
+
+fn self_imitation_batch() -> usize {
+    64
 }
 
 fn yes() -> bool {
@@ -512,6 +532,13 @@ pub struct Td3 {
     pub rewarded: u64,
     /// With `greedy_memory`: the best action found so far per actor state.
     greedy_memory: GreedyMemory,
+    /// With `self_imitation`: the steps of the learner's own episodes that reached the goal
+    /// ([`Td3::note_step`]). Not checkpointed: a restarted learner refills it from the control
+    /// log, as it does the replay buffer.
+    pub own_successes: OwnSuccesses,
+    /// With `self_imitation`: the share of the last actor update's drawn steps that pulled
+    /// (their return above the critic's value).
+    pub self_imitation_kept: f32,
     /// Threads a single matrix product may use (the twin critics run on two threads of their
     /// own, each product on one).
     threads: usize,
@@ -530,6 +557,10 @@ struct Greedy {
 /// Standard deviation of the step from a state's remembered best action that joins its
 /// candidates (`greedy_memory`), in the actions' units (each in `[-1, 1]`).
 pub const GREEDY_MEMORY_STEP: f32 = 0.1;
+
+/// Steps of the learner's own successful episodes kept for self-imitation (the oldest are
+/// overwritten): 1,000 episodes of 100 steps.
+pub const OWN_SUCCESS_CAPACITY: usize = 100_000;
 
 /// The search's best action so far per actor state (`greedy_memory`), keyed by the state's
 /// bits.
@@ -643,6 +674,14 @@ impl Td3 {
             rewarded_at: None,
             rewarded: 0,
             greedy_memory: GreedyMemory::default(),
+            own_successes: OwnSuccesses::new(
+                obs_dim,
+                act_dim,
+                OWN_SUCCESS_CAPACITY,
+                config.gamma,
+                config.reward_range[1],
+            ),
+            self_imitation_kept: 0.0,
             obs_dim,
             act_dim,
             config,
@@ -661,6 +700,15 @@ impl Td3 {
             if c.fade_on_reward && self.rewarded_at.is_none() {
                 self.rewarded_at = Some(self.updates);
             }
+        }
+    }
+
+    /// Notes a transition of `actor`'s stream (one of the learner's own actors) for
+    /// self-imitation: with `self_imitation`, an episode that reaches the goal is kept whole
+    /// when `done` ends it. Without it, nothing is kept.
+    pub fn note_step(&mut self, actor: u32, obs: &[f64], action: &[f64], reward: f64, done: bool) {
+        if self.config.self_imitation > 0.0 {
+            self.own_successes.push(actor, obs, action, reward, done);
         }
     }
 
@@ -942,6 +990,9 @@ impl Td3 {
                         let g = greedy.unwrap_or_else(|| self.greedy_targets(p, &s, &raw, rows));
                         loss += self.greedy_pull(g, rows, 1.0 - w, &mut grads);
                     }
+                    if c.self_imitation > 0.0 && !self.own_successes.is_empty() {
+                        loss += self.self_imitation_term(potential, &mut grads);
+                    }
                     loss
                 }
             };
@@ -1212,6 +1263,49 @@ impl Td3 {
         Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, grads, threads);
         self.scratch.actor_tape = tape;
         loss / rows as f32
+    }
+
+    /// `self_imitation * mean(keep * (pi(s) - a)^2)` over steps drawn from the learner's own
+    /// episodes that reached the goal, `keep` where the step's return exceeds the critic's
+    /// value of it (with the shaped critic, `Q1 + Phi`): its value, with its gradient added
+    /// to `grads`. Sets `self_imitation_kept`.
+    fn self_imitation_term(&mut self, potential: Option<&dyn Potential>, grads: &mut [f32]) -> f32 {
+        let (n, m, threads) = (self.obs_dim, self.act_dim, self.threads);
+        let c = &self.config;
+        let (weight, rows) = (c.self_imitation as f32, c.self_imitation_batch.max(1));
+        let steps = self.own_successes.sample(rows, &mut self.rng);
+        let s = self.norm.normalize(&steps.obs);
+        let mut value = self.q1(&s, &steps.action, rows);
+        if let Some(p) = potential.filter(|_| self.config.shaped_critic) {
+            for (v, phi) in value
+                .iter_mut()
+                .zip(p.values(&steps.obs, &steps.action, n, m))
+            {
+                *v += phi;
+            }
+        }
+        let keep: Vec<f32> = steps
+            .ret
+            .iter()
+            .zip(&value)
+            .map(|(r, v)| if r > v { 1.0 } else { 0.0 })
+            .collect();
+        self.self_imitation_kept = keep.iter().sum::<f32>() / rows as f32;
+        let mut pi = Vec::new();
+        let mut tape = std::mem::take(&mut self.scratch.actor_tape);
+        Self::pi(&self.actor, &s, rows, &mut tape, threads, &mut pi);
+        let mut loss = 0.0f32;
+        let mut dpi = vec![0.0; rows * m];
+        for r in 0..rows {
+            for j in 0..m {
+                let e = pi[r * m + j] - steps.action[r * m + j];
+                loss += keep[r] * e * e;
+                dpi[r * m + j] = weight * 2.0 * e * keep[r] / rows as f32;
+            }
+        }
+        Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, grads, threads);
+        self.scratch.actor_tape = tape;
+        weight * loss / rows as f32
     }
 
     /// `weight * mean(pi(s)^2)` over the batch's normalised states: its value, with its

@@ -69,6 +69,10 @@ impl BurnTd3 {
             config.fade_evidence == 0 && config.fade_deadline == 0,
             "the burn reference's fade has no cap or deadline (learn.td3.fade_evidence = 0, fade_deadline = 0)"
         );
+        assert!(
+            config.self_imitation == 0.0,
+            "the burn reference has no self-imitation (learn.td3.self_imitation = 0)"
+        );
         let device = Device::flex().autodiff();
         let mut rng = Rng::new(config.seed);
         let sizes = |i: usize, o: usize| {

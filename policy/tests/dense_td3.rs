@@ -1002,3 +1002,92 @@ fn where_the_search_beats_the_actor_the_gate_leaves_the_pull_alone() {
         "with the gate the actor is {gated} from the higher peak, without it {ungated}"
     );
 }
+
+/// The mean distance of the actor's action from `action` over `states`.
+fn distance_to(td3: &Td3, states: &[Vec<f64>], action: &[f32]) -> f32 {
+    states
+        .iter()
+        .map(|s| {
+            td3.act(s)
+                .iter()
+                .zip(action)
+                .map(|(a, t)| (a - t).powi(2))
+                .sum::<f32>()
+                .sqrt()
+        })
+        .sum::<f32>()
+        / states.len() as f32
+}
+
+#[test]
+fn self_imitation_pulls_the_actor_to_its_own_rewarded_actions_where_their_return_beats_the_critic()
+{
+    let mut rng = Rng::new(31);
+    let buffer = buffer(&mut rng);
+    let states: Vec<Vec<f64>> = (0..20)
+        .map(|_| (0..N).map(|_| rng.normal()).collect())
+        .collect();
+    let action = [0.7f32, -0.5, 0.3];
+    let action64: Vec<f64> = action.iter().map(|&a| f64::from(a)).collect();
+    // A learner of 300 updates that notes one 20-step episode of `rewards` (its last at the
+    // goal, 0) from one of its actors, and a miss of another actor's between its steps.
+    let train = |weight: f64, rewards: &dyn Fn(usize) -> f64| {
+        let mut td3 = Td3::new(
+            Td3Config {
+                self_imitation: weight,
+                self_imitation_batch: 32,
+                ..config()
+            },
+            N,
+            M,
+        );
+        for (t, s) in states.iter().enumerate() {
+            td3.norm.update(s);
+            let last = t + 1 == states.len();
+            td3.note_step(7, s, &action64, rewards(t), last);
+            td3.note_step(8, s, &[0.0; M], -1.0, last);
+        }
+        let mut sampler = Rng::new(5);
+        let mut kept = Vec::new();
+        for _ in 0..300 {
+            td3.update(&buffer.sample(64, &mut sampler), None, None);
+            kept.push(td3.self_imitation_kept);
+        }
+        let kept = kept.iter().sum::<f32>() / kept.len() as f32;
+        (distance_to(&td3, &states, &action), kept, td3)
+    };
+    let paid = |t: usize| if t == 19 { 0.0 } else { -0.1 };
+    let (off, _, plain) = train(0.0, &paid);
+    assert!(
+        plain.own_successes.is_empty(),
+        "without self-imitation nothing is kept"
+    );
+    let (on, kept, td3) = train(2.0, &paid);
+    assert_eq!(
+        (td3.own_successes.len(), td3.own_successes.episodes()),
+        (20, 1),
+        "the goal-reaching episode is kept whole and the miss is not"
+    );
+    println!("distance to the rewarded action: {off:.3} without, {on:.3} with (kept {kept:.2})");
+    assert!(
+        kept > 0.5,
+        "returns near 0 beat the critic's values: kept {kept}"
+    );
+    assert!(
+        on < 0.5 * off,
+        "the pull did not bring the actor to its rewarded action: {on} against {off}"
+    );
+    // The same episode with returns far below anything the critic believes: the filter
+    // drops nearly every step, and the actor ends near where it would without the term.
+    let dear = |t: usize| if t == 19 { 0.0 } else { -1000.0 };
+    let (filtered, kept, _) = train(2.0, &dear);
+    println!("with returns of -1000 a step: {filtered:.3} (kept {kept:.2})");
+    assert!(
+        kept < 0.1,
+        "steps the critic values above their return still pulled: kept {kept}"
+    );
+    assert!(
+        filtered > 0.8 * off,
+        "the filtered term still pulled: {filtered} against {off} without"
+    );
+}

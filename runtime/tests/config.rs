@@ -200,6 +200,46 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
         msg.contains("learn.td3.fade_deadline") && msg.contains("fade_on_reward"),
         "{msg}"
     );
+    // Self-imitation: a finite weight of at least 0, a batch, and the method's objective.
+    for (set, named) in [
+        (
+            &["learn.td3.self_imitation=-1"][..],
+            "learn.td3.self_imitation",
+        ),
+        (
+            &[
+                "learn.td3.self_imitation=1",
+                "learn.td3.self_imitation_batch=0",
+            ][..],
+            "learn.td3.self_imitation_batch",
+        ),
+        (
+            &[
+                "learn.td3.self_imitation=1",
+                "learn.td3.objective=\"td3_bc\"",
+            ][..],
+            "learn.td3.objective",
+        ),
+        (
+            &["learn.td3.self_imitation=1", "learn.gail.enabled=true"][..],
+            "GAIL",
+        ),
+    ] {
+        let msg = load(None, None, &sets(set)).unwrap_err().to_string();
+        assert!(msg.contains(named), "{set:?}: {msg}");
+    }
+    let td3 = load(
+        None,
+        None,
+        &sets(&[
+            "learn.td3.self_imitation=0.5",
+            "learn.td3.self_imitation_batch=16",
+        ]),
+    )
+    .unwrap()
+    .learn
+    .td3;
+    assert_eq!((td3.self_imitation, td3.self_imitation_batch), (0.5, 16));
     // The memory of the search and its gate need a search.
     for key in ["greedy_memory", "greedy_gate"] {
         let msg = load(

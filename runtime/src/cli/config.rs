@@ -765,6 +765,27 @@ impl Config {
                 "learn.td3.fade_evidence with learn.td3.critic_fade = 0: there is no fade to cap; set a fade".into(),
             ));
         }
+        if !(td3.self_imitation.is_finite() && td3.self_imitation >= 0.0) {
+            return Err(ConfigError::Invalid(format!(
+                "learn.td3.self_imitation = {}: the weight of the actor's pull to its own rewarded actions must be a finite number >= 0 (0: off)",
+                td3.self_imitation
+            )));
+        }
+        if td3.self_imitation > 0.0 && td3.self_imitation_batch == 0 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.self_imitation_batch = 0 with learn.td3.self_imitation > 0: no kept step would be drawn; set a batch of at least 1".into(),
+            ));
+        }
+        if td3.self_imitation > 0.0 && td3.objective != advice_policy::td3::Objective::Td3 {
+            return Err(ConfigError::Invalid(
+                "learn.td3.self_imitation with a baseline objective (learn.td3.objective = \"bc\" or \"td3_bc\"): the pull joins the method's objective Q + Phi only; set objective = \"td3\" or self_imitation = 0".into(),
+            ));
+        }
+        if td3.self_imitation > 0.0 && g.enabled {
+            return Err(ConfigError::Invalid(
+                "learn.td3.self_imitation with GAIL (train.method = \"gail\"): its steps' returns would be the task's while its critic learns the discriminator's; set self_imitation = 0".into(),
+            ));
+        }
         if td3.actor_ascent && td3.shaped_critic {
             return Err(ConfigError::Invalid(
                 "learn.td3.actor_ascent with learn.td3.shaped_critic = true: the shaped critic's value carries -Phi, which only Phi itself cancels in the actor's objective; set shaped_critic = false".into(),

@@ -238,6 +238,7 @@ impl Learner<'_> {
     ) {
         self.td3.norm.update(obs);
         self.td3.note_reward(reward);
+        self.td3.note_step(actor, obs, action, reward, done);
         self.fold(actor, obs, action, reward, next_obs, done);
     }
 
@@ -590,6 +591,9 @@ pub fn run(config: &LearnSetup<'_>, start: Start<'_>) -> Result<()> {
                 "charts/phi_mean": last.phi_mean,
                 "charts/shaping_mean": last.shaping_mean,
                 "charts/targets_clipped": last.clipped_share,
+                "charts/self_imitation_steps": learner.td3.own_successes.len(),
+                "charts/self_imitation_episodes": learner.td3.own_successes.episodes(),
+                "charts/self_imitation_kept": learner.td3.self_imitation_kept,
                 "charts/updates": learner.td3.updates,
                 "charts/updates_skipped": learner.td3.skipped,
                 "charts/critic_weight": learner.td3.critic_weight(learner.potential.is_some()),
