@@ -1232,7 +1232,7 @@ impl Td3 {
     /// only where the critic rates the demonstrated action above the actor's with `q_filter`
     /// (and `td3_bc`); its value, with its gradient added to `grads`.
     fn bc_term(&mut self, (o, a): &(Vec<f32>, Vec<f32>), grads: &mut [f32]) -> f32 {
-        let (n, m, threads) = (self.obs_dim, self.act_dim, self.threads);
+        let (n, threads) = (self.obs_dim, self.threads);
         let rows = o.len() / n;
         let s = self.norm.normalize(o);
         let mut pi = Vec::new();
@@ -1249,6 +1249,22 @@ impl Td3 {
         } else {
             vec![1.0; rows]
         };
+        self.imitation_term(tape, &pi, a, &keep, 1.0, grads)
+    }
+
+    /// `weight * mean(keep * |pi - a|^2)` over the `keep.len()` rows of the actor's actions
+    /// `pi` (its forward pass in `tape`) against the actions `a`: its value, with its gradient
+    /// added to `grads`. The tape goes back to the scratch.
+    fn imitation_term(
+        &mut self,
+        mut tape: Tape,
+        pi: &[f32],
+        a: &[f32],
+        keep: &[f32],
+        weight: f32,
+        grads: &mut [f32],
+    ) -> f32 {
+        let (m, rows) = (self.act_dim, keep.len());
         let mut loss = 0.0f32;
         let mut dpi = vec![0.0; rows * m];
         for r in 0..rows {
@@ -1256,13 +1272,13 @@ impl Td3 {
             for j in 0..m {
                 let e = pi[r * m + j] - a[r * m + j];
                 error += e * e;
-                dpi[r * m + j] = 2.0 * e * keep[r] / rows as f32;
+                dpi[r * m + j] = weight * 2.0 * e * keep[r] / rows as f32;
             }
             loss += error * keep[r];
         }
-        Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, grads, threads);
+        Self::actor_backward(&self.actor, &mut tape, pi, &mut dpi, grads, self.threads);
         self.scratch.actor_tape = tape;
-        loss / rows as f32
+        weight * loss / rows as f32
     }
 
     /// `self_imitation * mean(keep * (pi(s) - a)^2)` over steps drawn from the learner's own
@@ -1272,11 +1288,15 @@ impl Td3 {
     fn self_imitation_term(&mut self, potential: Option<&dyn Potential>, grads: &mut [f32]) -> f32 {
         let (n, m, threads) = (self.obs_dim, self.act_dim, self.threads);
         let c = &self.config;
-        let (weight, rows) = (c.self_imitation as f32, c.self_imitation_batch.max(1));
+        let (weight, rows, shaped) = (
+            c.self_imitation as f32,
+            c.self_imitation_batch.max(1),
+            c.shaped_critic,
+        );
         let steps = self.own_successes.sample(rows, &mut self.rng);
         let s = self.norm.normalize(&steps.obs);
         let mut value = self.q1(&s, &steps.action, rows);
-        if let Some(p) = potential.filter(|_| self.config.shaped_critic) {
+        if let Some(p) = potential.filter(|_| shaped) {
             for (v, phi) in value
                 .iter_mut()
                 .zip(p.values(&steps.obs, &steps.action, n, m))
@@ -1294,18 +1314,7 @@ impl Td3 {
         let mut pi = Vec::new();
         let mut tape = std::mem::take(&mut self.scratch.actor_tape);
         Self::pi(&self.actor, &s, rows, &mut tape, threads, &mut pi);
-        let mut loss = 0.0f32;
-        let mut dpi = vec![0.0; rows * m];
-        for r in 0..rows {
-            for j in 0..m {
-                let e = pi[r * m + j] - steps.action[r * m + j];
-                loss += keep[r] * e * e;
-                dpi[r * m + j] = weight * 2.0 * e * keep[r] / rows as f32;
-            }
-        }
-        Self::actor_backward(&self.actor, &mut tape, &pi, &mut dpi, grads, threads);
-        self.scratch.actor_tape = tape;
-        weight * loss / rows as f32
+        self.imitation_term(tape, &pi, &steps.action, &keep, weight, grads)
     }
 
     /// `weight * mean(pi(s)^2)` over the batch's normalised states: its value, with its
