@@ -240,6 +240,29 @@ fn wrong_types_bad_syntax_and_conflicts_are_refused() {
     .learn
     .td3;
     assert_eq!((td3.self_imitation, td3.self_imitation_batch), (0.5, 16));
+    // The successful demonstrations' share: below 0.95, and not beside successful_only.
+    for (set, named) in [
+        (
+            &["potential.successful_share=-0.1"][..],
+            "potential.successful_share",
+        ),
+        (&["potential.successful_share=0.99"][..], "0.95"),
+        (&["potential.successful_share=nan"][..], "successful_share"),
+        (
+            &[
+                "potential.successful_share=0.5",
+                "potential.successful_only=true",
+            ][..],
+            "successful_only",
+        ),
+    ] {
+        let msg = load(None, None, &sets(set)).unwrap_err().to_string();
+        assert!(msg.contains(named), "{set:?}: {msg}");
+    }
+    let potential = load(None, None, &sets(&["potential.successful_share=0.5"]))
+        .unwrap()
+        .potential;
+    assert_eq!(potential.successful_share, 0.5);
     // The memory of the search and its gate need a search.
     for key in ["greedy_memory", "greedy_gate"] {
         let msg = load(

@@ -659,3 +659,60 @@ fn a_potential_fitted_to_the_successful_demonstrations_leaves_the_failed_ones_ou
     );
     assert!(!dir.join("potential.safetensors").exists());
 }
+
+#[test]
+fn a_potential_with_the_successful_share_weights_the_successes_and_keeps_the_failed_ones() {
+    // Three demonstrators in four aim 40 mm beside the hole and push on the fixture.
+    let file = temp("peg2d-missing-75.mcap");
+    let all = record_peg2d(&["expert.fail_share=0.75"], 12, 5, &file);
+    let good_steps = all.successful().steps.len();
+    assert!(
+        good_steps > 0 && good_steps < all.steps.len() / 2,
+        "{good_steps} of {} steps successful",
+        all.steps.len()
+    );
+    // The repeat is the least whole number that makes the successful steps half of all.
+    let (weighted, repeat) = all.successful_weighted(0.5);
+    let other = all.steps.len() - good_steps;
+    assert!(repeat > 1 && repeat * good_steps >= other, "{repeat}");
+    assert!((repeat - 1) * good_steps < other, "{repeat}");
+    assert_eq!(weighted.steps.len(), other + repeat * good_steps);
+    assert_eq!(weighted.episodes, all.episodes);
+    // The originals come first, in order; the copies are the successful steps.
+    assert_eq!(weighted.steps[..all.steps.len()], all.steps[..]);
+    let good = all.successful();
+    assert!(
+        weighted.steps[all.steps.len()..]
+            .chunks(good_steps)
+            .all(|copy| copy == &good.steps[..])
+    );
+    // A share already met, and a file of which none succeeds: nothing repeated.
+    assert_eq!(all.successful_weighted(0.1).1, 1);
+    let none = temp("peg2d-none-75.mcap");
+    let failed = record_peg2d(&["expert.fail_share=1.0"], 3, 3, &none);
+    let (same, one) = failed.successful_weighted(0.5);
+    assert_eq!((one, same.steps.len()), (1, failed.steps.len()));
+    // The same flow fitted to every demonstration once and with the successful ones at half:
+    // the second rates the failed demonstrators' pairs lower against the successful ones'.
+    let flow = |dir: &str, share: &str| {
+        let sets = [
+            "potential.flow.hidden=32",
+            "potential.flow.steps=300",
+            "potential.flow.lr=0.001",
+            "potential.observation=[0, 1]",
+            share,
+        ];
+        train("flow", &file, dir, &sets).1
+    };
+    let every = flow("phi-share-0", "potential.successful_share=0");
+    let (every_good, every_failed) = phi_by_outcome(&every, &all);
+    let half = flow("phi-share-half", "potential.successful_share=0.5");
+    let (half_good, half_failed) = phi_by_outcome(&half, &all);
+    println!(
+        "successful at half: {half_good:.3} vs {half_failed:.3}; each once: {every_good:.3} vs {every_failed:.3}"
+    );
+    assert!(
+        half_good - half_failed > every_good - every_failed + 0.2,
+        "successful at half: {half_good:.3} vs {half_failed:.3}; each once: {every_good:.3} vs {every_failed:.3}"
+    );
+}

@@ -553,6 +553,17 @@ impl Config {
             -1,
             100_000,
         )?;
+        range(
+            "potential.successful_share",
+            self.potential.successful_share,
+            0.0,
+            0.95,
+        )?;
+        if self.potential.successful_share > 0.0 && self.potential.successful_only {
+            return Err(ConfigError::Invalid(
+                "potential.successful_share weights the successful demonstrations among every one; with potential.successful_only = true there are no others: set one of the two".into(),
+            ));
+        }
         let columns = &self.potential.observation;
         if !columns.is_empty() {
             let obs_dim = crate::tasks::Task::new(self.task.clone()).obs_dim();

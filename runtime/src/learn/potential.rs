@@ -41,6 +41,13 @@ pub struct PotentialConfig {
     /// the paper.
     #[serde(default)]
     pub successful_only: bool,
+    /// The least share of the fitted pairs that the demonstrations reaching the goal make:
+    /// their pairs are repeated a whole number of times until they do
+    /// ([`demo::Demos::successful_weighted`], after `rest_steps`). 0: each pair once, as the
+    /// paper. Between every demonstration and the successful ones only: the failed ones keep
+    /// the potential's support, the successful ones its highest density.
+    #[serde(default)]
+    pub successful_share: f64,
 }
 
 fn one() -> usize {
@@ -136,14 +143,31 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
         );
     }
     let rest_steps = config.potential.rest_steps;
-    let (obs, actions, n, m) = kept_arrays(&read, rest_steps);
-    if rest_count(rest_steps).is_some() {
+    let trimmed = match rest_count(rest_steps) {
+        Some(rest) => {
+            let trimmed = read.rest_trimmed(rest);
+            println!(
+                "potential.rest_steps = {rest_steps}: {} of {} demonstration pairs kept",
+                trimmed.steps.len(),
+                read.steps.len()
+            );
+            trimmed
+        }
+        None => read,
+    };
+    let share = config.potential.successful_share;
+    let weighted = if share > 0.0 {
+        let (weighted, repeat) = trimmed.successful_weighted(share);
         println!(
-            "potential.rest_steps = {rest_steps}: {} of {} demonstration pairs kept",
-            obs.len() / n,
-            read.steps.len()
+            "potential.successful_share = {share}: the successful demonstrations' pairs taken {repeat} times, {} pairs in all (from {})",
+            weighted.steps.len(),
+            trimmed.steps.len()
         );
-    }
+        weighted
+    } else {
+        trimmed
+    };
+    let (obs, actions, n, m) = arrays(&weighted);
     let task = crate::tasks::Task::new(config.task.clone());
     if (n, m) != (task.obs_dim(), task.act_dim()) {
         bail!(

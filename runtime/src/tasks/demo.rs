@@ -376,6 +376,50 @@ impl Demos {
         }
     }
 
+    /// The same demonstrations with the steps of the episodes that reach the goal (at any
+    /// step) repeated a whole number of times, the least that makes them at least `share` of
+    /// all steps, and that number. The copies follow the original steps, in order; the
+    /// episode records are unchanged. Where they already make `share`, or none reaches the
+    /// goal, nothing is repeated (1). A potential is a density of the pairs it is fitted to:
+    /// this weights the demonstrators' successes in it without leaving the failed ones out.
+    pub fn successful_weighted(&self, share: f64) -> (Demos, usize) {
+        let kept: std::collections::BTreeSet<u64> = self
+            .episodes
+            .iter()
+            .filter(|e| e.success || e.first_success.is_some())
+            .map(|e| e.episode)
+            .collect();
+        let good = self
+            .steps
+            .iter()
+            .filter(|s| kept.contains(&s.episode))
+            .count();
+        let other = self.steps.len() - good;
+        let repeat = if good == 0 || good as f64 >= share * self.steps.len() as f64 {
+            1
+        } else {
+            // The least k with k * good >= share * (k * good + other).
+            (share * other as f64 / ((1.0 - share) * good as f64))
+                .ceil()
+                .max(1.0) as usize
+        };
+        let mut steps = self.steps.clone();
+        for _ in 1..repeat {
+            steps.extend(
+                self.steps
+                    .iter()
+                    .filter(|s| kept.contains(&s.episode))
+                    .cloned(),
+            );
+        }
+        let weighted = Demos {
+            meta: self.meta.clone(),
+            steps,
+            episodes: self.episodes.clone(),
+        };
+        (weighted, repeat)
+    }
+
     /// The same demonstrations with at most `rest` steps of each episode kept after its first
     /// successful step (that step itself is kept): what an expert does once the task is done,
     /// at rest at the goal for the rest of its episode, is one state-action pair repeated, and
