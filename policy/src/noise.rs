@@ -38,6 +38,11 @@ impl ExplorationNoise {
         }
     }
 
+    /// The noise's standard deviation from the next draw on.
+    pub fn set_std(&mut self, std: f64) {
+        self.std = std;
+    }
+
     /// A new episode: the next draw starts the process anew.
     pub fn reset(&mut self) {
         self.fresh = true;

@@ -594,6 +594,12 @@ impl Config {
         range("control.exploration_noise", c.exploration_noise, 0.0, 2.0)?;
         range("control.noise_correlation", c.noise_correlation, 0.0, 0.999)?;
         range(
+            "control.exploration_after_success",
+            c.exploration_after_success,
+            0.0,
+            1.0,
+        )?;
+        range(
             "control.random_action_probability",
             c.random_action_probability,
             0.0,

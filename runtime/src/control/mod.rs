@@ -12,6 +12,7 @@
 //! Nothing on the tick allocates, locks, or waits for the learner (lockstep waiting, sim
 //! clock only, happens at an episode boundary and is not counted as tick work).
 
+mod explore;
 mod intake;
 mod report;
 pub mod schedule;

@@ -54,6 +54,11 @@ pub struct ControlConfig {
     pub noise_correlation: f64,
     /// Probability of a uniformly random action instead of the actor's.
     pub random_action_probability: f64,
+    /// Factor on `exploration_noise` and `random_action_probability` from the first training
+    /// episode of the run that ends successful on (a resumed run counts its log's): full
+    /// exploration until the goal is found, then nearer the evaluated policy. 1: unchanged.
+    #[serde(default = "unchanged")]
+    pub exploration_after_success: f64,
     /// Sim clock only: after every this many episodes wait for newer weights (0: never).
     pub lockstep_episodes: u64,
     /// Longest wait (wall seconds) for weights in lockstep before stopping.
@@ -137,4 +142,9 @@ pub struct DriverConfig {
     pub kind: DriverKind,
     /// How to reach the robot (kind = "fci").
     pub fci: FciConfig,
+}
+
+/// `exploration_after_success` that changes nothing.
+fn unchanged() -> f64 {
+    1.0
 }

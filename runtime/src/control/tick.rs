@@ -13,10 +13,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use advice_drivers::{ArmCommand, ArmDriver, RobotState};
-use advice_policy::noise::{ExplorationNoise, add_gaussian};
+use advice_policy::noise::add_gaussian;
 use advice_policy::{Actor, RandomPolicy, Rng};
 use crossbeam_channel::{Receiver, Sender};
 
+use super::explore::Exploration;
 use super::intake::ActivePolicy;
 use super::report::EvalReporter;
 use super::schedule::{Next, Schedule, ScheduleConfig};
@@ -73,9 +74,8 @@ pub struct Loop<D, C> {
     last_start: Option<f64>,
     rng: Rng,
     explore: Rng,
-    /// The training episodes' action noise (`control.exploration_noise`, correlated in time
-    /// by `control.noise_correlation`), drawn from `explore`.
-    noise: ExplorationNoise,
+    /// The training episodes' random actions and action noise, drawn from `explore`.
+    exploration: Exploration,
     obs: Vec<f64>,
     next_obs: Vec<f64>,
     action: Vec<f64>,
@@ -133,6 +133,8 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             episode_steps: task.config.episode_steps as u64,
         };
         let mut summary = ControlSummary::default();
+        // A resumed run whose log holds a successful training episode explores as after it.
+        let found = setup.resume.as_ref().is_some_and(|p| p.successes > 0);
         let mut explore = Rng::new(c.seed.wrapping_add(1));
         let mut eval_explore = Rng::new(c.seed ^ EVAL_NOISE_STREAM);
         let schedule = match &setup.resume {
@@ -169,7 +171,14 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             last_start: None,
             rng: Rng::new(c.seed),
             explore,
-            noise: ExplorationNoise::new(m, c.exploration_noise, c.noise_correlation),
+            exploration: Exploration::new(
+                m,
+                c.exploration_noise,
+                c.noise_correlation,
+                c.random_action_probability,
+                c.exploration_after_success,
+                found,
+            ),
             obs: vec![0.0; n],
             next_obs: vec![0.0; n],
             action: vec![0.0; m],
@@ -333,7 +342,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         };
         if self.tick == 0 || ended.is_some() {
             self.episode_start = state.time;
-            self.noise.reset();
+            self.exploration.reset();
         }
         self.choose_action(&state);
         self.log.send(LogRecord::Command {
@@ -393,13 +402,8 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             };
             add_gaussian(rng, c.eval_noise, &mut self.action);
         } else if matches!(self.policy, ActivePolicy::Actor(_)) {
-            if self.explore.uniform() < c.random_action_probability {
-                self.action
-                    .iter_mut()
-                    .for_each(|a| *a = self.explore.range(-1.0, 1.0));
-            } else {
-                self.noise.perturb(&mut self.explore, &mut self.action);
-            }
+            self.exploration
+                .perturb(&mut self.explore, &mut self.action);
         }
         let (arm, gripper) = self.task.command(&self.action, state);
         if let ArmCommand::CartesianVelocity(t) = arm {
@@ -487,6 +491,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             }
             self.summary.episodes += 1;
             self.summary.successes += u64::from(success);
+            self.exploration.episode_ended(success);
             self.summary.episodes
         };
         let msg = EpisodeMsg { seq, ..record };
