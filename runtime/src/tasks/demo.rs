@@ -349,16 +349,20 @@ pub struct Demos {
 }
 
 impl Demos {
+    /// The numbers of the episodes that reach the goal (at any step).
+    fn successful_episodes(&self) -> std::collections::BTreeSet<u64> {
+        self.episodes
+            .iter()
+            .filter(|e| e.success || e.first_success.is_some())
+            .map(|e| e.episode)
+            .collect()
+    }
+
     /// The demonstrations of the episodes that reach the goal (at any step), with their
     /// episode records; the others are left out. What a potential learns from a demonstrator
     /// that fails most of its episodes is mostly how it fails.
     pub fn successful(&self) -> Demos {
-        let kept: std::collections::BTreeSet<u64> = self
-            .episodes
-            .iter()
-            .filter(|e| e.success || e.first_success.is_some())
-            .map(|e| e.episode)
-            .collect();
+        let kept = self.successful_episodes();
         Demos {
             meta: self.meta.clone(),
             steps: self
@@ -383,12 +387,7 @@ impl Demos {
     /// goal, nothing is repeated (1). A potential is a density of the pairs it is fitted to:
     /// this weights the demonstrators' successes in it without leaving the failed ones out.
     pub fn successful_weighted(&self, share: f64) -> (Demos, usize) {
-        let kept: std::collections::BTreeSet<u64> = self
-            .episodes
-            .iter()
-            .filter(|e| e.success || e.first_success.is_some())
-            .map(|e| e.episode)
-            .collect();
+        let kept = self.successful_episodes();
         let good = self
             .steps
             .iter()
