@@ -1,5 +1,6 @@
 //! `advice potential`: trains a shaping potential offline from a demonstration MCAP.
 
+use std::borrow::Cow;
 use std::path::Path;
 
 use advice_policy::flow::FlowPotential;
@@ -95,12 +96,18 @@ pub fn demo_arrays(path: &Path) -> Result<(Vec<f32>, Vec<f32>, usize, usize)> {
     Ok(arrays(&demo::read(path)?))
 }
 
-/// [`arrays`] of the steps a `rest_steps` setting keeps ([`demo::Demos::rest_trimmed`]).
-pub fn kept_arrays(demos: &demo::Demos, rest_steps: i64) -> (Vec<f32>, Vec<f32>, usize, usize) {
+/// The steps a `rest_steps` setting keeps ([`demo::Demos::rest_trimmed`]); -1 borrows every
+/// step.
+pub fn kept(demos: &demo::Demos, rest_steps: i64) -> Cow<'_, demo::Demos> {
     match rest_count(rest_steps) {
-        Some(rest) => arrays(&demos.rest_trimmed(rest)),
-        None => arrays(demos),
+        Some(rest) => Cow::Owned(demos.rest_trimmed(rest)),
+        None => Cow::Borrowed(demos),
     }
+}
+
+/// [`arrays`] of the steps a `rest_steps` setting keeps ([`kept`]).
+pub fn kept_arrays(demos: &demo::Demos, rest_steps: i64) -> (Vec<f32>, Vec<f32>, usize, usize) {
+    arrays(&kept(demos, rest_steps))
 }
 
 /// Observations and actions of read demonstrations, row-major, with their widths.
@@ -143,18 +150,14 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
         );
     }
     let rest_steps = config.potential.rest_steps;
-    let trimmed = match rest_count(rest_steps) {
-        Some(rest) => {
-            let trimmed = read.rest_trimmed(rest);
-            println!(
-                "potential.rest_steps = {rest_steps}: {} of {} demonstration pairs kept",
-                trimmed.steps.len(),
-                read.steps.len()
-            );
-            trimmed
-        }
-        None => read,
-    };
+    let trimmed = kept(&read, rest_steps);
+    if let Cow::Owned(trimmed) = &trimmed {
+        println!(
+            "potential.rest_steps = {rest_steps}: {} of {} demonstration pairs kept",
+            trimmed.steps.len(),
+            read.steps.len()
+        );
+    }
     let share = config.potential.successful_share;
     let weighted = if share > 0.0 {
         let (weighted, repeat) = trimmed.successful_weighted(share);
@@ -163,7 +166,7 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
             weighted.steps.len(),
             trimmed.steps.len()
         );
-        weighted
+        Cow::Owned(weighted)
     } else {
         trimmed
     };
@@ -181,7 +184,7 @@ pub fn run(config: &PotentialSetup<'_>, kind: &str, demos: &Path, out: &Path) ->
     // The config's validation has checked the columns against the task's observation.
     let columns = &config.potential.observation;
     let (seen, seen_dim) = if columns.is_empty() {
-        (std::borrow::Cow::Borrowed(obs.as_slice()), n)
+        (Cow::Borrowed(obs.as_slice()), n)
     } else {
         println!(
             "potential.observation = {columns:?}: the potential sees {} of the {n} observation components",
