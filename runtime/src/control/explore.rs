@@ -32,14 +32,21 @@ impl Exploration {
         after_success: f64,
         found: bool,
     ) -> Self {
-        let scale = if found { after_success } else { 1.0 };
-        Self {
-            noise: ExplorationNoise::new(dim, std * scale, rho),
+        let mut exploration = Self {
+            noise: ExplorationNoise::new(dim, std, rho),
             std,
             random_probability,
             after_success,
             found,
-        }
+        };
+        exploration.noise.set_std(std * exploration.scale());
+        exploration
+    }
+
+    /// The factor on the exploration now: `after_success` once a training episode has
+    /// succeeded, 1 before.
+    fn scale(&self) -> f64 {
+        if self.found { self.after_success } else { 1.0 }
     }
 
     /// Whether a training episode of the run has ended successful.
@@ -50,11 +57,7 @@ impl Exploration {
 
     /// The probability of a random action now.
     pub fn random_probability(&self) -> f64 {
-        if self.found {
-            self.random_probability * self.after_success
-        } else {
-            self.random_probability
-        }
+        self.random_probability * self.scale()
     }
 
     /// A new episode: correlated noise starts anew.
@@ -66,7 +69,7 @@ impl Exploration {
     pub fn episode_ended(&mut self, success: bool) {
         if success && !self.found {
             self.found = true;
-            self.noise.set_std(self.std * self.after_success);
+            self.noise.set_std(self.std * self.scale());
         }
     }
 
