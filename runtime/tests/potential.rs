@@ -586,6 +586,19 @@ fn a_potential_on_some_observation_components_ignores_the_others_and_bad_lists_a
     assert!(err.contains("component 9"), "{err}");
 }
 
+/// A small flow on the peg's position fitted to `file` in `dir` with one more `key` setting;
+/// its folder.
+fn fit_small_flow(file: &std::path::Path, dir: &str, key: &str) -> PathBuf {
+    let sets = [
+        "potential.flow.hidden=32",
+        "potential.flow.steps=300",
+        "potential.flow.lr=0.001",
+        "potential.observation=[0, 1]",
+        key,
+    ];
+    train("flow", file, dir, &sets).1
+}
+
 /// Mean `Phi` of each demonstrated pair, split by whether its episode reached the goal:
 /// (successful episodes, failed ones).
 fn phi_by_outcome(dir: &std::path::Path, demos: &Demos) -> (f64, f64) {
@@ -623,19 +636,9 @@ fn a_potential_fitted_to_the_successful_demonstrations_leaves_the_failed_ones_ou
     assert_eq!(good.steps.len(), kept_steps);
     // The same flow fitted to every demonstration and to the successful ones: the second
     // rates the failed demonstrators' pairs lower against the successful ones'.
-    let flow = |dir: &str, only: &str| {
-        let sets = [
-            "potential.flow.hidden=32",
-            "potential.flow.steps=300",
-            "potential.flow.lr=0.001",
-            "potential.observation=[0, 1]",
-            only,
-        ];
-        train("flow", &file, dir, &sets).1
-    };
-    let every = flow("phi-every", "potential.successful_only=false");
+    let every = fit_small_flow(&file, "phi-every", "potential.successful_only=false");
     let (every_good, every_failed) = phi_by_outcome(&every, &all);
-    let only = flow("phi-successful", "potential.successful_only=true");
+    let only = fit_small_flow(&file, "phi-successful", "potential.successful_only=true");
     let (only_good, only_failed) = phi_by_outcome(&only, &all);
     assert!(
         only_good - only_failed > every_good - every_failed + 0.5,
@@ -694,19 +697,9 @@ fn a_potential_with_the_successful_share_weights_the_successes_and_keeps_the_fai
     assert_eq!((one, same.steps.len()), (1, failed.steps.len()));
     // The same flow fitted to every demonstration once and with the successful ones at half:
     // the second rates the failed demonstrators' pairs lower against the successful ones'.
-    let flow = |dir: &str, share: &str| {
-        let sets = [
-            "potential.flow.hidden=32",
-            "potential.flow.steps=300",
-            "potential.flow.lr=0.001",
-            "potential.observation=[0, 1]",
-            share,
-        ];
-        train("flow", &file, dir, &sets).1
-    };
-    let every = flow("phi-share-0", "potential.successful_share=0");
+    let every = fit_small_flow(&file, "phi-share-0", "potential.successful_share=0");
     let (every_good, every_failed) = phi_by_outcome(&every, &all);
-    let half = flow("phi-share-half", "potential.successful_share=0.5");
+    let half = fit_small_flow(&file, "phi-share-half", "potential.successful_share=0.5");
     let (half_good, half_failed) = phi_by_outcome(&half, &all);
     println!(
         "successful at half: {half_good:.3} vs {half_failed:.3}; each once: {every_good:.3} vs {every_failed:.3}"
