@@ -37,6 +37,7 @@ fn the_experts_succeed_with_the_faster_physics_and_record_the_same_bytes_twice()
         let policy_dt = config.policy_dt();
         config.use_fast_physics();
         assert_eq!(config.sim.dt, 0.004);
+        assert!(config.sim.merge_fixed_links, "{task}");
         assert!((config.policy_dt() - policy_dt).abs() < 1e-12, "{task}");
         config.validate().unwrap();
         let episodes = if task == "peg_insertion_real" {

@@ -47,6 +47,10 @@ pub struct SimConfig {
     /// empty scene fully open): 7 joints instead of 9, a cheaper step. Refused with pick and
     /// place, which grasps with the fingers. A gripper command then must ask for that width.
     pub rigid_fingers: bool,
+    /// Every link that hangs from its parent by a fixed joint merged into the parent (on the
+    /// Panda: the hand into link7), the same shapes and inertia in one body: one multibody
+    /// link fewer, a cheaper step, the same motion up to rounding.
+    pub merge_fixed_links: bool,
 }
 
 impl Default for SimConfig {
@@ -70,6 +74,7 @@ impl Default for SimConfig {
             posture_gain: 1.0,
             max_finger_force: 70.0,
             rigid_fingers: false,
+            merge_fixed_links: false,
         }
     }
 }

@@ -70,7 +70,7 @@ pub fn merge_fingers(
     Ok((out, merged))
 }
 
-fn to_origin(pose: &Isometry3<f64>) -> urdf_rs::Pose {
+pub(super) fn to_origin(pose: &Isometry3<f64>) -> urdf_rs::Pose {
     let (roll, pitch, yaw) = pose.rotation.euler_angles();
     let t = pose.translation.vector;
     urdf_rs::Pose {
@@ -90,7 +90,7 @@ fn tensor(i: &urdf_rs::Inertia) -> Matrix3<f64> {
 /// One rigid body's inertial from the hand's and a finger's (at `finger_in_hand`), in the
 /// hand's frame: the masses add, the centre of mass is their weighted mean, and each
 /// rotational inertia is rotated into the hand's axes and moved to it (parallel axes).
-fn combine(
+pub(super) fn combine(
     hand: &urdf_rs::Inertial,
     finger: &urdf_rs::Inertial,
     finger_in_hand: &Isometry3<f64>,

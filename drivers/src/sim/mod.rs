@@ -13,6 +13,7 @@
 
 mod config;
 mod fingers;
+mod merge;
 mod scene;
 
 pub use config::SimConfig;
@@ -91,7 +92,12 @@ pub struct SimArm {
     /// Robot bodies moved by joint i are `bodies[i..]` (serial arm, then hand and fingers).
     bodies: Vec<RigidBodyHandle>,
     link_names: Vec<(String, RigidBodyHandle)>,
+    /// Links merged into others (`sim.merge_fixed_links`): name, carrier body, pose in it.
+    carried: Vec<(String, RigidBodyHandle, Isometry3<f64>)>,
+    /// The body the hand is part of (its own, or link7's with `sim.merge_fixed_links`), and
+    /// the hand's pose in it.
     hand: RigidBodyHandle,
+    hand_in_body: Isometry3<f64>,
     /// The TCP in the hand link's frame.
     hand_to_tcp: Isometry3<f64>,
     object: Option<RigidBodyHandle>,
@@ -118,6 +124,14 @@ fn to_iso(p: &Pose) -> Isometry3<f64> {
         UnitQuaternion::new_normalize(Quaternion::new(
             r.w as f64, r.x as f64, r.y as f64, r.z as f64,
         )),
+    )
+}
+
+fn iso_to_pose(p: &Isometry3<f64>) -> Pose {
+    let (t, r) = (p.translation.vector, p.rotation);
+    Pose::from_parts(
+        Vector::new(t.x as f32, t.y as f32, t.z as f32),
+        rapier3d::math::Rotation::from_xyzw(r.i as f32, r.j as f32, r.k as f32, r.w as f32),
     )
 }
 
@@ -185,6 +199,13 @@ impl SimArm {
             ..Default::default()
         };
         let urdf = rigid.as_ref().map_or(model.urdf(), |(_, robot, _)| robot);
+        let (urdf, carried) = if config.merge_fixed_links {
+            let (robot, carried) = merge::merge_fixed_links(urdf);
+            (std::borrow::Cow::Owned(robot), carried)
+        } else {
+            (std::borrow::Cow::Borrowed(urdf), Vec::new())
+        };
+        let urdf = urdf.as_ref();
         let robot = UrdfRobot::from_robot(urdf, options, Path::new("."));
         let joint_names: Vec<String> = robot
             .joints
@@ -229,7 +250,14 @@ impl SimArm {
             Some(_) => None,
             None => Some([joint(PANDA_FINGERS[0])?, joint(PANDA_FINGERS[1])?]),
         };
-        let hand = link(PANDA_HAND)?;
+        let carried = carried
+            .into_iter()
+            .map(|c| Ok((c.name, link(&c.carrier)?, c.pose)))
+            .collect::<Result<Vec<_>, SimError>>()?;
+        let (hand, hand_in_body) = match carried.iter().find(|(n, _, _)| n == PANDA_HAND) {
+            Some((_, body, pose)) => (*body, *pose),
+            None => (link(PANDA_HAND)?, Isometry3::identity()),
+        };
         let mut bodies = Vec::new();
         for j in chain.joints.iter() {
             let child = &urdf
@@ -266,7 +294,9 @@ impl SimArm {
             rigid: rigid.map(|(opening, _, merged)| (opening, merged)),
             bodies,
             link_names,
+            carried,
             hand,
+            hand_in_body,
             hand_to_tcp,
             object: None,
             nominal: PANDA_READY,
@@ -401,7 +431,9 @@ impl SimArm {
                     (s.peg_side / 2.0) as f32,
                     (s.peg_length / 2.0) as f32,
                 )
-                .translation(Vector::new(0.0, 0.0, centre as f32))
+                .position(iso_to_pose(
+                    &(self.hand_in_body * Translation3::new(0.0, 0.0, centre)),
+                ))
                 .density(0.0)
                 .friction(s.friction as f32)
                 .collision_groups(groups(ARM, WORLD | OBJECT));
@@ -515,7 +547,7 @@ impl SimArm {
 
     /// Pose of the hand link as simulated.
     pub fn hand_pose(&self) -> Isometry3<f64> {
-        to_iso(self.world.bodies[self.hand].position())
+        to_iso(self.world.bodies[self.hand].position()) * self.hand_in_body
     }
 
     /// The tip of the held peg (peg-in-hole scene), as simulated.
@@ -553,10 +585,16 @@ impl SimArm {
     pub fn link_poses(&self) -> impl Iterator<Item = (&str, Isometry3<f64>)> {
         let hand = self.hand_pose();
         let merged = self.rigid.iter().flat_map(|(_, links)| links);
+        let body = |h: &RigidBodyHandle| to_iso(self.world.bodies[*h].position());
         self.link_names
             .iter()
-            .map(|(n, h)| (n.as_str(), to_iso(self.world.bodies[*h].position())))
+            .map(move |(n, h)| (n.as_str(), body(h)))
             .chain(merged.map(move |(n, pose)| (n.as_str(), hand * pose)))
+            .chain(
+                self.carried
+                    .iter()
+                    .map(move |(n, h, pose)| (n.as_str(), body(h) * pose)),
+            )
     }
 
     fn joint_coord(&self, h: MultibodyJointHandle, axis: usize) -> (f64, f64) {

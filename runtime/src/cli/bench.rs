@@ -792,12 +792,17 @@ pub fn run_compare(
         }
         for (((task, _), config), (episode, physics)) in variants.iter().zip(&configs).zip(&ours) {
             let setting = format!(
-                "dt {} ms{}{}",
+                "dt {} ms{}{}{}",
                 config.sim.dt * 1e3,
                 if config.sim.solver_iterations > 1 {
                     format!(" of {} substeps", config.sim.solver_iterations)
                 } else {
                     String::new()
+                },
+                if config.sim.merge_fixed_links {
+                    ", hand in link7"
+                } else {
+                    ""
                 },
                 if config.sim.rigid_fingers {
                     ", rigid fingers"

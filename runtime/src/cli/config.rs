@@ -854,14 +854,16 @@ impl Config {
 
     /// The faster physics of docs/sim.md, at the same policy rate: 4 ms steps of four 1 ms
     /// solver substeps (the contact solver keeps its 1 ms; the arm's controller and the loop
-    /// run at 250 Hz), and on the peg tasks rigid fingers. As settings, for a 10 Hz task:
-    /// `sim.dt=0.004 sim.solver_iterations=4 task.policy_period=25 sim.rigid_fingers=true`
-    /// (`false` on pick and place).
+    /// run at 250 Hz), the fixed links merged into their parents, and on the peg tasks rigid
+    /// fingers. As settings, for a 10 Hz task: `sim.dt=0.004 sim.solver_iterations=4
+    /// task.policy_period=25 sim.merge_fixed_links=true sim.rigid_fingers=true` (`false` on
+    /// pick and place).
     pub fn use_fast_physics(&mut self) {
         let policy_dt = self.policy_dt();
         self.sim.dt = 0.004;
         self.sim.solver_iterations = 4;
         self.task.policy_period = (policy_dt / self.sim.dt).round().max(1.0) as usize;
+        self.sim.merge_fixed_links = true;
         self.sim.rigid_fingers = self.task.kind != TaskKind::PickAndPlace;
     }
 }
