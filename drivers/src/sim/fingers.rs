@@ -56,18 +56,25 @@ pub fn merge_fingers(
             .iter_mut()
             .find(|l| l.name == PANDA_HAND)
             .ok_or_else(|| format!("no link `{PANDA_HAND}`"))?;
-        for mut c in finger.collision {
-            c.origin = to_origin(&(finger_in_hand * origin_to_isometry(&c.origin)));
-            hand.collision.push(c);
-        }
-        for mut v in finger.visual {
-            v.origin = to_origin(&(finger_in_hand * origin_to_isometry(&v.origin)));
-            hand.visual.push(v);
-        }
-        hand.inertial = combine(&hand.inertial, &finger.inertial, &finger_in_hand);
-        merged.push((finger.name, finger_in_hand));
+        let name = finger.name.clone();
+        absorb(hand, finger, &finger_in_hand);
+        merged.push((name, finger_in_hand));
     }
     Ok((out, merged))
+}
+
+/// `link`, at `pose` in `carrier`'s frame, made part of `carrier`: its collision shapes and
+/// visuals in the same places, its inertial added to the carrier's.
+pub(super) fn absorb(carrier: &mut urdf_rs::Link, link: urdf_rs::Link, pose: &Isometry3<f64>) {
+    for mut c in link.collision {
+        c.origin = to_origin(&(pose * origin_to_isometry(&c.origin)));
+        carrier.collision.push(c);
+    }
+    for mut v in link.visual {
+        v.origin = to_origin(&(pose * origin_to_isometry(&v.origin)));
+        carrier.visual.push(v);
+    }
+    carrier.inertial = combine(&carrier.inertial, &link.inertial, pose);
 }
 
 pub(super) fn to_origin(pose: &Isometry3<f64>) -> urdf_rs::Pose {
@@ -90,7 +97,7 @@ fn tensor(i: &urdf_rs::Inertia) -> Matrix3<f64> {
 /// One rigid body's inertial from the hand's and a finger's (at `finger_in_hand`), in the
 /// hand's frame: the masses add, the centre of mass is their weighted mean, and each
 /// rotational inertia is rotated into the hand's axes and moved to it (parallel axes).
-pub(super) fn combine(
+fn combine(
     hand: &urdf_rs::Inertial,
     finger: &urdf_rs::Inertial,
     finger_in_hand: &Isometry3<f64>,

@@ -14,7 +14,7 @@ use nalgebra::Isometry3;
 
 use advice_urdf::{origin_to_isometry, urdf_rs};
 
-use super::fingers::{combine, to_origin};
+use super::fingers::{absorb, to_origin};
 
 /// A link taken into another: its name, the link that now carries it, and its pose in that
 /// link's frame.
@@ -54,15 +54,7 @@ pub fn merge_fixed_links(robot: &urdf_rs::Robot) -> (urdf_rs::Robot, Vec<Carried
             out.links.insert(child_index, link);
             continue;
         };
-        for mut c in link.collision {
-            c.origin = to_origin(&(in_parent * origin_to_isometry(&c.origin)));
-            carrier.collision.push(c);
-        }
-        for mut v in link.visual {
-            v.origin = to_origin(&(in_parent * origin_to_isometry(&v.origin)));
-            carrier.visual.push(v);
-        }
-        carrier.inertial = combine(&carrier.inertial, &link.inertial, &in_parent);
+        absorb(carrier, link, &in_parent);
         for j in out.joints.iter_mut().filter(|j| j.parent.link == child) {
             j.parent.link = parent.clone();
             j.origin = to_origin(&(in_parent * origin_to_isometry(&j.origin)));
