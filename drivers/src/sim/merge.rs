@@ -148,11 +148,8 @@ mod tests {
 
     #[test]
     fn a_robot_without_fixed_joints_is_unchanged() {
-        let model = RobotModel::panda();
-        let mut robot = model.urdf().clone();
-        let (once, _) = merge_fixed_links(&robot);
-        robot = once.clone();
-        let (twice, carried) = merge_fixed_links(&robot);
+        let (once, _) = merge_fixed_links(RobotModel::panda().urdf());
+        let (twice, carried) = merge_fixed_links(&once);
         assert!(carried.is_empty());
         assert_eq!(twice.links.len(), once.links.len());
         assert_eq!(twice.joints.len(), once.joints.len());
