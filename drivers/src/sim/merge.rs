@@ -34,48 +34,49 @@ pub struct CarriedLink {
 /// them anyway).
 pub fn merge_fixed_links(robot: &urdf_rs::Robot) -> (urdf_rs::Robot, Vec<CarriedLink>) {
     let mut out = robot.clone();
-    let mut carried: Vec<(CarriedLink, bool)> = Vec::new();
-    while let Some(index) = out
-        .joints
-        .iter()
-        .position(|j| matches!(j.joint_type, urdf_rs::JointType::Fixed))
-    {
+    let mut carried: Vec<CarriedLink> = Vec::new();
+    let is_link = |robot: &urdf_rs::Robot, name: &str| robot.links.iter().any(|l| l.name == name);
+    // A fixed joint between two links of the robot (one to a link that is not there is left).
+    while let Some(index) = out.joints.iter().position(|j| {
+        matches!(j.joint_type, urdf_rs::JointType::Fixed)
+            && j.parent.link != j.child.link
+            && is_link(&out, &j.parent.link)
+            && is_link(&out, &j.child.link)
+    }) {
         let joint = out.joints.remove(index);
         let (parent, child) = (joint.parent.link, joint.child.link);
         let in_parent = origin_to_isometry(&joint.origin);
-        let Some(child_index) = out.links.iter().position(|l| l.name == child) else {
-            continue;
-        };
+        let child_index = out
+            .links
+            .iter()
+            .position(|l| l.name == child)
+            .expect("a link");
         let link = out.links.remove(child_index);
         let empty =
             link.collision.is_empty() && link.visual.is_empty() && link.inertial.mass.value == 0.0;
-        let Some(carrier) = out.links.iter_mut().find(|l| l.name == parent) else {
-            // A fixed joint to a parent that is not a link: keep the child as it was.
-            out.links.insert(child_index, link);
-            continue;
-        };
+        let carrier = out
+            .links
+            .iter_mut()
+            .find(|l| l.name == parent)
+            .expect("a link");
         absorb(carrier, link, &in_parent);
         for j in out.joints.iter_mut().filter(|j| j.parent.link == child) {
             j.parent.link = parent.clone();
             j.origin = to_origin(&(in_parent * origin_to_isometry(&j.origin)));
         }
-        for (c, _) in carried.iter_mut().filter(|(c, _)| c.carrier == child) {
+        for c in carried.iter_mut().filter(|c| c.carrier == child) {
             c.carrier = parent.clone();
             c.pose = in_parent * c.pose;
         }
-        let link = CarriedLink {
-            name: child,
-            carrier: parent,
-            pose: in_parent,
-        };
-        carried.push((link, empty));
+        if !empty {
+            carried.push(CarriedLink {
+                name: child,
+                carrier: parent,
+                pose: in_parent,
+            });
+        }
     }
-    let listed = carried
-        .into_iter()
-        .filter(|(_, empty)| !empty)
-        .map(|(c, _)| c)
-        .collect();
-    (out, listed)
+    (out, carried)
 }
 
 #[cfg(test)]
@@ -144,6 +145,23 @@ mod tests {
             assert!((got.translation.vector - expected.translation.vector).norm() < 1e-12);
             assert!(got.rotation.angle_to(&expected.rotation) < 1e-12);
         }
+    }
+
+    #[test]
+    fn a_fixed_joint_to_a_link_that_is_not_there_is_left_as_it_is() {
+        let mut robot = RobotModel::panda().urdf().clone();
+        let joint = robot
+            .joints
+            .iter_mut()
+            .find(|j| j.child.link == PANDA_HAND)
+            .unwrap();
+        joint.parent.link = "no_such_link".into();
+        let (merged, carried) = merge_fixed_links(&robot);
+        // The hand keeps its joint and its own body; link8 and the TCP frame still merge.
+        assert!(merged.joints.iter().any(|j| j.child.link == PANDA_HAND));
+        assert!(merged.links.iter().any(|l| l.name == PANDA_HAND));
+        assert_eq!(merged.joints.len(), robot.joints.len() - 2);
+        assert!(carried.iter().all(|c| c.name != PANDA_HAND));
     }
 
     #[test]

@@ -86,13 +86,13 @@ pub struct SimArm {
     joints: [MultibodyJointHandle; DOF],
     /// The finger joints; `None` with rigid fingers (`sim.rigid_fingers`).
     fingers: Option<[MultibodyJointHandle; 2]>,
-    /// The opening of rigid fingers, and the finger links merged into the hand with their
-    /// poses in it.
-    rigid: Option<(f64, Vec<fingers::MergedLink>)>,
+    /// The opening of rigid fingers.
+    rigid: Option<f64>,
     /// Robot bodies moved by joint i are `bodies[i..]` (serial arm, then hand and fingers).
     bodies: Vec<RigidBodyHandle>,
     link_names: Vec<(String, RigidBodyHandle)>,
-    /// Links merged into others (`sim.merge_fixed_links`): name, carrier body, pose in it.
+    /// Links merged into others (the rigid fingers, `sim.merge_fixed_links`): name, carrier
+    /// body, pose in it.
     carried: Vec<(String, RigidBodyHandle, Isometry3<f64>)>,
     /// The body the hand is part of (its own, or link7's with `sim.merge_fixed_links`), and
     /// the hand's pose in it.
@@ -250,11 +250,11 @@ impl SimArm {
             Some(_) => None,
             None => Some([joint(PANDA_FINGERS[0])?, joint(PANDA_FINGERS[1])?]),
         };
-        let carried = carried
+        let merged = carried
             .into_iter()
             .map(|c| Ok((c.name, link(&c.carrier)?, c.pose)))
             .collect::<Result<Vec<_>, SimError>>()?;
-        let (hand, hand_in_body) = match carried.iter().find(|(n, _, _)| n == PANDA_HAND) {
+        let (hand, hand_in_body) = match merged.iter().find(|(n, _, _)| n == PANDA_HAND) {
             Some((_, body, pose)) => (*body, *pose),
             None => (link(PANDA_HAND)?, Isometry3::identity()),
         };
@@ -278,6 +278,16 @@ impl SimArm {
             .into_iter()
             .zip(handles.links.iter().map(|l| l.body))
             .collect();
+        // The rigid fingers are carried by the hand, wherever the hand is.
+        let (rigid, fingers_carried) = match rigid {
+            Some((opening, _, fingers)) => (Some(opening), fingers),
+            None => (None, Vec::new()),
+        };
+        let carried = fingers_carried
+            .into_iter()
+            .map(|(n, pose)| (n, hand, hand_in_body * pose))
+            .chain(merged)
+            .collect();
 
         let mut arm = Self {
             world,
@@ -291,7 +301,7 @@ impl SimArm {
             chain,
             joints,
             fingers,
-            rigid: rigid.map(|(opening, _, merged)| (opening, merged)),
+            rigid,
             bodies,
             link_names,
             carried,
@@ -583,13 +593,10 @@ impl SimArm {
 
     /// World poses of every robot link, by URDF link name.
     pub fn link_poses(&self) -> impl Iterator<Item = (&str, Isometry3<f64>)> {
-        let hand = self.hand_pose();
-        let merged = self.rigid.iter().flat_map(|(_, links)| links);
         let body = |h: &RigidBodyHandle| to_iso(self.world.bodies[*h].position());
         self.link_names
             .iter()
             .map(move |(n, h)| (n.as_str(), body(h)))
-            .chain(merged.map(move |(n, pose)| (n.as_str(), hand * pose)))
             .chain(
                 self.carried
                     .iter()
@@ -762,7 +769,7 @@ impl ArmDriver for SimArm {
         let r = pose.rotation;
         let width = match (self.fingers, &self.rigid) {
             (Some([l, r]), _) => self.joint_coord(l, 0).0 + self.joint_coord(r, 0).0,
-            (None, rigid) => rigid.as_ref().map_or(0.0, |(opening, _)| *opening),
+            (None, rigid) => rigid.unwrap_or(0.0),
         };
         Ok(RobotState {
             time: self.time,
@@ -801,14 +808,14 @@ impl ArmDriver for SimArm {
             return Err(DriverError::NotStarted);
         }
         command.validate()?;
-        if let Some((opening, _)) = &self.rigid
+        if let Some(opening) = self.rigid
             && (command.width - opening).abs() > 1e-9
         {
             return Err(DriverError::OutOfRange {
                 what: "gripper width (the fingers are rigid: sim.rigid_fingers)",
                 value: command.width,
-                min: *opening,
-                max: *opening,
+                min: opening,
+                max: opening,
             });
         }
         self.gripper = *command;
