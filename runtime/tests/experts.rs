@@ -275,3 +275,78 @@ fn the_fine_offset_appends_the_tips_offset_at_the_fits_scale_and_the_expert_stil
         assert!(msg.contains("task.fine_offset"), "{bad}: {msg}");
     }
 }
+
+#[test]
+fn demonstrations_can_come_from_part_of_the_start_distribution() {
+    // The cube's x at each episode's first step: the TCP's x plus the cube's offset from it.
+    let cube_x = |sets: &[&str], tag: &str| -> Vec<f64> {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let config =
+            advice_runtime::cli::config::load(Some("pick_and_place"), None, &sets).unwrap();
+        let path =
+            std::env::temp_dir().join(format!("advice-demo-box-{}-{tag}.mcap", std::process::id()));
+        let report = demo::record(&config.demo_setup(), 12, 5, Some(&path), |_| {}).unwrap();
+        assert!(
+            report.success_rate() >= 0.9,
+            "{tag}: {}",
+            report.success_rate()
+        );
+        let demos = demo::read(&path).unwrap();
+        std::fs::remove_file(&path).ok();
+        demos
+            .steps
+            .iter()
+            .filter(|s| s.step == 0)
+            .map(|s| s.obs[0] + s.obs[7])
+            .collect()
+    };
+    let whole = cube_x(&[], "whole");
+    let half = cube_x(
+        &[
+            "expert.object_low=[0.5, -0.12]",
+            "expert.object_high=[0.6, 0.12]",
+        ],
+        "half",
+    );
+    assert_eq!((whole.len(), half.len()), (12, 12));
+    assert!(whole.iter().any(|&x| x < 0.49), "the task's box: {whole:?}");
+    assert!(
+        half.iter().all(|&x| x > 0.49),
+        "the demonstrations' box: {half:?}"
+    );
+
+    // Bad boxes are refused, naming the key.
+    for bad in [
+        vec!["expert.object_low=[0.5, -0.12]"],
+        vec!["expert.object_low=[0.5]", "expert.object_high=[0.6]"],
+        vec![
+            "expert.object_low=[0.55, -0.12]",
+            "expert.object_high=[0.5, 0.12]",
+        ],
+        vec![
+            "expert.object_low=[0.3, -0.12]",
+            "expert.object_high=[0.6, 0.12]",
+        ],
+        vec![
+            "expert.start_low=[0.4, -0.12]",
+            "expert.start_high=[0.6, 0.12]",
+        ],
+    ] {
+        let sets: Vec<String> = bad.iter().map(|s| s.to_string()).collect();
+        let msg = advice_runtime::cli::config::load(Some("pick_and_place"), None, &sets)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("expert."), "{bad:?}: {msg}");
+    }
+    let msg = advice_runtime::cli::config::load(
+        Some("peg_insertion"),
+        None,
+        &[
+            "expert.object_low=[0.4, -0.12]".to_string(),
+            "expert.object_high=[0.6, 0.12]".to_string(),
+        ],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(msg.contains("expert.object_low"), "{msg}");
+}

@@ -443,6 +443,38 @@ fn ordered(key: &'static str, low: &[f64], high: &[f64]) -> Result<(), ConfigErr
     }
 }
 
+/// A demonstrations' box `key` (`expert.start` or `expert.object`): both corners empty (the
+/// task's box), or both of the task's dimension, ordered, inside the task's box `within`.
+fn demo_box(
+    key: &str,
+    low: &[f64],
+    high: &[f64],
+    within: (&[f64], &[f64]),
+) -> Result<(), ConfigError> {
+    if low.is_empty() && high.is_empty() {
+        return Ok(());
+    }
+    let n = within.0.len();
+    if low.len() != n || high.len() != n {
+        return Err(ConfigError::Invalid(format!(
+            "`{key}_low/{key}_high` = {low:?} / {high:?}: want both corners with {n} numbers, or both empty (the task's box)"
+        )));
+    }
+    if !low.iter().zip(high).all(|(l, h)| l <= h) {
+        return Err(ConfigError::Invalid(format!(
+            "`{key}_low/{key}_high`: every low corner must be <= the high corner ({low:?} vs {high:?})"
+        )));
+    }
+    let inside = (0..n).all(|i| low[i] >= within.0[i] && high[i] <= within.1[i]);
+    if !inside {
+        return Err(ConfigError::Invalid(format!(
+            "`{key}_low/{key}_high` = {low:?} / {high:?}: the demonstrations' box must lie inside the task's ({:?} / {:?})",
+            within.0, within.1
+        )));
+    }
+    Ok(())
+}
+
 impl Config {
     /// Checks every field against its allowed range, and fields against each other.
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -584,6 +616,23 @@ impl Config {
         range("expert.fail_share", e.fail_share, 0.0, 1.0)?;
         range("expert.miss_offset", e.miss_offset, 0.0, 0.2)?;
         range("expert.align_tolerance", e.align_tolerance, 0.0, 0.05)?;
+        demo_box(
+            "expert.start",
+            &e.start_low,
+            &e.start_high,
+            (&t.start_low, &t.start_high),
+        )?;
+        demo_box(
+            "expert.object",
+            &e.object_low,
+            &e.object_high,
+            (&t.pick.object_low, &t.pick.object_high),
+        )?;
+        if !e.object_low.is_empty() && t.kind != TaskKind::PickAndPlace {
+            return Err(ConfigError::Invalid(
+                "`expert.object_low/object_high` with a peg task: only pick and place places an object; leave them empty".into(),
+            ));
+        }
         let c = &self.control;
         range(
             "control.actor_id",

@@ -245,7 +245,7 @@ pub fn record(
     out: Option<&Path>,
     mut progress: impl FnMut(&EpisodeSummary),
 ) -> Result<DemoReport, DemoError> {
-    let task = Task::new(config.task.clone());
+    let task = Task::new(config.expert.demo_task(config.task));
     let partial = match out {
         Some(path) => {
             let dir = path

@@ -7,7 +7,7 @@ use advice_policy::{Policy, Rng};
 
 use serde::{Deserialize, Serialize};
 
-use super::task::{GRIPPER_MAX, Task, TaskKind};
+use super::task::{GRIPPER_MAX, Task, TaskConfig, TaskKind};
 
 /// Which scripted demonstrator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -49,6 +49,39 @@ pub struct ExpertConfig {
     /// with its vertical action near 0, while its lateral error shrinks.
     #[serde(default = "default_align_tolerance")]
     pub align_tolerance: f64,
+    /// The TCP start box of the demonstrator's episodes, low corner (m; empty: the task's
+    /// `task.start_low`). Demonstrations from part of the start distribution: training and
+    /// evaluation keep the task's box.
+    #[serde(default)]
+    pub start_low: Vec<f64>,
+    /// Its high corner (empty: `task.start_high`).
+    #[serde(default)]
+    pub start_high: Vec<f64>,
+    /// Pick and place: the box `[x, y]` the demonstrator's episodes place the cube in, low
+    /// corner (empty: `task.pick.object_low`).
+    #[serde(default)]
+    pub object_low: Vec<f64>,
+    /// Its high corner (empty: `task.pick.object_high`).
+    #[serde(default)]
+    pub object_high: Vec<f64>,
+}
+
+impl ExpertConfig {
+    /// The task the demonstrations are recorded on: `task` with the start and object boxes
+    /// of this section where it gives them.
+    pub fn demo_task(&self, task: &TaskConfig) -> TaskConfig {
+        let mut t = task.clone();
+        let copy = |to: &mut [f64], from: &[f64]| {
+            if from.len() == to.len() {
+                to.copy_from_slice(from);
+            }
+        };
+        copy(&mut t.start_low, &self.start_low);
+        copy(&mut t.start_high, &self.start_high);
+        copy(&mut t.pick.object_low, &self.object_low);
+        copy(&mut t.pick.object_high, &self.object_high);
+        t
+    }
 }
 
 fn default_push_away() -> f64 {
