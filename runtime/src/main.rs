@@ -448,7 +448,8 @@ enum LogCommand {
         json: bool,
     },
     /// One row per episode, training and evaluation, in the order they ran: policy version,
-    /// return, success, steps, first successful step, start time.
+    /// return, success, steps, first successful step, start time, and on pick and place where
+    /// the object lay at the start.
     Episodes {
         /// An MCAP file (with its rotations) or a folder of logs (a run's `log/`).
         file: PathBuf,

@@ -411,6 +411,10 @@ fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
             rows.iter()
                 .all(|r| r["steps"] == 40 && r["success"] == true)
         );
+        assert!(
+            rows.iter().all(|r| r.get("object_start").is_none()),
+            "peg2d has no object"
+        );
         let starts: Vec<f64> = rows.iter().map(|r| r["start"].as_f64().unwrap()).collect();
         assert!(starts.windows(2).all(|w| w[1] > w[0]), "{starts:?}");
         assert!(
@@ -429,6 +433,80 @@ fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
         t.contains("/control/eval_episode          2 messages"),
         "{t}"
     );
+}
+
+#[test]
+fn log_episodes_say_where_the_object_lay_at_each_start() {
+    let dir = temp("review-object");
+    let o = advice(&[
+        "control",
+        "--task",
+        "pick_and_place",
+        "--set",
+        "control.initial_policy=expert",
+        "--set",
+        "control.episodes=3",
+        "--set",
+        "control.ipc=false",
+        "--set",
+        &format!("control.log_dir=\"{}\"", dir.display()),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = advice(&["log", "episodes", dir.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let starts: Vec<[f64; 2]> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| {
+            let r: serde_json::Value = serde_json::from_str(l).unwrap();
+            let p = &r["object_start"];
+            [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]
+        })
+        .collect();
+    assert_eq!(starts.len(), 3);
+    // The same place as the first transition of each episode: the TCP plus the object's
+    // offset from it (observation columns 0-1 and 7-8).
+    let csv = dir.join("transitions.csv");
+    let o = advice(&[
+        "log",
+        "export",
+        dir.join("control.mcap").to_str().unwrap(),
+        "--topic",
+        "/control/transition",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let table = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = table.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (step, obs) = (
+        col("step"),
+        [col("obs.0"), col("obs.1"), col("obs.7"), col("obs.8")],
+    );
+    let firsts: Vec<[f64; 2]> = lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[step] == "0")
+        .map(|f| {
+            let v = obs.map(|i| f[i].parse::<f64>().unwrap());
+            [v[0] + v[2], v[1] + v[3]]
+        })
+        .collect();
+    assert_eq!(firsts.len(), 3);
+    for (logged, seen) in starts.iter().zip(&firsts) {
+        for k in 0..2 {
+            assert!(
+                (logged[k] - seen[k]).abs() < 1e-3,
+                "{starts:?} vs {firsts:?}"
+            );
+        }
+    }
+    assert!(
+        starts[0] != starts[1] && starts[1] != starts[2],
+        "{starts:?}"
+    );
+    let o = advice(&["log", "episodes", dir.to_str().unwrap()]);
+    assert!(text(&o).contains("object x, y (m)"), "{}", text(&o));
 }
 
 /// A short peg2d run by the expert, logged (a training episode and an evaluation).

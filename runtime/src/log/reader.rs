@@ -313,6 +313,10 @@ pub struct EpisodeRow {
     pub start: f64,
     /// Driver time at its end (s).
     pub end: f64,
+    /// Pick and place: where the free object lay at the episode's first step (m, the base
+    /// frame), from the log's `/scene`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub object_start: Option<[f64; 3]>,
 }
 
 /// Whether `topic` holds episode records (training or evaluation).
@@ -336,19 +340,44 @@ pub fn episode_row(topic: &str, time: f64, v: &serde_json::Value) -> Option<Epis
         first_success: v["first_success"].as_u64(),
         start: v["start"].as_f64().unwrap_or(f64::NAN),
         end: time,
+        object_start: None,
     })
+}
+
+/// Where a `/scene` message puts the free object (`None`: it does not hold the object).
+fn object_position(v: &serde_json::Value) -> Option<[f64; 3]> {
+    let entity = v["entities"]
+        .as_array()?
+        .iter()
+        .find(|e| e["id"] == "object")?;
+    let p = &entity["cubes"][0]["pose"]["position"];
+    Some([p["x"].as_f64()?, p["y"].as_f64()?, p["z"].as_f64()?])
 }
 
 /// Every episode of the log in `files` (in order, as [`log_files`] gives them), in the order they ran.
 pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
     let mut rows = Vec::new();
     for file in files {
-        let info = read_log_with(file, is_episode_topic)?;
-        rows.extend(
-            info.messages
-                .iter()
-                .filter_map(|(t, time, v)| episode_row(t, *time, v)),
-        );
+        let info = read_log_with(file, |t| is_episode_topic(t) || t == "/scene")?;
+        // The object's logged positions in time order; each episode takes the first at or
+        // after its start (the tick that reset it logs the new one). Per file: a resumed
+        // run's files start their clocks anew.
+        let mut objects: Vec<(f64, [f64; 3])> = info
+            .messages
+            .iter()
+            .filter(|(t, _, _)| t == "/scene")
+            .filter_map(|(_, time, v)| Some((*time, object_position(v)?)))
+            .collect();
+        objects.sort_by(|a, b| a.0.total_cmp(&b.0));
+        rows.extend(info.messages.iter().filter_map(|(t, time, v)| {
+            let mut row = episode_row(t, *time, v)?;
+            let first = objects.partition_point(|(at, _)| *at < row.start - 1e-9);
+            row.object_start = objects
+                .get(first)
+                .filter(|(at, _)| *at <= row.end)
+                .map(|(_, p)| *p);
+            Some(row)
+        }));
     }
     // In write order: a resumed run's files start their clocks anew.
     Ok(rows)
@@ -356,13 +385,27 @@ pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
 
 /// Prints `rows` as a table for a person.
 pub fn print_episodes(rows: &[EpisodeRow]) {
+    let objects = rows.iter().any(|r| r.object_start.is_some());
     println!(
-        "{:<5} {:>7} {:>7} {:>9} {:>7} {:>5} {:>7} {:>10}",
-        "kind", "episode", "policy", "return", "success", "steps", "first", "start (s)"
+        "{:<5} {:>7} {:>7} {:>9} {:>7} {:>5} {:>7} {:>10}{}",
+        "kind",
+        "episode",
+        "policy",
+        "return",
+        "success",
+        "steps",
+        "first",
+        "start (s)",
+        if objects { "  object x, y (m)" } else { "" }
     );
     for r in rows {
+        let object = match (objects, r.object_start) {
+            (false, _) => String::new(),
+            (true, None) => format!("  {:>15}", "-"),
+            (true, Some([x, y, _])) => format!("  {x:>7.3} {y:>7.3}"),
+        };
         println!(
-            "{:<5} {:>7} {:>7} {:>9.2} {:>7} {:>5} {:>7} {:>10.3}",
+            "{:<5} {:>7} {:>7} {:>9.2} {:>7} {:>5} {:>7} {:>10.3}{object}",
             r.kind,
             r.episode,
             r.policy_version,
