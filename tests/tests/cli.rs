@@ -450,8 +450,14 @@ fn log_episodes_say_where_the_object_lay_at_each_start() {
         "control.ipc=false",
         "--set",
         &format!("control.log_dir=\"{}\"", dir.display()),
+        "--set",
+        "log.rotate_bytes=65536",
+        "--set",
+        "log.flush_seconds=0.01",
     ]);
     assert!(o.status.success(), "{}", text(&o));
+    // Episodes that begin in one file of the rotated set and end in the next.
+    assert!(dir.join("control.3.mcap").exists(), "the log rotated");
     let o = advice(&["log", "episodes", dir.to_str().unwrap(), "--json"]);
     assert!(o.status.success(), "{}", text(&o));
     let starts: Vec<[f64; 2]> = String::from_utf8_lossy(&o.stdout)
@@ -469,7 +475,7 @@ fn log_episodes_say_where_the_object_lay_at_each_start() {
     let o = advice(&[
         "log",
         "export",
-        dir.join("control.mcap").to_str().unwrap(),
+        dir.to_str().unwrap(),
         "--topic",
         "/control/transition",
         "--out",

@@ -357,18 +357,28 @@ fn object_position(v: &serde_json::Value) -> Option<[f64; 3]> {
 /// Every episode of the log in `files` (in order, as [`log_files`] gives them), in the order they ran.
 pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
     let mut rows = Vec::new();
+    // The object's logged positions in time order, over the files of one clock (an episode
+    // may begin files before the one that records its end; a resumed run's files start
+    // their clock anew, and its positions start a new list). Each episode takes the first
+    // at or after its start: the tick that reset it logs the new one.
+    let mut objects: Vec<(f64, [f64; 3])> = Vec::new();
     for file in files {
         let info = read_log_with(file, |t| is_episode_topic(t) || t == "/scene")?;
-        // The object's logged positions in time order; each episode takes the first at or
-        // after its start (the tick that reset it logs the new one). Per file: a resumed
-        // run's files start their clocks anew.
-        let mut objects: Vec<(f64, [f64; 3])> = info
+        let mut here: Vec<(f64, [f64; 3])> = info
             .messages
             .iter()
             .filter(|(t, _, _)| t == "/scene")
             .filter_map(|(_, time, v)| Some((*time, object_position(v)?)))
             .collect();
-        objects.sort_by(|a, b| a.0.total_cmp(&b.0));
+        here.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let restarted = match (objects.last(), here.first()) {
+            (Some(last), Some(first)) => first.0 < last.0,
+            _ => false,
+        };
+        if restarted {
+            objects.clear();
+        }
+        objects.extend(here);
         rows.extend(info.messages.iter().filter_map(|(t, time, v)| {
             let mut row = episode_row(t, *time, v)?;
             let first = objects.partition_point(|(at, _)| *at < row.start - 1e-9);
