@@ -366,31 +366,36 @@ fn a_bad_actor_file_is_refused_naming_it() {
     );
 }
 
+/// Three episodes of `task` by the expert, logged to `name` in files of 64 kB, with `sets`.
+fn rotated_expert_log(name: &str, task: &str, sets: &[&str]) -> std::path::PathBuf {
+    let dir = temp(name);
+    let log_dir = format!("control.log_dir=\"{}\"", dir.display());
+    let mut args = vec!["control", "--task", task];
+    for set in [
+        "control.initial_policy=expert",
+        "control.episodes=3",
+        "control.ipc=false",
+        &log_dir,
+        "log.rotate_bytes=65536",
+        "log.flush_seconds=0.01",
+    ]
+    .iter()
+    .chain(sets)
+    {
+        args.extend(["--set", set]);
+    }
+    let o = advice(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    dir
+}
+
 #[test]
 fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
-    let dir = temp("review-log");
-    let o = advice(&[
-        "control",
-        "--task",
+    let dir = rotated_expert_log(
+        "review-log",
         "peg2d",
-        "--set",
-        "control.initial_policy=expert",
-        "--set",
-        "control.episodes=3",
-        "--set",
-        "control.eval_every=3",
-        "--set",
-        "control.eval_episodes=2",
-        "--set",
-        "control.ipc=false",
-        "--set",
-        &format!("control.log_dir=\"{}\"", dir.display()),
-        "--set",
-        "log.rotate_bytes=65536",
-        "--set",
-        "log.flush_seconds=0.01",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
+        &["control.eval_every=3", "control.eval_episodes=2"],
+    );
     assert!(dir.join("control.2.mcap").exists(), "the log rotated");
     // Every episode, training and evaluation, in order, from the folder or the first file.
     for path in [dir.clone(), dir.join("control.mcap")] {
@@ -437,25 +442,7 @@ fn log_review_reads_a_rotated_set_as_one_log_with_every_episode() {
 
 #[test]
 fn log_episodes_say_where_the_object_lay_at_each_start() {
-    let dir = temp("review-object");
-    let o = advice(&[
-        "control",
-        "--task",
-        "pick_and_place",
-        "--set",
-        "control.initial_policy=expert",
-        "--set",
-        "control.episodes=3",
-        "--set",
-        "control.ipc=false",
-        "--set",
-        &format!("control.log_dir=\"{}\"", dir.display()),
-        "--set",
-        "log.rotate_bytes=65536",
-        "--set",
-        "log.flush_seconds=0.01",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
+    let dir = rotated_expert_log("review-object", "pick_and_place", &[]);
     // Episodes that begin in one file of the rotated set and end in the next.
     assert!(dir.join("control.3.mcap").exists(), "the log rotated");
     let o = advice(&["log", "episodes", dir.to_str().unwrap(), "--json"]);
