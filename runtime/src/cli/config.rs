@@ -433,7 +433,7 @@ fn range<T: PartialOrd + std::fmt::Display>(
     }
 }
 
-fn ordered(key: &'static str, low: &[f64], high: &[f64]) -> Result<(), ConfigError> {
+fn ordered(key: &str, low: &[f64], high: &[f64]) -> Result<(), ConfigError> {
     if low.iter().zip(high).all(|(l, h)| l <= h) {
         Ok(())
     } else {
@@ -443,8 +443,9 @@ fn ordered(key: &'static str, low: &[f64], high: &[f64]) -> Result<(), ConfigErr
     }
 }
 
-/// A demonstrations' box `key` (`expert.start` or `expert.object`): both corners empty (the
-/// task's box), or both of the task's dimension, ordered, inside the task's box `within`.
+/// A demonstrations' box `key` (`expert.start_low/start_high` or `expert.object_low/...`):
+/// both corners empty (the task's box), or both of the task's dimension, ordered, inside the
+/// task's box `within`.
 fn demo_box(
     key: &str,
     low: &[f64],
@@ -457,18 +458,14 @@ fn demo_box(
     let n = within.0.len();
     if low.len() != n || high.len() != n {
         return Err(ConfigError::Invalid(format!(
-            "`{key}_low/{key}_high` = {low:?} / {high:?}: want both corners with {n} numbers, or both empty (the task's box)"
+            "`{key}` = {low:?} / {high:?}: want both corners with {n} numbers, or both empty (the task's box)"
         )));
     }
-    if !low.iter().zip(high).all(|(l, h)| l <= h) {
-        return Err(ConfigError::Invalid(format!(
-            "`{key}_low/{key}_high`: every low corner must be <= the high corner ({low:?} vs {high:?})"
-        )));
-    }
+    ordered(key, low, high)?;
     let inside = (0..n).all(|i| low[i] >= within.0[i] && high[i] <= within.1[i]);
     if !inside {
         return Err(ConfigError::Invalid(format!(
-            "`{key}_low/{key}_high` = {low:?} / {high:?}: the demonstrations' box must lie inside the task's ({:?} / {:?})",
+            "`{key}` = {low:?} / {high:?}: the demonstrations' box must lie inside the task's ({:?} / {:?})",
             within.0, within.1
         )));
     }
@@ -617,13 +614,13 @@ impl Config {
         range("expert.miss_offset", e.miss_offset, 0.0, 0.2)?;
         range("expert.align_tolerance", e.align_tolerance, 0.0, 0.05)?;
         demo_box(
-            "expert.start",
+            "expert.start_low/start_high",
             &e.start_low,
             &e.start_high,
             (&t.start_low, &t.start_high),
         )?;
         demo_box(
-            "expert.object",
+            "expert.object_low/object_high",
             &e.object_low,
             &e.object_high,
             (&t.pick.object_low, &t.pick.object_high),
