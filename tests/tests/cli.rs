@@ -902,3 +902,59 @@ fn a_quiet_training_episode_acts_as_an_evaluation_and_its_transitions_are_logged
         "every step of every training episode is logged"
     );
 }
+
+#[test]
+fn training_episodes_can_be_longer_than_the_tasks_and_evaluations_keep_its_length() {
+    // peg2d's episodes are 40 steps; training episodes of 55 here, then one evaluation.
+    let info = logged_control_run(
+        "train-steps",
+        "peg2d",
+        &[
+            "control.episodes=2",
+            "control.eval_every=2",
+            "control.eval_episodes=1",
+            "control.train_episode_steps=55",
+        ],
+    );
+    let lengths: Vec<u64> = info.episodes.iter().map(|e| e.2).collect();
+    assert_eq!(lengths, [55, 55], "training episodes");
+    let mut per_episode = [0u64; 2];
+    for (_, _, t) in info
+        .messages
+        .iter()
+        .filter(|(t, _, _)| t == "/control/transition")
+    {
+        per_episode[t["episode"].as_u64().unwrap() as usize] += 1;
+    }
+    assert_eq!(
+        per_episode,
+        [55, 55],
+        "transitions of each training episode"
+    );
+    let eval: Vec<&serde_json::Value> = info
+        .messages
+        .iter()
+        .filter(|(t, _, _)| t == "/control/eval_episode")
+        .map(|(_, _, v)| v)
+        .collect();
+    assert_eq!(eval.len(), 1);
+    assert_eq!(
+        eval[0]["length"], 40,
+        "the evaluation keeps the task's length"
+    );
+    assert_eq!(
+        info.counts["/control/command"],
+        2 * 55 + 40,
+        "one command per policy step"
+    );
+    let result = info
+        .messages
+        .iter()
+        .find(|(t, _, _)| t == "/control/eval")
+        .map(|(_, _, v)| v)
+        .unwrap();
+    assert_eq!(
+        result["env_steps"], 110,
+        "environment steps of the training episodes"
+    );
+}

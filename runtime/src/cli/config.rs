@@ -638,6 +638,12 @@ impl Config {
             crate::ipc::MAX_ACTORS as u32 - 1,
         )?;
         range("control.exploration_noise", c.exploration_noise, 0.0, 2.0)?;
+        range(
+            "control.train_episode_steps",
+            c.train_episode_steps,
+            0,
+            100_000,
+        )?;
         range("control.noise_correlation", c.noise_correlation, 0.0, 0.999)?;
         range(
             "control.exploration_after_success",

@@ -29,7 +29,7 @@ pub struct ScheduleConfig {
     /// Wait for newer weights after every this many training episodes (0: never; wall
     /// clocks never wait).
     pub lockstep_episodes: u64,
-    /// Policy steps per episode (for the environment-step count of an evaluation).
+    /// Policy steps per training episode (for the environment-step count of an evaluation).
     pub episode_steps: u64,
 }
 

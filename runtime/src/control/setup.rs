@@ -81,6 +81,11 @@ pub struct ControlConfig {
     /// replay buffer holds the states the evaluated policy itself reaches (0: never).
     #[serde(default)]
     pub quiet_every: u64,
+    /// Policy steps of a training episode (0: the task's `episode_steps`). Evaluations and
+    /// demonstrations keep the task's: a longer horizon gives exploration time to reach a
+    /// goal that advice leads to slowly, while success is still judged on the task's.
+    #[serde(default)]
+    pub train_episode_steps: usize,
     /// Evaluation results, one JSON line per evaluation, appended. Empty: stdout only.
     pub eval_file: String,
     /// The actor of the best evaluation so far (highest success rate, then highest return)
@@ -95,6 +100,17 @@ pub struct ControlConfig {
     /// sends carries it, and two live processes of a run cannot share one).
     #[serde(default)]
     pub actor_id: u32,
+}
+
+impl ControlConfig {
+    /// Policy steps of a training episode, given the task's (`episode_steps`).
+    pub fn training_episode_steps(&self, task_steps: usize) -> usize {
+        if self.train_episode_steps == 0 {
+            task_steps
+        } else {
+            self.train_episode_steps
+        }
+    }
 }
 
 /// What the control process runs on: its sections of the config, and the whole config as
