@@ -787,15 +787,6 @@ fn every_topic_and_field_of_the_foxglove_layout_is_in_a_log() {
     }
 }
 
-/// The messages of a log on one topic, in order.
-fn on_topic<'a>(info: &'a advice_runtime::log::LogInfo, topic: &str) -> Vec<&'a serde_json::Value> {
-    info.messages
-        .iter()
-        .filter(|(t, _, _)| t == topic)
-        .map(|(_, _, v)| v)
-        .collect()
-}
-
 /// `advice control --task TASK` with `sets` (each `key=value`), no iceoryx2, logged to a fresh
 /// folder `temp(name)`: the log it left, every message kept.
 fn logged_control_run(name: &str, task: &str, sets: &[&str]) -> advice_runtime::log::LogInfo {
@@ -818,7 +809,7 @@ fn the_object_to_pick_is_drawn_where_it_is_at_every_policy_step() {
         "pick_and_place",
         &["control.initial_policy=expert", "control.episodes=1"],
     );
-    let scenes = on_topic(&info, "/scene");
+    let scenes: Vec<_> = info.on("/scene").map(|(_, v)| v).collect();
     let ids: Vec<&str> = scenes[0]["entities"]
         .as_array()
         .unwrap()
@@ -869,7 +860,7 @@ fn a_quiet_training_episode_acts_as_an_evaluation_and_its_transitions_are_logged
     );
     let mut actor = advice_policy::Actor::from_blob(&weights.to_blob()).unwrap();
     let mut seen = [0usize; 4];
-    for t in on_topic(&info, "/control/transition") {
+    for (_, t) in info.on("/control/transition") {
         let episode = t["episode"].as_u64().unwrap() as usize;
         let numbers = |key: &str| -> Vec<f64> {
             t[key]
@@ -919,7 +910,7 @@ fn training_episodes_can_be_longer_than_the_tasks_and_evaluations_keep_its_lengt
     let lengths: Vec<u64> = info.episodes.iter().map(|e| e.2).collect();
     assert_eq!(lengths, [55, 55], "training episodes");
     let mut per_episode = [0u64; 2];
-    for t in on_topic(&info, "/control/transition") {
+    for (_, t) in info.on("/control/transition") {
         per_episode[t["episode"].as_u64().unwrap() as usize] += 1;
     }
     assert_eq!(
@@ -927,7 +918,7 @@ fn training_episodes_can_be_longer_than_the_tasks_and_evaluations_keep_its_lengt
         [55, 55],
         "transitions of each training episode"
     );
-    let eval = on_topic(&info, "/control/eval_episode");
+    let eval: Vec<_> = info.on("/control/eval_episode").map(|(_, v)| v).collect();
     assert_eq!(eval.len(), 1);
     assert_eq!(
         eval[0]["length"], 40,
@@ -938,9 +929,9 @@ fn training_episodes_can_be_longer_than_the_tasks_and_evaluations_keep_its_lengt
         2 * 55 + 40,
         "one command per policy step"
     );
-    let result = on_topic(&info, "/control/eval");
+    let (_, result) = info.on("/control/eval").next().unwrap();
     assert_eq!(
-        result[0]["env_steps"], 110,
+        result["env_steps"], 110,
         "environment steps of the training episodes"
     );
 }

@@ -247,16 +247,12 @@ fn a_killed_control_process_leaves_a_log_that_recovers_to_the_last_flush() {
         "a killed writer cannot have finished the file"
     );
     let logged: Vec<f64> = info
-        .messages
-        .iter()
-        .filter(|(t, _, _)| t == "/control/transition")
-        .map(|(_, _, v)| v["seq"].as_f64().unwrap())
+        .on("/control/transition")
+        .map(|(_, v)| v["seq"].as_f64().unwrap())
         .collect();
     let last_logged_time = info
-        .messages
-        .iter()
-        .filter(|(t, _, _)| t == "/control/transition")
-        .map(|(_, time, _)| *time)
+        .on("/control/transition")
+        .map(|(time, _)| time)
         .fold(0.0, f64::max);
     assert!(!logged.is_empty());
     assert!(
@@ -490,13 +486,7 @@ fn the_log_decodes_with_the_python_mcap_reader_and_lockstep_runs_repeat() {
             ("/control/policy", "advice.PolicyEvent"),
         ] {
             assert_eq!(report["schemas"][topic], schema, "{topic}");
-            let rust: Vec<&serde_json::Value> = info
-                .messages
-                .iter()
-                .filter(|(t, _, _)| t == topic)
-                .take(3)
-                .map(|(_, _, v)| v)
-                .collect();
+            let rust: Vec<&serde_json::Value> = info.on(topic).take(3).map(|(_, v)| v).collect();
             let python = report["first"][topic].as_array().unwrap();
             assert_eq!(python.len(), rust.len(), "{topic}");
             for (p, r) in python.iter().zip(rust) {

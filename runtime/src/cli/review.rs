@@ -541,13 +541,9 @@ pub fn replay(files: &[PathBuf], episode: u64, eval: bool) -> Result<Vec<ReplayS
         }
     }
     let task = crate::tasks::Task::new(config.task.clone());
-    let steps = if eval {
-        config.task.episode_steps
-    } else {
-        config
-            .control
-            .training_episode_steps(config.task.episode_steps)
-    };
+    let steps = config
+        .control
+        .episode_steps(config.task.episode_steps, eval);
     let n = if eval { desired.len() } else { actions.len() };
     anyhow::ensure!(
         n == steps,

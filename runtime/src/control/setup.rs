@@ -103,9 +103,11 @@ pub struct ControlConfig {
 }
 
 impl ControlConfig {
-    /// Policy steps of a training episode, given the task's (`episode_steps`).
-    pub fn training_episode_steps(&self, task_steps: usize) -> usize {
-        if self.train_episode_steps == 0 {
+    /// Policy steps of an evaluation (`evaluation`) or a training episode, given the task's
+    /// (`episode_steps`): evaluations keep the task's, training episodes run
+    /// `train_episode_steps` when it is set.
+    pub fn episode_steps(&self, task_steps: usize, evaluation: bool) -> usize {
+        if evaluation || self.train_episode_steps == 0 {
             task_steps
         } else {
             self.train_episode_steps

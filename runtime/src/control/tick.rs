@@ -130,7 +130,7 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
             } else {
                 c.lockstep_episodes
             },
-            episode_steps: c.training_episode_steps(task.config.episode_steps) as u64,
+            episode_steps: c.episode_steps(task.config.episode_steps, false) as u64,
         };
         let mut summary = ControlSummary::default();
         // A resumed run whose log holds a successful training episode explores as after it.
@@ -420,12 +420,9 @@ impl<D: ArmDriver + Scenario, C: Clock> Loop<D, C> {
         self.task.observe(state, &self.driver, &mut self.next_obs);
         let outcome = self.task.outcome(state, &self.driver);
         let e = &mut self.episode;
-        let steps = if self.schedule.evaluating() {
-            self.task.config.episode_steps
-        } else {
-            self.config
-                .training_episode_steps(self.task.config.episode_steps)
-        };
+        let steps = self
+            .config
+            .episode_steps(self.task.config.episode_steps, self.schedule.evaluating());
         let done = e.step + 1 == steps;
         e.ret += outcome.reward;
         if outcome.success && e.first_success < 0 {

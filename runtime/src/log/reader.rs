@@ -30,6 +30,16 @@ pub struct LogInfo {
     pub schemas: BTreeMap<String, String>,
 }
 
+impl LogInfo {
+    /// The kept messages on `topic`, in order of log time, with their log times.
+    pub fn on<'a>(&'a self, topic: &'a str) -> impl Iterator<Item = (f64, &'a serde_json::Value)> {
+        self.messages
+            .iter()
+            .filter(move |(t, _, _)| t == topic)
+            .map(|(_, time, v)| (*time, v))
+    }
+}
+
 /// Reads every complete chunk of `path`; a file whose writer was killed gives what was
 /// flushed before it died.
 pub fn read_log(path: &Path, keep_messages: bool) -> Result<LogInfo, LogError> {
@@ -365,10 +375,8 @@ pub fn episodes(files: &[PathBuf]) -> Result<Vec<EpisodeRow>, LogError> {
     for file in files {
         let info = read_log_with(file, |t| is_episode_topic(t) || t == "/scene")?;
         let mut here: Vec<(f64, [f64; 3])> = info
-            .messages
-            .iter()
-            .filter(|(t, _, _)| t == "/scene")
-            .filter_map(|(_, time, v)| Some((*time, object_position(v)?)))
+            .on("/scene")
+            .filter_map(|(time, v)| Some((time, object_position(v)?)))
             .collect();
         here.sort_by(|a, b| a.0.total_cmp(&b.0));
         let restarted = match (objects.last(), here.first()) {

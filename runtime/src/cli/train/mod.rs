@@ -825,7 +825,7 @@ fn supervise(
         method: t.method.name().to_string(),
         seed: snap.control.seed,
         episodes,
-        env_steps: episodes * snap.control.training_episode_steps(snap.task.episode_steps) as u64,
+        env_steps: episodes * snap.control.episode_steps(snap.task.episode_steps, false) as u64,
         updates,
         train_successes: successes_before + count("successes"),
         success_rate: last.success_rate,
@@ -879,7 +879,7 @@ fn supervise(
     std::fs::write(out.join("summary.json"), format!("{json}\n"))?;
     draw_curve(
         &summary,
-        snap.control.training_episode_steps(snap.task.episode_steps) as u64,
+        snap.control.episode_steps(snap.task.episode_steps, false) as u64,
         &out.join("curve.png"),
     )?;
     eprintln!(
